@@ -199,3 +199,17 @@ def test_all_degenerate_and_nothing_emits():
         solve(box_room(2), form_factors="guess")
     with pytest.raises(TypeError, match="unknown solve option"):
         solve(box_room(2), rays_per_pach=3)
+
+
+@pytest.mark.parametrize("ff", ["montecarlo", "hemicube"])
+def test_bit_identical_for_any_thread_count(ff):
+    # Threads take slices of a batch as they come, so which thread sums which hits
+    # varies; the exact (power-of-two unit) accumulation must make that invisible.
+    from radiosity_addon.core.scenes import room_with_boxes
+    sc = room_with_boxes(1500)
+    opts = dict(tolerance=0.05, seed=3, form_factors=ff, rays_per_patch=512)
+    one = solve(sc, threads=1, **opts)
+    assert one.stats["rays"] > 8 * (1 << 15)          # many slices per batch
+    for _ in range(2):
+        two = solve(sc, threads=2, **opts)
+        assert np.array_equal(one.radiosity, two.radiosity)

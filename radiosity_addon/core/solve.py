@@ -6,16 +6,18 @@ E = pi * Le.  All per-patch arrays are (N, 3) RGB.
 """
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .formfactors import (METHODS as FF_METHODS, MATRIX_MEMORY_LIMIT, SceneTooLarge, Shooter,
-                          form_factor_matrix, front_hit_prims)
+                          form_factor_matrix)
 from .direct import direct_irradiance, light_sources, patch_points
 from .raycast import RayCaster
 from .reconstruct import group_mean
+from .sampling import morton_keys
 
 __all__ = ["solve", "Solution", "ProgressInfo", "progressive_refinement", "matrix_solve",
            "SOLVERS", "NothingEmits"]
@@ -144,6 +146,8 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
     residual = 1.0 if total > 0 else 0.0
     reason = "converged"
     cancelled = False
+    last_take = 0
+    inv_area = 1.0 / area[:, None]
     while residual > tolerance:
         if max_seconds is not None and time.perf_counter() - t0 >= max_seconds:
             reason = "time limit"
@@ -156,17 +160,26 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
         cand_n = N if max_batch_patches is None else min(N, max_batch_patches)
         if max_shots is not None:
             cand_n = min(cand_n, max_shots - shots)
-        cand = np.argpartition(-unshot, cand_n - 1)[:cand_n] if cand_n < N else np.arange(N)
-        cand = cand[np.argsort(-unshot[cand], kind="stable")]
-        cand = cand[unshot[cand] > 0]
+        # Sort only about twice as many candidates as the last batch took (all of them if
+        # that turns out too few): the batch is the head of the sorted list either way.
+        guess = cand_n if ray_counts is None else min(cand_n, max(256, 2 * last_take))
+        while True:
+            cand = np.argpartition(-unshot, guess - 1)[:guess] if guess < N else np.arange(N)
+            cand = cand[np.argsort(-unshot[cand], kind="stable")]
+            cand = cand[unshot[cand] > 0]
+            if ray_counts is None:
+                counts = np.zeros(len(cand), np.int64)
+                take = len(cand)
+                break
+            counts = ray_counts(unshot[cand])
+            csum = np.cumsum(counts)
+            take = max(1, int(np.searchsorted(csum, batch_rays, side="right")))
+            if take < len(cand) or guess >= cand_n or len(cand) < guess:
+                break
+            guess = cand_n
         if len(cand) == 0:
             break
-        if ray_counts is not None:
-            counts = ray_counts(unshot[cand])
-            take = max(1, int(np.searchsorted(np.cumsum(counts), batch_rays, side="right")))
-        else:
-            counts = np.zeros(len(cand), np.int64)
-            take = len(cand)
+        last_take = take
         shooters, counts = cand[:take], counts[:take]
         a_s = area[shooters, None]
         p_emit = dE[shooters] * a_s                        # dB_i A_i, split by origin
@@ -174,14 +187,14 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
         dB[shooters] = 0.0
         dE[shooters] = 0.0
         if np.any(p_emit > 0):
-            rec = transport(shooters, counts, np.hstack([p_emit, p_refl]))
-            H_emit += rec[:, :3] / area[:, None]
-            H_refl += rec[:, 3:] / area[:, None]
-            received = rec[:, :3] + rec[:, 3:]             # sum_i dB_i A_i F_ij
+            rec = transport(shooters, counts, np.hstack([p_emit, p_refl])) * inv_area
+            H_emit += rec[:, :3]
+            H_refl += rec[:, 3:]
+            h = rec[:, :3] + rec[:, 3:]                    # sum_i dB_i A_i F_ij / A_j
         else:
-            received = transport(shooters, counts, p_refl)
-            H_refl += received / area[:, None]
-        d_rad = rho * received / area[:, None]             # rho_j dB_i F_ij A_i / A_j
+            h = transport(shooters, counts, p_refl) * inv_area
+            H_refl += h
+        d_rad = np.multiply(rho, h, out=h)                 # rho_j dB_i F_ij A_i / A_j
         dB += d_rad
         B += d_rad
         shots += len(shooters)
@@ -360,56 +373,115 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
 
                 shooter = Shooter(scene)
                 n_patches = len(compact.index)
+                spatial = morton_keys(scene.centroid[compact.index])
+                slice_rays = min(1 << 15, per_call)
+                # A thread reduces its hits once it holds this many (O(N) output per flush).
+                flush_rays = max(1 << 20, 2 * n_patches)
+                normal_ext = np.vstack([caster.prim_normal, np.zeros((1, 3), np.float32)])
+                local = threading.local()
 
-                def gather(slices):
-                    """Shoot slices of the batch on this thread; power arriving per patch.
-
-                    Rays are made and traced 64k at a time (cache-sized), the hits of all
-                    slices reduced by one bincount per channel.
-                    """
-                    js, ws = [], []
-                    for pat, sub, pw, shift in slices:
-                        org, dirs, owner, w = shooter.rays(pat, sub, shift, form_factors, hres)
-                        prim = front_hit_prims(caster, org, dirs, serial=True)
-                        m = np.flatnonzero(prim >= 0)
-                        js.append(prim[m])            # Embree's numbering is the compact one
-                        pwT = np.ascontiguousarray(pw.T)
-                        own, wm = owner[m], w[m]
-                        ws.append(np.stack([np.take(row, own) * wm for row in pwT]))
-                    j = np.concatenate(js) if len(js) > 1 else js[0]
-                    pwr = np.concatenate(ws, axis=1) if len(ws) > 1 else ws[0]   # (3, M)
-                    out = np.empty((n_patches, len(pwr)))
-                    for c in range(len(pwr)):
-                        out[:, c] = np.bincount(j, weights=pwr[c], minlength=n_patches)
-                    return out
+                def thread_buffers():
+                    """Per-thread hit buffers, kept for the whole solve (no page faults per batch)."""
+                    if not hasattr(local, "bufs"):
+                        cap = flush_rays + slice_rays
+                        local.bufs = (np.empty(cap, np.int64), np.empty((6, cap)),
+                                      np.zeros((6, n_patches + 1)))
+                    return local.bufs
 
                 def transport(shooters, counts, power):
-                    # A bright shooter is split into pieces of at most 64k rays (each with
-                    # its own random shift: an independent stratified set); the batch is
-                    # then cut into slices of about 64k rays, dealt out in contiguous runs
-                    # to the threads, each generating, tracing and reducing its slices.
-                    slice_rays = min(1 << 16, per_call)
+                    """Power (N,C) arriving on the front of every patch from the shooters.
+
+                    Shooters of equal ray count are taken in spatial (Morton) order, so
+                    consecutive rays start close together; a bright shooter is split into pieces of at most one
+                    slice (each with its own random shift: an independent stratified set).
+                    The batch is cut into slices of about 32k rays that the threads take
+                    from a shared counter as they go (no thread waits for a slower one);
+                    each thread makes, traces and reduces its slices.  Every ray's power
+                    is a whole multiple of a power-of-two unit per channel, so all partial
+                    sums are exact and the result does not depend on which thread summed
+                    which slice: bit-identical runs for a seed.
+                    """
+                    order = np.lexsort((spatial[shooters], counts))  # equal counts: one block
+                    shooters, counts, power = shooters[order], counts[order], power[order]
                     pieces = -(-counts // slice_rays)
                     pat = np.repeat(compact.index[shooters], pieces)
                     sub = np.repeat(Shooter.round_counts(-(-counts // pieces)), pieces)
                     pw = np.repeat(power / pieces[:, None], pieces, axis=0)
+                    C = pw.shape[1]
+                    total = pw.sum(0)
+                    unit = np.exp2(np.ceil(np.log2(np.maximum(total, 1e-200))) - 50)
+                    if form_factors == "montecarlo":    # every ray of a shooter carries pw / n
+                        pw = np.rint(pw / sub[:, None] / unit) * unit
                     shift = rng.random((len(pat), 4))
                     group = (np.cumsum(sub) - 1) // slice_rays
-                    cuts = np.flatnonzero(np.diff(group)) + 1
-                    slices = [(pat[sl], sub[sl], pw[sl], shift[sl])
-                              for sl in np.split(np.arange(len(pat)), cuts)]
-                    k = caster.threads
-                    runs = [slices[i * len(slices) // k:(i + 1) * len(slices) // k] for i in range(k)]
-                    received = np.zeros((n_patches, power.shape[1]))
-                    for part in caster.map(gather, [r for r in runs if r]):
-                        received += part
-                    return received
+                    bounds = np.r_[0, np.flatnonzero(np.diff(group)) + 1, len(pat)]
+                    next_slice = iter(range(len(bounds) - 1))
+                    lock = threading.Lock()
+                    received = np.zeros((C, n_patches))
+
+                    def work(_):
+                        # Hits and their powers go straight into this thread's buffers (no
+                        # compaction: a miss or a back-face hit counts on the dummy patch N).
+                        jbuf, wbuf, out = thread_buffers()
+                        cap = len(jbuf)
+                        flushed = [False]
+                        held = 0
+
+                        def flush(held):
+                            j = jbuf[:held]
+                            for c in range(C):
+                                b = np.bincount(j, weights=wbuf[c, :held], minlength=n_patches + 1)
+                                if flushed[0]:
+                                    out[c] += b
+                                else:
+                                    out[c] = b
+                            flushed[0] = True
+                            return 0
+
+                        while True:
+                            with lock:
+                                k = next(next_slice, None)
+                            if k is None:
+                                break
+                            sl = slice(bounds[k], bounds[k + 1])
+                            org, dirs, owner, w = shooter.rays(pat[sl], sub[sl], shift[sl],
+                                                               form_factors, hres)
+                            prim = caster.intersect_prims(org, dirs, serial=True)
+                            M = len(prim)
+                            if held + M > cap:
+                                held = flush(held)
+                            jb = jbuf[held:held + M]
+                            jb[:] = prim                  # Embree's numbering is the compact one
+                            np.putmask(jb, jb < 0, n_patches)
+                            # A hit on the back of a patch is absorbed (the dummy's normal is 0).
+                            facing = np.einsum("ij,ij->i", dirs, np.take(normal_ext, jb, axis=0))
+                            np.putmask(jb, facing >= 0.0, n_patches)
+                            pwT = pw[sl].T
+                            for c in range(C):
+                                np.take(pwT[c], owner, out=wbuf[c, held:held + M])
+                            if form_factors != "montecarlo":   # hemicube: per-cell weights
+                                wb = wbuf[:C, held:held + M]
+                                np.multiply(wb, w / unit[:, None], out=wb)
+                                np.rint(wb, out=wb)
+                                wb *= unit[:, None]
+                            held += M
+                            if held >= flush_rays:
+                                held = flush(held)
+                        if held:
+                            flush(held)
+                        if not flushed[0]:
+                            return
+                        with lock:                    # exact sums: any order gives the same bits
+                            np.add(received, out[:C, :n_patches], out=received)
+
+                    caster.map(work, list(range(caster.threads)))
+                    return received.T
                 rays_fn = lambda: caster.rays  # noqa: E731
             report = _progress_adapter(progress, compact, t0, rays_fn)
             # Large scenes get proportionally larger batches, so the O(N) bookkeeping of a
             # batch stays small beside its rays.
             batch_rays = int(opts["batch_rays"]) if "batch_rays" in options else \
-                max(int(opts["batch_rays"]), 4 * len(compact.index))
+                max(int(opts["batch_rays"]), 16 * len(compact.index))
             max_batch = None if ray_counts is None else batch_rays // max(min_rays, 1) + 1
             r = progressive_refinement(
                 compact.E, compact.rho, compact.area, transport, reflected=reflected,
