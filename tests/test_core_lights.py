@@ -233,3 +233,64 @@ def test_sample_table_grows_safely_across_threads():
     with ThreadPoolExecutor(4) as pool:
         got = list(pool.map(lambda K: [len(a) >= K for a in sampling.r4_table(K)], sizes))
     assert all(all(g) for g in got)
+
+
+def test_loose_tolerance_does_not_darken_the_corner_colors():
+    """The power left unshot comes back through the ambient term: a 30 % tolerance solve
+    still bakes the furnace's L = Le / (1 - rho), though its patch values are dark."""
+    rho = 0.6
+    sc = scenes.closed_box(n=4, rho=rho, emission=1.0)
+    sol = solve(sc, tolerance=0.3, rays_per_patch=64)
+    target = 1.0 / (1 - rho)
+    assert sol.radiance.mean() < 0.9 * target                      # the solve alone is dark
+    assert sol.stats["hit_fraction"] == pytest.approx(1.0, abs=1e-9)  # closed box
+    c = corner_radiance(sc, sol, samples=64, final_gather=2, gather_samples=128)
+    assert abs(c.mean() / target - 1) < 0.01
+
+
+def test_ambient_term_counts_only_the_power_that_lands_in_an_open_scene():
+    """Open scene (a glowing quad over a floor): most shot power escapes, so the ambient
+    term is scaled by the hit fraction, and a loose solve bakes what a tight one does."""
+    v, t = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 8, 8)
+    lv, lt = scenes.grid([-0.25, 0.25, 0.5], [0.5, 0, 0], [0, -0.5, 0], 1, 1)   # faces down
+    verts = np.vstack([v, lv])
+    tris = np.vstack([t, lt + len(v)])
+    T = len(tris)
+    em = np.zeros((T, 3))
+    em[len(t):] = 5.0
+    rho = np.full((T, 3), 0.8)
+    sc = PatchScene(verts, tris, rho, em)
+    loose = solve(sc, tolerance=0.5, seed=1)
+    tight = solve(sc, tolerance=1e-4, seed=1)
+    h = loose.stats["hit_fraction"]
+    assert 0.2 < h < 0.9
+    a = corner_radiance(sc, loose, samples=64)[:len(t)].mean()
+    b = corner_radiance(sc, tight, samples=64)[:len(t)].mean()
+    assert abs(a / b - 1) < 0.02
+    # Cohen's closed-room term (hit fraction 1) would overshoot here.
+    from radiosity_addon.core.solve import _ambient
+    closed = _ambient(sc.reflectance[:len(t)], sc.area[:len(t)], np.pi * np.ones((len(t), 3)))
+    opened = _ambient(sc.reflectance[:len(t)], sc.area[:len(t)], np.pi * np.ones((len(t), 3)), h)
+    assert np.all(opened < 0.5 * closed)
+
+
+def test_cosine_rays_resolve_the_corners_of_a_glowing_box():
+    """At a room's corner the adjacent emitting walls are found by the cosine rays; with
+    ``gather_samples`` of them (the default) even 32 light samples give 1 % everywhere."""
+    sc = scenes.closed_box(n=4, rho=0.5, emission=1.0)
+    sol = solve(sc, tolerance=1e-3, rays_per_patch=256)
+    err = {}
+    for mis in (None, 32):
+        c = corner_radiance(sc, sol, samples=32, final_gather=2, gather_samples=256, mis_rays=mis)
+        err[mis] = np.abs(c * 0.5 - 1).max()
+    assert err[None] < 0.01
+    assert err[32] > err[None]
+
+
+def test_corner_work_is_split_for_every_core():
+    from radiosity_addon.core.direct import _chunks
+    assert len(_chunks(1000, 64, 2)) >= 4                  # small: 4 per thread
+    ch = _chunks(10 ** 6, 64, 2)
+    assert max(b - a for a, b in ch) * 64 <= 1 << 17        # large: bounded chunks
+    assert ch[0][0] == 0 and ch[-1][1] == 10 ** 6
+    assert all(b == c for (_, b), (c, _) in zip(ch[:-1], ch[1:]))

@@ -13,6 +13,14 @@ __all__ = ["light_sources", "direct_irradiance", "patch_points", "corner_gather"
 _RAYS_PER_CHUNK = 1 << 17
 
 
+def _chunks(M, samples, threads):
+    """Point ranges of about equal size: at most _RAYS_PER_CHUNK rays each, and at least
+    four per thread (of 64 points or more) so that a small scene keeps every core busy."""
+    n = max(-(-M * samples // _RAYS_PER_CHUNK), min(4 * threads, -(-M // 64)), 1)
+    bounds = np.linspace(0, M, n + 1).astype(np.int64)
+    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
 def light_sources(scene, emitters=True):
     """The scene's sources: its lights, the sky, and (optionally) its emissive patches."""
     out = [light for light in scene.lights if light.emits()]
@@ -40,8 +48,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     samples = max(int(samples), 1)
     eps = scene.ray_epsilon()
     rng = np.random.default_rng(seed)
-    per = max(1, _RAYS_PER_CHUNK // samples)
-    chunks = [(a, min(a + per, M)) for a in range(0, M, per)]
+    chunks = _chunks(M, samples, caster.threads)
     shifts = [rng.random((b - a, 4)) for a, b in chunks for _ in sources]
 
     def work(k):
@@ -91,7 +98,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
     interpolated from ``reflected`` (T,3,3) per-corner values (None: skipped).  E_emit: the emitting patches seen along the
-    rays, with the balance-heuristic weight that pairs them with the ``emitters`` light
+    rays, with the power-heuristic weight that pairs them with the ``emitters`` light
     samples (EmitterLight with ``mis`` set) -- robust both for small lights (found by
     light sampling) and for large emitters next to the point (found by the rays).
     """
@@ -105,8 +112,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     samples = max(int(samples), 1)
     eps = scene.ray_epsilon()
     rng = np.random.default_rng(seed)
-    per = max(1, _RAYS_PER_CHUNK // samples)
-    chunks = [(a, min(a + per, M)) for a in range(0, M, per)]
+    chunks = _chunks(M, samples, caster.threads)
     shifts = [rng.random((b - a, 2)) for a, b in chunks]
     Le = scene.emission
 
@@ -140,8 +146,9 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                 v0 = scene.tri_vertices[te, 0]
                 dist = np.einsum("ij,ij->i", v0 - org[he], scene.normal[te]) / -cy
                 p_l = emitters.pdf_area[te] * dist ** 2 / cy
-                p_b = np.einsum("ij,ij->i", d[he], N[a:b][idx[he]]) / np.pi
-                w = p_b / (p_b + p_l)
+                # (n_b / n_l) p_b against p_l: the counts of the two techniques.
+                p_b = emitters.mis_ratio * np.einsum("ij,ij->i", d[he], N[a:b][idx[he]]) / np.pi
+                w = p_b * p_b / (p_b * p_b + p_l * p_l)       # Veach's power heuristic
                 for c in range(3):
                     out_e[:, c] = np.bincount(idx[he], weights=Le[te, c] * w, minlength=m)
         return out_e * (np.pi / samples), out_r * (np.pi / samples)

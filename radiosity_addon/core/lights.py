@@ -255,9 +255,11 @@ class EmitterLight:
     """The scene's emissive triangles as one light: a triangle is chosen in proportion
     to its emitted power, then a uniform point on it.  One-sided, like the patches."""
 
-    #: with ``mis`` the samples carry the balance-heuristic weight against cosine-weighted
-    #: gather rays (see ``direct.corner_gather``), which then supply the other half.
+    #: with ``mis`` the samples carry the power-heuristic weight against cosine-weighted
+    #: gather rays (see ``direct.corner_gather``), which then supply the other half;
+    #: ``mis_ratio``: cosine rays per light sample.
     mis = False
+    mis_ratio = 1.0
 
     def __init__(self, scene):
         power = scene.emitted_power().sum(1)
@@ -289,7 +291,11 @@ class EmitterLight:
         with np.errstate(divide="ignore", invalid="ignore"):
             p_l = self.pdf_area[t] * dist ** 2 / cos_y
             if self.mis:
-                g = np.where(cos_y > 0, cos_x / (p_l + cos_x / np.pi), 0.0)
+                # Power heuristic (Veach): w = (n_l p_l)^2 / ((n_l p_l)^2 + (n_b p_b)^2),
+                # p_b = cos_x / pi; it leaves almost all of a small light to the light
+                # samples and a large emitter beside the point to the cosine rays.
+                p_b = self.mis_ratio * cos_x / np.pi
+                g = np.where(cos_y > 0, cos_x * p_l / (p_l * p_l + p_b * p_b), 0.0)
             else:
                 g = np.where(cos_y > 0, cos_x / p_l, 0.0)
         return d, dist, sc.emission[t] * g[:, None]

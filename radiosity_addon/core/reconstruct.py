@@ -112,21 +112,24 @@ def corners_to_vertices(scene, corner_vals) -> np.ndarray:
     return out.reshape((V,) + xc.shape[2:])
 
 def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed: int = 0,
-                    caster=None, final_gather: int = 0, gather_samples: int = 256) -> np.ndarray:
+                    caster=None, final_gather: int = 0, gather_samples: int = 256,
+                    mis_rays=None) -> np.ndarray:
     """(T, 3, 3) exitant radiance at every corner: the colors to bake.
 
     Direct light is evaluated at the corner points themselves -- exact where the eye is
     most sensitive: lights and sky with ``samples`` shadow-ray samples each; emissive
-    patches by multiple importance sampling of ``samples`` light samples and
-    ``gather_samples`` cosine-weighted rays (so a large emitter right beside the corner
-    is as well resolved as a small lamp).  Indirect light: the patch solution's reflected
+    patches by multiple importance sampling (power heuristic) of ``samples`` light samples
+    and ``mis_rays`` (default ``gather_samples``, at least ``samples``) cosine-weighted
+    rays, so that a large emitter right beside the corner (a room's corner in a glowing
+    box) is as well resolved as a small lamp.  Indirect light: the patch solution's reflected
     irradiance reconstructed at the corners (nodal averaging, or from the elements of a
-    substructured solve); with ``final_gather`` = k >= 1 (True = 1) then k final-gather
-    passes: ``gather_samples`` cosine rays per corner read the reflected radiance at their
-    hit points, interpolated from the current corner estimate -- two passes remove most
-    of the bias that patch averages leave at concave edges.  The result is smoothed over the
-    compatible corners of each vertex.  L = Le + rho / pi * (E_direct + E_indirect);
-    degenerate triangles get 0.
+    substructured solve) plus the solution's ambient term (the power left unshot, so a
+    loose tolerance does not darken); with ``final_gather`` = k >= 1 (True = 1) then k
+    final-gather passes: ``gather_samples`` cosine rays per corner read the reflected
+    radiance at their hit points, interpolated from the current corner estimate -- two
+    passes remove most of the bias that patch averages leave at concave edges.
+    The result is smoothed over the compatible corners of each vertex.
+    L = Le + rho / pi * (E_direct + E_indirect); degenerate triangles get 0.
     """
     from .direct import corner_gather, direct_irradiance, light_sources
     from .lights import EmitterLight
@@ -139,8 +142,10 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     sources = [s for s in light_sources(scene, emitters=True) if not isinstance(s, EmitterLight)]
     emitters = EmitterLight(scene)
     emitters = emitters if emitters.emits() else None
+    mis_rays = max(int(samples), int(mis_rays or gather_samples))
     if emitters is not None:
         emitters.mis = True
+        emitters.mis_ratio = mis_rays / max(int(samples), 1)
         sources.append(emitters)
     E_dir = np.zeros((T, 3, 3))
     if sol.elements is not None:
@@ -153,6 +158,9 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     else:
         H_ind = sol.irradiance_indirect if sol.irradiance_indirect is not None else np.zeros((T, 3))
         ind = corner_values(scene, H_ind, angle_deg)
+    # The power the solve left unshot arrives, in the end, as (roughly uniform) reflected
+    # light: Cohen's ambient term, so that a loose tolerance does not darken the colors.
+    ind = ind + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1)
     if len(tri_ok) and (sources or final_gather):
         tri = scene.tri_vertices[tri_ok]                        # (R,3,3)
         # Corner points, nudged a hair into their own triangle so that a corner on a
@@ -167,7 +175,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                                   seed=seed + 15485863)
             if emitters is not None:
                 # The other half of the MIS pair: as many cosine rays as light samples.
-                ge, _ = corner_gather(scene, caster, pts, nrm, None, emitters, samples=samples,
+                ge, _ = corner_gather(scene, caster, pts, nrm, None, emitters, samples=mis_rays,
                                       seed=seed + 32452843)
                 e += ge
             E_dir[tri_ok] = e.reshape(-1, 3, 3)

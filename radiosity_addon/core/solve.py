@@ -100,13 +100,18 @@ class _Compact:
         return out
 
 
-def _ambient(rho, area, dB):
-    """Cohen et al. (1988) ambient term: R * sum(dB A) / sum(A), R = 1 / (1 - rho_avg)."""
+def _ambient(rho, area, dB, hit=1.0):
+    """Cohen et al. (1988) ambient term: R * sum(dB A) / sum(A), R = 1 / (1 - rho_avg).
+
+    ``hit``: the fraction of shot power that lands on a patch (1 in a closed room); in an
+    open scene only that fraction of the unshot power comes back as irradiance, so the
+    term becomes hit * sum(dB A) / sum(A) / (1 - hit * rho_avg).
+    """
     tot = area.sum()
     if tot <= 0:
         return np.zeros(3)
     rho_avg = (rho * area[:, None]).sum(0) / tot
-    return (dB * area[:, None]).sum(0) / tot / np.maximum(1.0 - rho_avg, 1e-3)
+    return hit * (dB * area[:, None]).sum(0) / tot / np.maximum(1.0 - hit * rho_avg, 1e-3)
 
 
 def _power(x, area):
@@ -148,6 +153,7 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
     cancelled = False
     last_take = 0
     inv_area = 1.0 / area[:, None]
+    sent = arrived = 0.0
     while residual > tolerance:
         if max_seconds is not None and time.perf_counter() - t0 >= max_seconds:
             reason = "time limit"
@@ -194,6 +200,8 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
         else:
             h = transport(shooters, counts, p_refl) * inv_area
             H_refl += h
+        sent += float(p_emit.sum() + p_refl.sum())
+        arrived += float((h * area[:, None]).sum())
         d_rad = np.multiply(rho, h, out=h)                 # rho_j dB_i F_ij A_i / A_j
         dB += d_rad
         B += d_rad
@@ -204,7 +212,8 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
             cancelled, reason = True, "cancelled"
             break
     return dict(B=B, dB=dB, H_emit=H_emit, H_refl=H_refl, shots=shots, iterations=it,
-                residual=residual, cancelled=cancelled, reason=reason)
+                residual=residual, cancelled=cancelled, reason=reason,
+                hit_fraction=min(arrived / sent, 1.0) if sent > 0 else 1.0)
 
 
 def _progress_adapter(progress, compact, t0, rays_fn):
@@ -403,7 +412,9 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                     """
                     order = np.lexsort((spatial[shooters], counts))  # equal counts: one block
                     shooters, counts, power = shooters[order], counts[order], power[order]
-                    pieces = -(-counts // slice_rays)
+                    # A small batch is cut finer (down to 4k rays), so every thread gets work.
+                    cut = int(min(slice_rays, max(1 << 12, int(counts.sum()) // (4 * caster.threads))))
+                    pieces = -(-counts // cut)
                     pat = np.repeat(compact.index[shooters], pieces)
                     sub = np.repeat(Shooter.round_counts(-(-counts // pieces)), pieces)
                     pw = np.repeat(power / pieces[:, None], pieces, axis=0)
@@ -413,7 +424,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                     if form_factors == "montecarlo":    # every ray of a shooter carries pw / n
                         pw = np.rint(pw / sub[:, None] / unit) * unit
                     shift = rng.random((len(pat), 4))
-                    group = (np.cumsum(sub) - 1) // slice_rays
+                    group = (np.cumsum(sub) - 1) // cut
                     bounds = np.r_[0, np.flatnonzero(np.diff(group)) + 1, len(pat)]
                     next_slice = iter(range(len(bounds) - 1))
                     lock = threading.Lock()
@@ -491,6 +502,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
             B, dB = r["B"], r["dB"]
             H_direct, H_indirect = r["H_emit"] + E_lights, r["H_refl"]
             residual = r["residual"]
+            hit = r["hit_fraction"]
             stats.update(shots=r["shots"], iterations=r["iterations"], residual=residual,
                          cancelled=r["cancelled"], stop_reason=r["reason"])
         else:
@@ -524,6 +536,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
             # Gathered irradiance F B, split into the part straight from emitters and the rest.
             H_direct = Fc @ compact.E + E_lights
             H_indirect = Fc @ (B - compact.E)
+            hit = float(np.clip((compact.area * Fc.sum(1)).sum() / compact.area.sum(), 0.0, 1.0))
             stats.update(shots=it * len(compact.index), iterations=it, residual=residual,
                          residuals=history, cancelled=cancelled,
                          stop_reason="cancelled" if cancelled else
@@ -534,8 +547,9 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         if caster is not None:
             caster.close()
     stats["seconds"] = time.perf_counter() - t0
+    stats["hit_fraction"] = hit
     return Solution(compact.expand(B), compact.expand(dB), stats,
-                    ambient=_ambient(compact.rho, compact.area, dB),
+                    ambient=_ambient(compact.rho, compact.area, dB, hit),
                     reflectance=scene.reflectance,
                     irradiance_direct=compact.expand(H_direct),
                     irradiance_indirect=compact.expand(H_indirect))

@@ -11,8 +11,9 @@ tests/test_accuracy.py) at n x n quads per wall:
    against the reference is <= 2 % (BENCH_TARGET);
 3. Cycles' bake time with the sample count doubled from 16 until it reaches the same 2 %.
 
-Each time is that of the one bake that first reaches the target (the add-on: the whole
-pipeline, export to writeback; Cycles: the bake operator).  Needs the bpy wheel.
+Each time is the median of BENCH_REPEATS (3) runs of the one setting that first reaches
+the target (the add-on: the whole pipeline, export to writeback; Cycles: the bake
+operator).  Needs the bpy wheel.
 """
 
 import os
@@ -38,12 +39,16 @@ TARGET = float(os.environ.get("BENCH_TARGET", "0.02"))
 REF_SAMPLES = int(os.environ.get("BENCH_REF_SAMPLES", "8192"))
 CACHE = os.path.expanduser(os.environ.get("BENCH_CACHE", "~/.cache/radiosity-bench"))
 MAX_CYCLES_SAMPLES = 1 << 16
+#: the setting that first reaches the target is timed this many times; the median is printed
+REPEATS = int(os.environ.get("BENCH_REPEATS", "3"))
 
-#: add-on quality ladder: (rays per patch, tolerance, direct samples, gather samples)
-LADDER = [(64, 0.05, 16, 32), (64, 0.02, 16, 32), (128, 0.02, 16, 32), (128, 0.02, 32, 64),
-          (256, 0.01, 64, 128), (256, 0.01, 64, 256),
-          (512, 0.005, 128, 256), (1024, 0.002, 256, 512), (2048, 0.001, 512, 1024),
-          (4096, 0.0005, 1024, 2048)]
+#: add-on quality ladder, cheapest first: (rays per patch, tolerance, direct samples,
+#: gather samples); two final-gather passes.  With the ambient term for the unshot power
+#: and the final gather at the corners, a loose solve (32 rays, 5 %) is enough; the
+#: corner samples set the noise.
+LADDER = [(32, 0.05, 16, 32), (32, 0.05, 20, 40), (32, 0.05, 24, 48), (32, 0.05, 32, 64),
+          (64, 0.02, 48, 96), (64, 0.02, 64, 128), (128, 0.01, 128, 256),
+          (256, 0.005, 256, 512), (512, 0.002, 512, 1024), (1024, 0.001, 1024, 2048)]
 
 
 def build(n):
@@ -76,12 +81,17 @@ def addon(walls, ref):
         st = BakeSettings.from_scene(bpy.context.scene, rays_per_patch=rays, tolerance=tol, direct_samples=ds,
                                      gather_samples=gs, final_gather=True,
                                      domain="POINT", show_in_viewport=False)
-        t0 = time.perf_counter()
-        bake(bpy.context.scene, settings=st)
-        dt = time.perf_counter() - t0
-        x = np.concatenate([_colors(o, st.attribute_name) for o in walls])
-        err = rel_rmse(x, ref)
-        best = (dt, err, f"{rays} rays, tol {tol}, {ds} direct, {gs} gather")
+        times = []
+        for _ in range(REPEATS):
+            t0 = time.perf_counter()
+            bake(bpy.context.scene, settings=st)      # same seed: the same colors each time
+            times.append(time.perf_counter() - t0)
+            if len(times) == 1:
+                x = np.concatenate([_colors(o, st.attribute_name) for o in walls])
+                err = rel_rmse(x, ref)
+                if err > TARGET:
+                    break
+        best = (float(np.median(times)), err, f"{rays} rays, tol {tol}, {ds} direct, {gs} gather")
         if err <= TARGET:
             return best, True
     return best, False
@@ -101,9 +111,11 @@ def cycles(walls, ref):
         t = []
         x = stack(cycles_bake(bpy, walls, samples=s, seed=7, timing=t), walls)
         err = rel_rmse(x, ref)
-        best = (t[0], err, f"{s} samples")
         if err <= TARGET:
-            return best, True
+            for _ in range(REPEATS - 1):
+                cycles_bake(bpy, walls, samples=s, seed=7, timing=t)
+            return (float(np.median(t)), err, f"{s} samples"), True
+        best = (t[0], err, f"{s} samples")
         s *= 2
     return best, False
 
