@@ -114,6 +114,12 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     rng = np.random.default_rng(seed)
     chunks = _chunks(M, samples, caster.threads)
     shifts = [rng.random((b - a, 2)) for a, b in chunks]
+    # Per Embree primitive, float32: normals, the 3 corner values as one row of 9, and
+    # whether it emits (one gather per hit instead of several).
+    nrm_p = caster.prim_normal
+    refl_p = (None if reflected is None else
+              np.asarray(reflected, np.float32)[caster.prim_to_tri].reshape(-1, 9))
+    emits_p = None if emitters is None else emitters.pdf_area[caster.prim_to_tri] > 0
     Le = scene.emission
 
     def work(k):
@@ -122,25 +128,27 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         idx = np.repeat(np.arange(m), samples)
         d = cosine_block(frames_of(N[a:b]), shift, samples).reshape(-1, 3)
         org = np.repeat((X[a:b] + eps * N[a:b]).astype(np.float32), samples, axis=0)
-        hit, hu, hv = caster.intersect_uv(org, d)
-        ok = np.flatnonzero(hit >= 0)
-        th = hit[ok]
-        cos_y = -np.einsum("ij,ij->i", d[ok], scene.normal[th].astype(np.float32))
+        prim, hu, hv = caster.intersect_uv(org, d)
+        ok = np.flatnonzero(prim >= 0)
+        p = prim[ok]
+        cos_y = -np.einsum("ij,ij->i", d[ok], np.take(nrm_p, p, axis=0))
         front = cos_y > 0                                 # back faces absorb
-        h, th, cos_y = ok[front], th[front], cos_y[front]
+        h, p, cos_y = ok[front], p[front], cos_y[front]
+        ih = idx[h]
         out_e = np.zeros((m, 3))
         out_r = np.zeros((m, 3))
         if reflected is not None:
             # Reflected radiance at the hit point: barycentric blend of the hit triangle's
             # corner values (smooth where the patch solution is smooth).
-            bu, bv = hu[h].astype(np.float64), hv[h].astype(np.float64)
-            at_hit = ((1 - bu - bv)[:, None] * reflected[th, 0] + bu[:, None] * reflected[th, 1]
-                      + bv[:, None] * reflected[th, 2])
+            rows = np.take(refl_p, p, axis=0)
+            c0 = rows[:, 0:3]
+            bu, bv = hu[h, None], hv[h, None]
+            at_hit = c0 + bu * (rows[:, 3:6] - c0) + bv * (rows[:, 6:9] - c0)
             for c in range(3):
-                out_r[:, c] = np.bincount(idx[h], weights=at_hit[:, c], minlength=m)
+                out_r[:, c] = np.bincount(ih, weights=at_hit[:, c], minlength=m)
         if emitters is not None:
-            em = emitters.pdf_area[th] > 0
-            he, te, cy = h[em], th[em], cos_y[em].astype(np.float64)
+            em = np.take(emits_p, p)
+            he, te, cy = h[em], caster.prim_to_tri[p[em]], cos_y[em].astype(np.float64)
             if len(he):
                 # Hit distance from the triangle's plane (the ray hits that triangle).
                 v0 = scene.tri_vertices[te, 0]

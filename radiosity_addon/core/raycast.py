@@ -120,21 +120,19 @@ class RayCaster:
         return self._run(origins, directions, None, "INTERSECT", serial)
 
     def intersect_uv(self, origins, directions):
-        """On the calling thread: (triangle hit or -1, u, v), hit point (1-u-v) p0 + u p1 + v p2."""
+        """On the calling thread: (Embree primitive id or -1, u, v) per ray, in Embree's
+        numbering (``prim_to_tri[id]`` is the PatchScene triangle); the hit point is
+        (1-u-v) p0 + u p1 + v p2 of that triangle."""
         n = len(origins)
         if n == 0 or self._mesh is None:
-            return np.full(n, -1, np.int64), np.zeros(n, np.float32), np.zeros(n, np.float32)
+            return np.full(n, -1, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32)
         t0 = time.perf_counter()
         res = self._embree.run(np.ascontiguousarray(origins, np.float32),
                                np.ascontiguousarray(directions, np.float32), output=1)
         with self._lock:
             self.seconds += time.perf_counter() - t0
             self.rays += n
-        prim = np.asarray(res["primID"]).astype(np.int64)
-        hit = np.full(n, -1, np.int64)
-        ok = prim >= 0
-        hit[ok] = self.prim_to_tri[prim[ok]]
-        return hit, np.asarray(res["u"]), np.asarray(res["v"])
+        return np.asarray(res["primID"]), np.asarray(res["u"]), np.asarray(res["v"])
 
     def intersect(self, origins, directions, serial=False):
         """Index of the first triangle hit by each ray (PatchScene numbering), -1 on miss.
