@@ -192,7 +192,10 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
         p_refl = dB[shooters] * a_s - p_emit
         dB[shooters] = 0.0
         dE[shooters] = 0.0
-        if np.any(p_emit > 0):
+        if not np.any(p_refl > 0):                         # only emission: 3 channels
+            h = transport(shooters, counts, p_emit) * inv_area
+            H_emit += h
+        elif np.any(p_emit > 0):
             rec = transport(shooters, counts, np.hstack([p_emit, p_refl])) * inv_area
             H_emit += rec[:, :3]
             H_refl += rec[:, 3:]
