@@ -66,6 +66,9 @@ DEMO_FLAGS ?= --quality high
 # The courtyard's sun shadows cross its coarse faces: adaptive refinement (a refined
 # copy; the originals stay untouched) puts vertices along them (about a minute).
 DEMO_FLAGS_courtyard ?= --quality medium --refine copy --max-vertices 30000 --min-edge 0.03
+# Cornell's light is set into the ceiling (the published quad lies in its plane, ours
+# 0.5 mm below): its back must not light the ceiling.
+DEMO_FLAGS_cornell_box ?= --no-two-sided-emission
 
 demo: venv
 	@mkdir -p $(DEMO_OUT)
@@ -73,6 +76,7 @@ demo: venv
 	for d in $(DEMOS); do \
 	  echo "== demo $$d: bake"; \
 	  extra=""; [ "$$d" = courtyard ] && extra="$(DEMO_FLAGS_courtyard)"; \
+	  [ "$$d" = cornell_box ] && extra="$(DEMO_FLAGS_cornell_box)"; \
 	  if $(PY) -m radiosity_addon.cli demo_blend/$$d.blend $(DEMO_FLAGS) $$extra --quiet \
 	       --output $(DEMO_OUT)/$${d}_baked.blend --report $(DEMO_OUT)/$$d.json \
 	     && echo "== demo $$d: picture" \

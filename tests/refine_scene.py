@@ -65,6 +65,9 @@ def coarse_cornell(bpy, n=2, light_strength=12.0):
 
 def fast_settings(bpy, rays=64, tolerance=0.02, direct_samples=64):
     st = bpy.context.scene.radiosity
+    # The light hangs 2 cm under the ceiling, standing for a light set into it: its back
+    # must not light the ceiling (as Two-Sided Emission, Cycles' way, would).
+    st.two_sided_emission = False
     st.rays_per_patch = rays
     st.tolerance = tolerance
     st.direct_samples = direct_samples

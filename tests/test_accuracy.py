@@ -322,6 +322,21 @@ def test_emissive_quad_above_plane_matches_cycles(bpy_clean):
     assert err < 0.03, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
 
 
+def test_emissive_quad_lights_from_both_sides_like_cycles(bpy_clean):
+    """Cycles' emission shader emits from the back too: a panel facing the floor also
+    lights a ceiling above it, and the add-on bakes both."""
+    bpy = bpy_clean
+    plane = floor_plane(bpy)
+    ceiling = grid_mesh(bpy, "Ceiling", (-1, -1, 1.6), (0, 2, 0), (2, 0, 0), 10,
+                        diffuse(bpy, "Ceiling", (RHO,) * 3))                  # faces down
+    grid_mesh(bpy, "Panel", (-0.3, -0.3, 0.8), (0, 0.6, 0), (0.6, 0, 0), 1,
+              emission(bpy, "Glow", (1, 1, 1), 4.0))                          # faces down
+    err, ratio, x, r = compare(bpy, [plane, ceiling], samples=256)
+    assert err < 0.03, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+    n = len(plane.data.vertices)
+    assert x[n:].mean() > 0.5 * x[:n].mean()            # the ceiling is lit, not just bounce
+
+
 def box(bpy, name, center, size, material, n=2):
     """An axis-aligned box of quads facing outward (n x n per side)."""
     c = np.asarray(center, float)

@@ -174,3 +174,14 @@ def test_cli_object_in_edit_mode(bpy_clean, tmp_path):
     assert "left Edit Mode to bake (edits kept): Floor" in res.stderr
     bpy.ops.wm.open_mainfile(filepath=str(out))
     assert "Radiosity" in bpy.data.objects["Floor"].data.color_attributes
+
+
+def test_cli_two_sided_emission_flag():
+    from radiosity_addon import cli
+
+    p = cli.build_parser()
+    assert cli.settings_overrides(p.parse_args(["x.blend", "--no-two-sided-emission"]), {})[
+        "two_sided_emission"] is False
+    assert cli.settings_overrides(p.parse_args(["x.blend", "--two-sided-emission"]), {})[
+        "two_sided_emission"] is True
+    assert "two_sided_emission" not in cli.settings_overrides(p.parse_args(["x.blend"]), {})

@@ -294,3 +294,29 @@ def test_corner_work_is_split_for_every_core():
     assert max(b - a for a, b in ch) * 64 <= 1 << 17        # large: bounded chunks
     assert ch[0][0] == 0 and ch[-1][1] == 10 ** 6
     assert all(b == c for (_, b), (c, _) in zip(ch[:-1], ch[1:]))
+
+
+def test_two_sided_emission_lights_both_sides_alike():
+    """A down-facing glowing quad halfway between a floor and a ceiling: with
+    ``two_sided_emission`` (Cycles' convention) the set-up is mirror-symmetric, so the
+    ceiling bakes like the floor; one-sided, the ceiling only gets bounced light."""
+    fv, ft = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 6, 6)            # up
+    cv, ct = scenes.grid([-1, -1, 1], [0, 2, 0], [2, 0, 0], 6, 6)            # down
+    lv, lt = scenes.grid([-0.25, -0.25, 0.5], [0, 0.5, 0], [0.5, 0, 0], 1, 1)  # down
+    verts = np.vstack([fv, cv, lv])
+    tris = np.vstack([ft, ct + len(fv), lt + len(fv) + len(cv)])
+    T, nf = len(tris), len(ft)
+    em = np.zeros((T, 3))
+    em[2 * nf:] = 3.0
+    rho = np.full((T, 3), 0.5)
+    rho[2 * nf:] = 0.0
+    means = {}
+    for two in (True, False):
+        sc = PatchScene(verts, tris, rho, em, two_sided_emission=two)
+        sol = solve(sc, tolerance=1e-3, seed=4)
+        c = corner_radiance(sc, sol, samples=64, final_gather=2, gather_samples=128)
+        means[two] = c[:nf].mean(), c[nf:2 * nf].mean()
+    floor, ceiling = means[True]
+    assert abs(ceiling / floor - 1) < 0.03
+    assert means[False][1] < 0.5 * means[False][0]
+    assert means[False][0] < floor                        # the lit ceiling bounces light down

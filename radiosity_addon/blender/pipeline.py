@@ -45,6 +45,7 @@ class BakeSettings:
     gather_bounces: int = 2           # final-gather passes (each reads the previous one)
     gather_samples: int = 256         # cosine rays per corner (final gather, emitter MIS)
     element_size: float = 0.0         # substructuring: receiving elements (world units, 0: off)
+    two_sided_emission: bool = True   # glowing faces emit from their backs too, as in Cycles
     attribute_name: str = "Radiosity"
     domain: str = "CORNER"
     data_type: str = "FLOAT_COLOR"
@@ -284,7 +285,7 @@ class BakeJob:
         try:
             self.patch_scene, self.emap = _export.export_scene(
                 dg, view_layer=self.view_layer, selected_only=st.selected_only,
-                attribute_name=st.attribute_name)
+                attribute_name=st.attribute_name, two_sided_emission=st.two_sided_emission)
         except ValueError as exc:
             raise BakeError(str(exc)) from None
         self.warnings.extend(self.emap.warnings)

@@ -129,6 +129,12 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
         "(better indirect light on coarse meshes; the mesh is not changed). 0: off",
         default=0.0, min=0.0, subtype="DISTANCE", unit="LENGTH",
     )
+    two_sided_emission: BoolProperty(
+        name="Two-Sided Emission",
+        description="Glowing faces also emit from their back, as in Cycles (a panel facing the "
+        "floor lights the ceiling above it too); off: only toward their normal",
+        default=True,
+    )
     seed: IntProperty(name="Seed", description="Random seed: the same seed gives the same colors",
                       default=0, min=0)
     attribute_name: StringProperty(name="Attribute", description="Name of the color attribute to write",

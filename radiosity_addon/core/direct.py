@@ -131,9 +131,9 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         prim, hu, hv = caster.intersect_uv(org, d)
         ok = np.flatnonzero(prim >= 0)
         p = prim[ok]
-        cos_y = -np.einsum("ij,ij->i", d[ok], np.take(nrm_p, p, axis=0))
-        front = cos_y > 0                                 # back faces absorb
-        h, p, cos_y = ok[front], p[front], cos_y[front]
+        cos_y_all = -np.einsum("ij,ij->i", d[ok], np.take(nrm_p, p, axis=0))
+        front = cos_y_all > 0                             # back faces absorb
+        h, p_all, p, cos_y = ok[front], p, p[front], cos_y_all[front]
         ih = idx[h]
         out_e = np.zeros((m, 3))
         out_r = np.zeros((m, 3))
@@ -147,12 +147,19 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
             for c in range(3):
                 out_r[:, c] = np.bincount(ih, weights=at_hit[:, c], minlength=m)
         if emitters is not None:
-            em = np.take(emits_p, p)
-            he, te, cy = h[em], caster.prim_to_tri[p[em]], cos_y[em].astype(np.float64)
+            if emitters.side == "front":
+                em = np.take(emits_p, p)
+                he, te, cy = h[em], caster.prim_to_tri[p[em]], cos_y[em].astype(np.float64)
+            else:                                         # emitters seen from behind count
+                em = np.take(emits_p, p_all) & (cos_y_all != 0)
+                if emitters.side == "back":
+                    em &= cos_y_all < 0
+                he, te = ok[em], caster.prim_to_tri[p_all[em]]
+                cy = np.abs(cos_y_all[em]).astype(np.float64)
             if len(he):
                 # Hit distance from the triangle's plane (the ray hits that triangle).
                 v0 = scene.tri_vertices[te, 0]
-                dist = np.einsum("ij,ij->i", v0 - org[he], scene.normal[te]) / -cy
+                dist = np.abs(np.einsum("ij,ij->i", v0 - org[he], scene.normal[te])) / cy
                 p_l = emitters.pdf_area[te] * dist ** 2 / cy
                 # (n_b / n_l) p_b against p_l: the counts of the two techniques.
                 p_b = emitters.mis_ratio * np.einsum("ij,ij->i", d[he], N[a:b][idx[he]]) / np.pi

@@ -41,7 +41,7 @@ class PatchScene:
     """
 
     def __init__(self, vertices, triangles, reflectance, emission, *, material_index=None,
-                 receives=None, lights=None, sky=None):
+                 receives=None, lights=None, sky=None, two_sided_emission=False):
         v = _as_array("vertices", vertices, (3,), np.float64)
         try:
             t_raw = np.asarray(triangles)
@@ -98,6 +98,9 @@ class PatchScene:
         self.receives = rec
         self.lights = list(lights) if lights else []
         self.sky = sky
+        #: emissive triangles also emit from their back (Cycles' emission shader does);
+        #: reflection stays one-sided: light that reaches a back face is absorbed
+        self.two_sided_emission = bool(two_sided_emission)
 
         tri = v[t] if T else np.zeros((0, 3, 3))
         self.tri_vertices = tri                       # (T,3,3)

@@ -253,7 +253,9 @@ class AreaLight:
 
 class EmitterLight:
     """The scene's emissive triangles as one light: a triangle is chosen in proportion
-    to its emitted power, then a uniform point on it.  One-sided, like the patches."""
+    to its emitted power, then a uniform point on it.  ``side``: "front" (toward the
+    normal, like the patches), "back" (only the back's emission) or "both" (default:
+    "both" when the scene has ``two_sided_emission``, else "front")."""
 
     #: with ``mis`` the samples carry the power-heuristic weight against cosine-weighted
     #: gather rays (see ``direct.corner_gather``), which then supply the other half;
@@ -261,7 +263,10 @@ class EmitterLight:
     mis = False
     mis_ratio = 1.0
 
-    def __init__(self, scene):
+    def __init__(self, scene, side=None):
+        self.side = side or ("both" if getattr(scene, "two_sided_emission", False) else "front")
+        if self.side not in ("front", "back", "both"):
+            raise ValueError(f"side must be front, back or both, got {side!r}")
         power = scene.emitted_power().sum(1)
         self.index = np.flatnonzero(power > 0)
         w = power[self.index]
@@ -286,7 +291,9 @@ class EmitterLight:
         dist = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
         d /= dist[:, None]
         cos_x = np.maximum(np.einsum("ij,ij->i", d, N), 0.0)
-        cos_y = np.maximum(-np.einsum("ij,ij->i", d, sc.normal[t]), 0.0)
+        cos_y = -np.einsum("ij,ij->i", d, sc.normal[t])          # > 0: the front is seen
+        cos_y = {"front": np.maximum(cos_y, 0.0), "back": np.maximum(-cos_y, 0.0),
+                 "both": np.abs(cos_y)}[self.side]
         # Solid-angle density of this sample: p_l = pdf_area * d^2 / cos_y.
         with np.errstate(divide="ignore", invalid="ignore"):
             p_l = self.pdf_area[t] * dist ** 2 / cos_y

@@ -15,6 +15,7 @@ import numpy as np
 from .formfactors import (METHODS as FF_METHODS, MATRIX_MEMORY_LIMIT, SceneTooLarge, Shooter,
                           form_factor_matrix)
 from .direct import direct_irradiance, light_sources, patch_points
+from .lights import EmitterLight
 from .raycast import RayCaster
 from .reconstruct import group_mean
 from .sampling import morton_keys
@@ -339,6 +340,12 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
              "method": method, "form_factors": "matrix" if matrix is not None else form_factors}
     caster = None
     sources = light_sources(scene, emitters=False)
+    if scene.two_sided_emission:
+        # The patches shoot toward their normal; what emitters send out of their backs
+        # arrives like the light of a lamp: direct light at patch level.
+        back = EmitterLight(scene, side="back")
+        if back.emits():
+            sources.append(back)
     try:
         if sources or matrix is None:
             caster = RayCaster(scene, options.get("threads"))
