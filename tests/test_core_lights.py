@@ -320,3 +320,21 @@ def test_two_sided_emission_lights_both_sides_alike():
     assert abs(ceiling / floor - 1) < 0.03
     assert means[False][1] < 0.5 * means[False][0]
     assert means[False][0] < floor                        # the lit ceiling bounces light down
+
+
+def test_back_emission_is_skipped_when_nothing_is_behind_an_emitter():
+    from radiosity_addon.core.solve import _behind_any
+    v, t = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 4, 4)
+    lv, lt = scenes.grid([-0.25, -0.25, 0.5], [0, 0.5, 0], [0.5, 0, 0], 1, 1)   # faces down
+    T = len(t)
+    em = np.zeros((T + 2, 3))
+    em[T:] = 1.0
+    sc = PatchScene(np.vstack([v, lv]), np.vstack([t, lt + len(v)]), np.full((T + 2, 3), 0.5), em,
+                    two_sided_emission=True)
+    emitters = np.arange(T, T + 2)
+    assert not _behind_any(sc, emitters)                 # the floor is in front of the light
+    cv, ct = scenes.grid([-1, -1, 1], [0, 2, 0], [2, 0, 0], 2, 2)
+    sc2 = PatchScene(np.vstack([v, lv, cv]), np.vstack([t, lt + len(v), ct + len(v) + len(lv)]),
+                     np.full((T + 2 + len(ct), 3), 0.5), np.vstack([em, np.zeros((len(ct), 3))]),
+                     two_sided_emission=True)
+    assert _behind_any(sc2, emitters)                    # a ceiling above it

@@ -282,6 +282,25 @@ def matrix_solve(F, rho, E, area, method="gauss-seidel", *, tolerance=1e-3, omeg
     return B, it, history, cancelled
 
 
+def _behind_any(scene, emitters, limit=2 * 10 ** 8):
+    """Whether any receiving vertex lies behind the plane of one of the ``emitters``
+    (else their backs light nothing).  True without looking when that would take more
+    than ``limit`` dot products."""
+    ok = scene.valid & scene.receives
+    verts = np.unique(scene.triangles[ok])
+    if len(verts) * len(emitters) > limit:
+        return True
+    V = scene.vertices[verts]
+    n = scene.normal[emitters]
+    c = np.einsum("ij,ij->i", n, scene.tri_vertices[emitters, 0])
+    tol = 1e-6 * max(scene.diagonal, 1e-30)
+    step = max(1, int(2 ** 24 // max(len(V), 1)))
+    for a in range(0, len(emitters), step):
+        if np.any((V @ n[a:a + step].T).min(axis=0) - c[a:a + step] < -tol):
+            return True
+    return False
+
+
 # ---------------------------------------------------------------- entry point
 _PROGRESSIVE_DEFAULTS = dict(rays_per_patch=256, batch_rays=1 << 20, min_rays=16,
                              max_rays_per_call=1 << 20)
@@ -344,7 +363,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         # The patches shoot toward their normal; what emitters send out of their backs
         # arrives like the light of a lamp: direct light at patch level.
         back = EmitterLight(scene, side="back")
-        if back.emits():
+        if back.emits() and _behind_any(scene, back.index):
             sources.append(back)
     try:
         if sources or matrix is None:
