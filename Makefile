@@ -51,9 +51,18 @@ clean:
 extension: venv
 	$(PY) tools/build_extension.py
 
-# Regenerate demo_blend/cornell_box.blend and demo_blend/courtyard.blend.
-demo-scenes: venv
-	$(PY) demo_blend/make_demo_scenes.py
+# Regenerate demo_blend/cornell_box.blend and demo_blend/courtyard.blend with bpy 4.2
+# LTS, the oldest Blender we support: its files open in 4.2 to 5.3 (5.x files do not
+# open in 4.2).
+VENV42 ?= .venv-bpy42
+$(VENV42)/.installed: requirements-bpy42.txt
+	$(PYTHON) -m venv $(VENV42)
+	$(VENV42)/bin/python -m pip install --quiet --upgrade pip
+	$(VENV42)/bin/python -m pip install --quiet -r requirements-bpy42.txt
+	touch $@
+
+demo-scenes: $(VENV42)/.installed
+	$(VENV42)/bin/python demo_blend/make_demo_scenes.py
 
 # --- Demo: bake headless, then a picture of only the baked colors ---------------
 .PHONY: demo docs-picture
