@@ -185,3 +185,13 @@ def test_cli_two_sided_emission_flag():
     assert cli.settings_overrides(p.parse_args(["x.blend", "--two-sided-emission"]), {})[
         "two_sided_emission"] is True
     assert "two_sided_emission" not in cli.settings_overrides(p.parse_args(["x.blend"]), {})
+
+
+@pytest.mark.parametrize("name, meshes", [("cornell_box", 8), ("courtyard", 15)])
+def test_demo_files_open_in_this_blender(bpy_clean, name, meshes):
+    """The demo files are saved by the oldest supported Blender (4.2), so every
+    supported version (test-compat runs this on 4.2 and 5.3 too) can open them."""
+    bpy = bpy_clean
+    bpy.ops.wm.open_mainfile(filepath=os.path.join(REPO, "demo_blend", f"{name}.blend"))
+    assert sum(ob.type == "MESH" for ob in bpy.data.objects) == meshes
+    assert bpy.data.version[:2] == (4, 2)
