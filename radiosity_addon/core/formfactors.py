@@ -141,7 +141,7 @@ class Shooter:
             np.multiply(r, sin_t[None, :], out=L[..., 1])
             d = np.matmul(L, Md)
             owner = np.repeat(owner_ids.astype(np.int32), n)
-            w = np.full(P * n, 1.0 / n, f32)
+            w = np.broadcast_to(f32(1.0 / n), (P * n,))      # a view: no per-ray work
             return org.reshape(-1, 3), d.reshape(-1, 3), owner, w
         # Hemicube: n positions per patch, each with a whole hemicube rotated about the normal.
         w2 = base[None, :, 2] + sh[:, None, 2]

@@ -492,13 +492,14 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                                 held = flush(held)
                             jb = jbuf[held:held + M]
                             jb[:] = prim                  # Embree's numbering is the compact one
-                            np.putmask(jb, jb < 0, n_patches)
-                            # A hit on the back of a patch is absorbed (the dummy's normal is 0).
-                            facing = np.einsum("ij,ij->i", dirs, np.take(normal_ext, jb, axis=0))
+                            # A miss (-1 wraps to the dummy's normal, 0) or a hit on the back
+                            # of a patch is absorbed: it counts on the dummy patch.
+                            facing = np.einsum("ij,ij->i", dirs,
+                                               np.take(normal_ext, jb, axis=0, mode="wrap"))
                             np.putmask(jb, facing >= 0.0, n_patches)
                             pwT = pw[sl].T
-                            for c in range(C):
-                                np.take(pwT[c], owner, out=wbuf[c, held:held + M])
+                            for c in range(C):            # mode="clip": no buffered copy of out
+                                np.take(pwT[c], owner, out=wbuf[c, held:held + M], mode="clip")
                             if form_factors != "montecarlo":   # hemicube: per-cell weights
                                 wb = wbuf[:C, held:held + M]
                                 np.multiply(wb, w / unit[:, None], out=wb)
