@@ -366,8 +366,12 @@ def test_world_over_open_plane_with_occluder_matches_cycles(bpy_clean):
     bg.inputs["Color"].default_value = (0.4, 0.6, 1.0, 1.0)
     bg.inputs["Strength"].default_value = 1.0
     receivers = [plane] + cube[1:]            # the box's bottom sits on the floor: black in both
-    err, ratio, _, _ = compare(bpy, receivers, samples=512)
+    err, ratio, x, r = compare(bpy, receivers, samples=512)
     assert err < 0.03, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+    # The box's sides see the floor right at their foot: the gather must read the floor's
+    # own corner values there, not vertex averages darkened by the floor under the box.
+    n = len(plane.data.vertices)
+    assert abs(x[n:].mean() / r[n:].mean() - 1) < 0.015
 
 
 def cornell_diffuse(bpy, n=8, strength=15.0):

@@ -338,3 +338,25 @@ def test_back_emission_is_skipped_when_nothing_is_behind_an_emitter():
                      np.full((T + 2 + len(ct), 3), 0.5), np.vstack([em, np.zeros((len(ct), 3))]),
                      two_sided_emission=True)
     assert _behind_any(sc2, emitters)                    # a ceiling above it
+
+
+def test_patches_that_do_not_receive_still_reflect_into_the_gather():
+    """Objects left out of the bake (Selected Only) still reflect light: the floor beside
+    a bright wall bakes the same whether the wall receives colors or not."""
+    fv, ft = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 8, 8)                 # floor, up
+    wv, wt = scenes.grid([1, -1, 0], [0, 0, 2], [0, 2, 0], 4, 4)                  # wall, -x
+    lv, lt = scenes.grid([-0.25, -0.25, 1.5], [0, 0.5, 0], [0.5, 0, 0], 1, 1)     # light, down
+    verts = np.vstack([fv, wv, lv])
+    tris = np.vstack([ft, wt + len(fv), lt + len(fv) + len(wv)])
+    T, nf, nw = len(tris), len(ft), len(wt)
+    rho = np.full((T, 3), 0.3)
+    rho[nf:nf + nw] = 0.95
+    em = np.zeros((T, 3))
+    em[nf + nw:] = 20.0
+    out = []
+    for receives in (None, np.r_[np.ones(nf, bool), np.zeros(nw, bool), np.ones(len(lt), bool)]):
+        sc = PatchScene(verts, tris, rho, em, receives=receives)
+        sol = solve(sc, tolerance=1e-3, seed=5)
+        out.append(corner_radiance(sc, sol, samples=64, final_gather=2, gather_samples=256, seed=5)[:nf])
+    near = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 8, 8)[0][ft].mean(axis=1)[:, 0] > 0.5
+    assert abs(out[1][near].mean() / out[0][near].mean() - 1) < 0.02

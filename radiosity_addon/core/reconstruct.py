@@ -179,17 +179,26 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                                       seed=seed + 32452843)
                 e += ge
             E_dir[tri_ok] = e.reshape(-1, 3, 3)
+            # What the gather rays read where they land: every corner's own estimate (not
+            # the vertex average, which would mix in triangles the box on the floor
+            # covers); patches that do not receive the bake keep their patch values
+            # (they still reflect light).
+            field_dir = np.zeros((T, 3, 3))
+            if sol.irradiance_direct is not None:
+                field_dir = corner_values(scene, sol.irradiance_direct, angle_deg)
+            field_dir[tri_ok] = E_dir[tri_ok]
+            field_ind = ind
             E_dir = smooth_corner_values(scene, E_dir, angle_deg)
             for bounce in range(int(final_gather)):
                 # Reflected radiance at every corner from the current estimate (direct light
                 # at the corners, indirect from the patches or the previous gather); the
                 # gather rays read it, interpolated, where they land.
-                refl = scene.reflectance[:, None, :] / np.pi * (E_dir + ind)
+                refl = scene.reflectance[:, None, :] / np.pi * (field_dir + field_ind)
                 _, gr = corner_gather(scene, caster, pts, nrm, refl, None,
                                       samples=gather_samples, seed=seed + 49979687 + bounce)
-                fg = np.zeros((T, 3, 3))
-                fg[tri_ok] = gr.reshape(-1, 3, 3)
-                ind = smooth_corner_values(scene, fg, angle_deg)
+                field_ind = field_ind.copy()
+                field_ind[tri_ok] = gr.reshape(-1, 3, 3)
+                ind = smooth_corner_values(scene, field_ind, angle_deg)
         finally:
             if own:
                 caster.close()
