@@ -322,6 +322,23 @@ def test_emissive_quad_above_plane_matches_cycles(bpy_clean):
     assert err < 0.03, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
 
 
+@pytest.mark.parametrize("params", [dict(), dict(Roughness=0.1, IOR=1.33), dict(Metallic=0.4),
+                                    {"Transmission Weight": 0.3, "Specular IOR Level": 1.0},
+                                    {"Coat Weight": 0.6, "Roughness": 0.9}])
+def test_principled_bsdf_bakes_its_diffuse_part_like_cycles(bpy_clean, params):
+    """Cycles bakes the diffuse lobe of a Principled BSDF: the base color times what
+    metallic, transmission, the specular layer and the coat leave of it."""
+    bpy = bpy_clean
+    from conftest import principled
+    mat = principled(bpy, "P", (0.8, 0.6, 0.4))
+    for k, v in params.items():
+        mat.node_tree.nodes["Principled BSDF"].inputs[k].default_value = v
+    plane = grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), 4, mat)
+    add_light(bpy, "SUN", rot=(0.5, 0.2, 0.0), energy=3.0)
+    err, ratio, _, _ = compare(bpy, [plane], samples=64)
+    assert err < 0.01, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+
+
 def test_emissive_quad_lights_from_both_sides_like_cycles(bpy_clean):
     """Cycles' emission shader emits from the back too: a panel facing the floor also
     lights a ceiling above it, and the add-on bakes both."""
@@ -434,6 +451,8 @@ def test_closed_box_furnace_through_blender(bpy_clean):
     bpy = bpy_clean
     rho, le = 0.5, 1.0
     mat = principled(bpy, "Furnace", (rho,) * 3, emission=(1.0, 1.0, 1.0), strength=le)
+    # No specular layer: a purely diffuse surface (else the bake shows only its diffuse lobe).
+    mat.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
     n = 4
     walls = [grid_mesh(bpy, f"W{k}", o, u, v, n, mat) for k, (o, u, v) in enumerate([
         ((-1, -1, 0), (2, 0, 0), (0, 2, 0)), ((-1, -1, 2), (0, 2, 0), (2, 0, 0)),

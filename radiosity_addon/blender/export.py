@@ -252,7 +252,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     sampler = _Sampler(attribute_name, warnings)
     cache = {}
     objects = []
-    verts, tris, rho_l, le_l, mid_l, rec_l = [], [], [], [], [], []
+    verts, tris, rho_l, le_l, mid_l, rec_l, rhod_l = [], [], [], [], [], [], []
     tri_obj_l, poly_l, loops_l = [], [], []
     n_verts = n_tris = 0
 
@@ -308,6 +308,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
             if not slots and ob_eval.type == "MESH":
                 slots = list(ob_eval.data.materials)
             rho = np.empty((nt, 3))
+            rho_d = np.empty((nt, 3))
             le = np.empty((nt, 3))
             mid = np.zeros(nt, np.int64)
             if not slots:
@@ -322,17 +323,22 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                 gid, info = mats.get(mat)
                 sample = sampler.bind(md, sel)
                 rho[sel] = _materials.evaluate(info.reflectance, len(sel), sample)
+                rho_d[sel] = (rho[sel] if info.display is None
+                              else _materials.evaluate(info.display, len(sel), sample))
                 le[sel] = _materials.evaluate(info.emission, len(sel), sample)
                 mid[sel] = gid
             if st is not None and st.override_reflectance:
                 rho[:] = np.asarray(st.reflectance, np.float64)
+                rho_d[:] = rho
             if st is not None and st.override_emission:
                 le[:] = np.asarray(st.emission, np.float64) * st.emission_strength
             np.clip(rho, 0.0, 1.0, out=rho)
+            np.clip(rho_d, 0.0, 1.0, out=rho_d)
             np.maximum(le, 0.0, out=le)
             receives = mode == "INCLUDE"
             if not receives:   # occluder only: blocks light, reflects and emits nothing
                 rho[:] = 0.0
+                rho_d[:] = 0.0
                 le[:] = 0.0
 
             if is_inst:
@@ -352,6 +358,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
             verts.append(wpos)
             tris.append(tri_v.astype(np.int64) + n_verts)
             rho_l.append(rho)
+            rhod_l.append(rho_d)
             le_l.append(le)
             mid_l.append(mid)
             rec_l.append(np.full(nt, receives))
@@ -379,7 +386,8 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     le = np.concatenate(le_l)
     scene = PatchScene(np.concatenate(verts), np.concatenate(tris), np.concatenate(rho_l), le,
                        material_index=np.concatenate(mid_l), receives=np.concatenate(rec_l),
-                       lights=lights, sky=sky, two_sided_emission=two_sided_emission)
+                       lights=lights, sky=sky, two_sided_emission=two_sided_emission,
+                       display_reflectance=np.concatenate(rhod_l))
     emap = ExportMap(objects=objects, tri_object=np.concatenate(tri_obj_l),
                      tri_polygon=np.concatenate(poly_l), tri_loops=np.concatenate(loops_l),
                      materials=mats.names, warnings=warnings,

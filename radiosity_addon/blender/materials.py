@@ -3,8 +3,9 @@
 A material is read once into a :class:`MaterialInfo`: reflectance and emission as sums of
 *terms* ``coef * source_1 * source_2 ...`` where a source is an image texture or a color
 attribute of the mesh (both sampled per triangle by the exporter) and ``coef`` an RGB
-constant.  Understood nodes: Principled BSDF (Base Color; Emission Color x Emission
-Strength), Diffuse BSDF (Color), Emission (Color x Strength), Mix Shader and Add Shader of
+constant.  Understood nodes: Principled BSDF (Base Color times what metallic,
+transmission, the specular layer and the coat leave of it, as Cycles bakes it; Emission
+Color x Emission Strength), Diffuse BSDF (Color), Emission (Color x Strength), Mix Shader and Add Shader of
 these; on color inputs: RGB, Image Texture (optionally through a UV Map node), Color
 Attribute, Attribute (geometry), Mix Color (Mix / Multiply) with a constant factor, and
 Reroutes.  Anything else makes the material *not understood*: it falls back to its
@@ -31,9 +32,12 @@ PREVIEW_KEY = "radiosity_preview_output"
 @dataclass
 class MaterialInfo:
     name: str
-    reflectance: list = field(default_factory=list)   # terms
+    reflectance: list = field(default_factory=list)   # terms: what the surface reflects
     emission: list = field(default_factory=list)      # terms
     understood: bool = True
+    #: terms of what the baked color shows (Cycles bakes the diffuse lobe only); None:
+    #: the same as ``reflectance``
+    display: list | None = None
 
     @property
     def emits(self) -> bool:
@@ -139,31 +143,103 @@ def _color(socket) -> list:
     raise _NotUnderstood
 
 
+#: The share of a Principled BSDF's light that its diffuse base keeps under the specular
+#: layer, as Cycles bakes it (it weights the diffuse lobe by the layer's albedo seen from
+#: the surface normal, whatever the light's direction).  Measured with Cycles' own bake
+#: (a white plane under a sun, 4.2 and 5.0 agree) over roughness x F0, where
+#: F0 = ((IOR - 1) / (IOR + 1))^2 * 2 * Specular IOR Level.
+_KEEP_ROUGHNESS = np.array([0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0])
+_KEEP_F0 = np.array([0.0, 0.02, 0.04, 0.08, 0.16, 0.32, 0.64, 1.0])
+_KEEP = np.array([
+    (1.00000, 0.98000, 0.96000, 0.92000, 0.84000, 0.68000, 0.36000, 0.00000),
+    (1.00000, 0.98000, 0.96000, 0.92000, 0.84000, 0.68000, 0.36000, 0.00000),
+    (1.00000, 0.98000, 0.96000, 0.92001, 0.84001, 0.68002, 0.36002, 0.00000),
+    (1.00000, 0.98002, 0.96004, 0.92010, 0.84020, 0.68037, 0.36041, 0.00000),
+    (1.00000, 0.98011, 0.96025, 0.92054, 0.84111, 0.68201, 0.36222, 0.00000),
+    (1.00000, 0.98043, 0.96094, 0.92197, 0.84394, 0.68701, 0.36783, 0.00000),
+    (1.00000, 0.98125, 0.96262, 0.92535, 0.85051, 0.69858, 0.38111, 0.00000),
+    (1.00000, 0.98283, 0.96579, 0.93163, 0.86253, 0.71976, 0.40639, 0.00000),
+    (1.00000, 0.98520, 0.97048, 0.94079, 0.87998, 0.75088, 0.44574, 0.00000),
+    (1.00000, 0.98801, 0.97601, 0.95158, 0.90063, 0.78854, 0.49724, 0.00000),
+    (1.00000, 0.99080, 0.98149, 0.96228, 0.92134, 0.82747, 0.55605, 0.00000),
+    (1.00000, 0.99320, 0.98621, 0.97159, 0.93969, 0.86329, 0.61682, 0.00000)])
+
+
+def _specular_keep(roughness, f0):
+    """Bilinear lookup in _KEEP."""
+    r = float(np.clip(roughness, 0.0, 1.0))
+    f = float(np.clip(f0, 0.0, 1.0))
+    by_f0 = np.array([np.interp(f, _KEEP_F0, row) for row in _KEEP])
+    return float(np.interp(r, _KEEP_ROUGHNESS, by_f0))
+
+
+def _f0(ior, level=0.5):
+    ior = max(float(ior), 1.0)
+    return min(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * max(float(level), 0.0), 1.0)
+
+
+def _scalar(node, names, default):
+    """An input's own value (a texture linked to it is not evaluated: its unlinked value
+    stands in); ``default`` when the node has no such input."""
+    for name in names:
+        sock = node.inputs.get(name)
+        if sock is not None:
+            return float(sock.default_value)
+    return default
+
+
+def _principled(node):
+    """(transport, display) factors on a Principled BSDF's base color.
+
+    Display: what metallic, transmission, the specular layer seen from the normal and
+    the coat leave of the diffuse base -- what Cycles' bake shows (pinned by a test
+    against Cycles).  Transport, the light passed on to the rest of the scene: the base
+    color itself (times 1 - transmission), standing in for the diffuse lobe plus the
+    gloss; a metal passes its base color on as gloss.  Measured on a closed Cornell box
+    and an open room with Principled materials, this is 3.4 and 2.6 % from Cycles (the
+    base color for both: 3.5 and 4.6 %; the display factor for both: 8.5 and 4.8 %).
+    """
+    metallic = min(max(_scalar(node, ("Metallic",), 0.0), 0.0), 1.0)
+    transmission = min(max(_scalar(node, ("Transmission Weight", "Transmission"), 0.0), 0.0), 1.0)
+    roughness = _scalar(node, ("Roughness",), 0.5)
+    f0 = _f0(_scalar(node, ("IOR",), 1.5), _scalar(node, ("Specular IOR Level",), 0.5))
+    dielectric = (1.0 - metallic) * (1.0 - transmission)
+    keep = _specular_keep(roughness, f0)
+    coat = min(max(_scalar(node, ("Coat Weight",), 0.0), 0.0), 1.0)
+    if coat > 0:
+        keep *= 1.0 - coat * (1.0 - _specular_keep(_scalar(node, ("Coat Roughness",), 0.03),
+                                                   _f0(_scalar(node, ("Coat IOR",), 1.5))))
+    return dielectric + metallic * (1.0 - transmission), dielectric * keep
+
+
 def _shader(socket):
-    """(reflectance terms, emission terms) of a shader socket."""
+    """(reflectance terms, display reflectance terms, emission terms) of a shader socket."""
     src = _linked_from(socket)
     if src is None:
-        return [], []  # nothing connected: black, as in Cycles
+        return [], [], []  # nothing connected: black, as in Cycles
     node, _out = src
     kind = node.bl_idname
     if kind == "ShaderNodeBsdfPrincipled":
-        rho = _color(_input(node, "Base Color"))
+        base = _color(_input(node, "Base Color"))
+        t, d = _principled(node)
+        rho = _scale(base, t)
         le = _scale(_color(_input(node, "Emission Color", "Emission")),
                     _value(_input(node, "Emission Strength")))
-        return rho, le
+        return rho, _scale(base, d), le
     if kind == "ShaderNodeBsdfDiffuse":
-        return _color(_input(node, "Color")), []
+        c = _color(_input(node, "Color"))
+        return c, c, []
     if kind == "ShaderNodeEmission":
-        return [], _scale(_color(_input(node, "Color")), _value(_input(node, "Strength")))
+        return [], [], _scale(_color(_input(node, "Color")), _value(_input(node, "Strength")))
     if kind == "ShaderNodeMixShader":
         f = min(max(_value(_input(node, "Fac", "Factor")), 0.0), 1.0)
-        ra, ea = _shader(node.inputs[1])
-        rb, eb = _shader(node.inputs[2])
-        return (_scale(ra, 1.0 - f) + _scale(rb, f), _scale(ea, 1.0 - f) + _scale(eb, f))
+        a = _shader(node.inputs[1])
+        b = _shader(node.inputs[2])
+        return tuple(_scale(x, 1.0 - f) + _scale(y, f) for x, y in zip(a, b))
     if kind == "ShaderNodeAddShader":
-        ra, ea = _shader(node.inputs[0])
-        rb, eb = _shader(node.inputs[1])
-        return ra + rb, ea + eb
+        a = _shader(node.inputs[0])
+        b = _shader(node.inputs[1])
+        return tuple(x + y for x, y in zip(a, b))
     raise _NotUnderstood
 
 
@@ -192,11 +268,11 @@ def interpret(material) -> MaterialInfo:
         viewport.understood = False
         return viewport
     try:
-        rho, le = _shader(output.inputs["Surface"])
+        rho, rho_d, le = _shader(output.inputs["Surface"])
     except (_NotUnderstood, KeyError, AttributeError, TypeError, ValueError):
         viewport.understood = False
         return viewport
-    return MaterialInfo(name, _prune(rho), _prune(le))
+    return MaterialInfo(name, _prune(rho), _prune(le), display=_prune(rho_d))
 
 
 def evaluate(terms, n, sample) -> np.ndarray:

@@ -41,7 +41,8 @@ class PatchScene:
     """
 
     def __init__(self, vertices, triangles, reflectance, emission, *, material_index=None,
-                 receives=None, lights=None, sky=None, two_sided_emission=False):
+                 receives=None, lights=None, sky=None, two_sided_emission=False,
+                 display_reflectance=None):
         v = _as_array("vertices", vertices, (3,), np.float64)
         try:
             t_raw = np.asarray(triangles)
@@ -73,6 +74,14 @@ class PatchScene:
                              f"(found {rho.min():.4g}..{rho.max():.4g})")
         if np.any(le < 0.0):
             raise ValueError(f"emission: values must be >= 0 (found {le.min():.4g})")
+        if display_reflectance is None:
+            rho_d = rho
+        else:
+            rho_d = _as_array("display_reflectance", display_reflectance, (3,), np.float64)
+            if len(rho_d) != T:
+                raise ValueError(f"display_reflectance: has {len(rho_d)} rows but there are {T} triangles")
+            if not np.all(np.isfinite(rho_d)) or np.any(rho_d < 0.0) or np.any(rho_d > 1.0):
+                raise ValueError("display_reflectance: values must be finite and lie in [0, 1]")
         if material_index is None:
             mat = np.zeros(T, np.int64)
         else:
@@ -93,6 +102,10 @@ class PatchScene:
         self.vertices = v
         self.triangles = t
         self.reflectance = rho
+        #: what the baked color shows of the irradiance (L = Le + rho_d E / pi); the solve
+        #: and what other surfaces receive use ``reflectance``.  They differ for a glossy
+        #: layer: Cycles bakes only the diffuse lobe, but the gloss still lights the room.
+        self.display_reflectance = rho_d
         self.emission = le
         self.material_index = mat
         self.receives = rec

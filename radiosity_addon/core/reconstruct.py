@@ -202,7 +202,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
         finally:
             if own:
                 caster.close()
-    L = scene.emission[:, None, :] + scene.reflectance[:, None, :] / np.pi * (E_dir + ind)
+    L = scene.emission[:, None, :] + scene.display_reflectance[:, None, :] / np.pi * (E_dir + ind)
     L[~scene.valid] = 0.0
     return L
 
