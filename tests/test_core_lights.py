@@ -360,3 +360,22 @@ def test_patches_that_do_not_receive_still_reflect_into_the_gather():
         out.append(corner_radiance(sc, sol, samples=64, final_gather=2, gather_samples=256, seed=5)[:nf])
     near = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 8, 8)[0][ft].mean(axis=1)[:, 0] > 0.5
     assert abs(out[1][near].mean() / out[0][near].mean() - 1) < 0.02
+
+
+def test_display_reflectance_sets_the_baked_color_not_the_transport():
+    """``display_reflectance`` scales what the bake shows of the irradiance; the light
+    the surfaces pass on (the solve) still uses ``reflectance``."""
+    v, t = plane()
+    T = len(t)
+    sun = SunLight([0, 0, -1], [2.0, 2.0, 2.0])
+    full = PatchScene(v, t, np.full((T, 3), RHO), np.zeros((T, 3)), lights=[sun])
+    half = PatchScene(v, t, np.full((T, 3), RHO), np.zeros((T, 3)), lights=[sun],
+                      display_reflectance=np.full((T, 3), RHO / 2))
+    a, sol_a = bake(full)
+    b, sol_b = bake(half)
+    np.testing.assert_allclose(b, a / 2, rtol=1e-9)
+    np.testing.assert_allclose(sol_b.radiosity, sol_a.radiosity)
+    with pytest.raises(ValueError, match="display_reflectance"):
+        PatchScene(v, t, np.full((T, 3), RHO), np.zeros((T, 3)), display_reflectance=np.ones((T - 1, 3)))
+    with pytest.raises(ValueError, match="display_reflectance"):
+        PatchScene(v, t, np.full((T, 3), RHO), np.zeros((T, 3)), display_reflectance=np.full((T, 3), 1.5))
