@@ -339,6 +339,28 @@ def test_principled_bsdf_bakes_its_diffuse_part_like_cycles(bpy_clean, params):
     assert err < 0.01, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
 
 
+def test_box_standing_across_floor_cells_matches_cycles(bpy_clean):
+    """A sunlit box whose base cuts through floor triangles: the floor corners it buries
+    must not darken the floor the gather sees at the box's foot (its bottom row of
+    vertices came out 20-30 % dark before)."""
+    bpy = bpy_clean
+    plane = grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), 12, diffuse(bpy, "Floor", (0.7,) * 3))
+    cube = box(bpy, "Box", (0.3, 0.2, 0.25), (0.4, 0.4, 0.5), diffuse(bpy, "Grey", (0.7, 0.7, 0.7)), n=3)
+    add_light(bpy, "SUN", rot=(0.7, 0.3, 2.2), energy=3.0)
+    world = bpy.data.worlds.new("Sky")
+    bpy.context.scene.world = world
+    if world.node_tree is None:
+        world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.5, 0.6, 0.8, 1.0)
+    sides = cube[2:]
+    err, ratio, x, r = compare(bpy, [plane] + sides, samples=512)
+    assert err < 0.03, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+    n = len(plane.data.vertices)
+    z = np.concatenate([vertices(ob)[:, 2] for ob in sides])
+    foot = z < 1e-6
+    assert abs(x[n:][foot].mean() / r[n:][foot].mean() - 1) < 0.05
+
+
 def test_emissive_quad_lights_from_both_sides_like_cycles(bpy_clean):
     """Cycles' emission shader emits from the back too: a panel facing the floor also
     lights a ceiling above it, and the add-on bakes both."""

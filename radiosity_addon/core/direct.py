@@ -93,7 +93,7 @@ def patch_points(scene, patches, per_patch, seed=0):
 
 
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
-                  seed=0):
+                  seed=0, valid_corners=None, back_fraction=False):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -101,14 +101,21 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     rays, with the power-heuristic weight that pairs them with the ``emitters`` light
     samples (EmitterLight with ``mis`` set) -- robust both for small lights (found by
     light sampling) and for large emitters next to the point (found by the rays).
+
+    ``valid_corners`` (T,3) bool: corners whose values may be read; a hit blends only
+    those (a floor corner that a wall standing on it buries is dark, and would darken
+    the lit floor beside the wall).  ``back_fraction``: also return, per point, the
+    fraction of its rays that hit the back of a face (1: the point is buried inside a
+    closed object).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
     M = len(X)
     E_emit = np.zeros((M, 3))
     E_refl = np.zeros((M, 3))
+    back = np.zeros(M)
     if M == 0 or (reflected is None and emitters is None):
-        return E_emit, E_refl
+        return (E_emit, E_refl, back) if back_fraction else (E_emit, E_refl)
     samples = max(int(samples), 1)
     eps = scene.ray_epsilon()
     rng = np.random.default_rng(seed)
@@ -120,6 +127,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     refl_p = (None if reflected is None else
               np.asarray(reflected, np.float32)[caster.prim_to_tri].reshape(-1, 9))
     emits_p = None if emitters is None else emitters.pdf_area[caster.prim_to_tri] > 0
+    valid_p = (None if valid_corners is None or refl_p is None else
+               np.asarray(valid_corners, np.float32)[caster.prim_to_tri])
     Le = scene.emission
 
     def work(k):
@@ -144,6 +153,15 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
             c0 = rows[:, 0:3]
             bu, bv = hu[h, None], hv[h, None]
             at_hit = c0 + bu * (rows[:, 3:6] - c0) + bv * (rows[:, 6:9] - c0)
+            if valid_p is not None:
+                vw = np.take(valid_p, p, axis=0)                  # (H,3) 1: readable corner
+                part = vw.min(axis=1) < 1
+                if np.any(part):
+                    q = np.flatnonzero(part)
+                    wq = vw[q] * np.concatenate([1 - bu[q] - bv[q], bu[q], bv[q]], axis=1)
+                    sw = wq.sum(axis=1, keepdims=True)
+                    blend = (wq[:, :, None] * rows[q].reshape(-1, 3, 3)).sum(axis=1) / np.maximum(sw, 1e-12)
+                    at_hit[q] = np.where(sw > 1e-6, blend, at_hit[q])
             for c in range(3):
                 out_r[:, c] = np.bincount(ih, weights=at_hit[:, c], minlength=m)
         if emitters is not None:
@@ -166,9 +184,11 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                 w = p_b * p_b / (p_b * p_b + p_l * p_l)       # Veach's power heuristic
                 for c in range(3):
                     out_e[:, c] = np.bincount(idx[he], weights=Le[te, c] * w, minlength=m)
-        return out_e * (np.pi / samples), out_r * (np.pi / samples)
+        n_back = np.bincount(idx[ok[~front]], minlength=m) / samples
+        return out_e * (np.pi / samples), out_r * (np.pi / samples), n_back
 
-    for (a, b), (pe, pr) in zip(chunks, caster.map(work, list(range(len(chunks))))):
+    for (a, b), (pe, pr, nb) in zip(chunks, caster.map(work, list(range(len(chunks))))):
         E_emit[a:b] = pe
         E_refl[a:b] = pr
-    return E_emit, E_refl
+        back[a:b] = nb
+    return (E_emit, E_refl, back) if back_fraction else (E_emit, E_refl)

@@ -189,13 +189,20 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
             field_dir[tri_ok] = E_dir[tri_ok]
             field_ind = ind
             E_dir = smooth_corner_values(scene, E_dir, angle_deg)
+            valid = None                   # corners a hit may read (after the first pass)
             for bounce in range(int(final_gather)):
                 # Reflected radiance at every corner from the current estimate (direct light
                 # at the corners, indirect from the patches or the previous gather); the
                 # gather rays read it, interpolated, where they land.
                 refl = scene.reflectance[:, None, :] / np.pi * (field_dir + field_ind)
-                _, gr = corner_gather(scene, caster, pts, nrm, refl, None,
-                                      samples=gather_samples, seed=seed + 49979687 + bounce)
+                _, gr, back = corner_gather(scene, caster, pts, nrm, refl, None,
+                                            samples=gather_samples, seed=seed + 49979687 + bounce,
+                                            valid_corners=valid, back_fraction=True)
+                if valid is None:
+                    # A corner whose rays nearly all hit the backs of faces is buried inside
+                    # a closed object (the floor under a wall): not read from then on.
+                    valid = np.ones((T, 3), bool)
+                    valid[tri_ok] = (back < 0.9).reshape(-1, 3)
                 field_ind = field_ind.copy()
                 field_ind[tri_ok] = gr.reshape(-1, 3, 3)
                 ind = smooth_corner_values(scene, field_ind, angle_deg)
