@@ -173,10 +173,12 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
         try:
             e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
                                   seed=seed + 15485863)
+            back = None            # per corner: the fraction of cosine rays that hit backs
             if emitters is not None:
-                # The other half of the MIS pair: as many cosine rays as light samples.
-                ge, _ = corner_gather(scene, caster, pts, nrm, None, emitters, samples=mis_rays,
-                                      seed=seed + 32452843)
+                # The other half of the MIS pair: mis_rays cosine rays.
+                ge, _, back = corner_gather(scene, caster, pts, nrm, None, emitters,
+                                            samples=mis_rays, seed=seed + 32452843,
+                                            back_fraction=True)
                 e += ge
             E_dir[tri_ok] = e.reshape(-1, 3, 3)
             # What the gather rays read where they land: every corner's own estimate (not
@@ -189,20 +191,25 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
             field_dir[tri_ok] = E_dir[tri_ok]
             field_ind = ind
             E_dir = smooth_corner_values(scene, E_dir, angle_deg)
-            valid = None                   # corners a hit may read (after the first pass)
+            valid = None                   # corners a hit may read
+            if final_gather and back is None:
+                # No MIS pass to tell: a few cosine rays find the buried corners.
+                _, _, back = corner_gather(scene, caster, pts, nrm, np.zeros((T, 3, 3)), None,
+                                           samples=16, seed=seed + 86028121, back_fraction=True)
+            if back is not None:
+                # A corner whose rays nearly all hit the backs of faces is buried inside a
+                # closed object (the floor under a wall): hits do not read it, or it would
+                # darken the lit floor at the wall's foot.
+                valid = np.ones((T, 3), bool)
+                valid[tri_ok] = (back < 0.9).reshape(-1, 3)
             for bounce in range(int(final_gather)):
                 # Reflected radiance at every corner from the current estimate (direct light
                 # at the corners, indirect from the patches or the previous gather); the
                 # gather rays read it, interpolated, where they land.
                 refl = scene.reflectance[:, None, :] / np.pi * (field_dir + field_ind)
-                _, gr, back = corner_gather(scene, caster, pts, nrm, refl, None,
-                                            samples=gather_samples, seed=seed + 49979687 + bounce,
-                                            valid_corners=valid, back_fraction=True)
-                if valid is None:
-                    # A corner whose rays nearly all hit the backs of faces is buried inside
-                    # a closed object (the floor under a wall): not read from then on.
-                    valid = np.ones((T, 3), bool)
-                    valid[tri_ok] = (back < 0.9).reshape(-1, 3)
+                _, gr = corner_gather(scene, caster, pts, nrm, refl, None,
+                                      samples=gather_samples, seed=seed + 49979687 + bounce,
+                                      valid_corners=valid)
                 field_ind = field_ind.copy()
                 field_ind[tri_ok] = gr.reshape(-1, 3, 3)
                 ind = smooth_corner_values(scene, field_ind, angle_deg)
