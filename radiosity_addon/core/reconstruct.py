@@ -126,10 +126,13 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     substructured solve) plus the solution's ambient term (the power left unshot, so a
     loose tolerance does not darken); with ``final_gather`` = k >= 1 (True = 1) then k
     final-gather passes: ``gather_samples`` cosine rays per corner read the reflected
-    radiance at their hit points, interpolated from the current corner estimate -- two
-    passes remove most of the bias that patch averages leave at concave edges.
-    The result is smoothed over the compatible corners of each vertex.
-    L = Le + rho / pi * (E_direct + E_indirect); degenerate triangles get 0.
+    radiance at their hit points, interpolated from the current corner estimate (each
+    corner's own value; patches that do not receive keep their patch values; corners
+    buried inside a closed object are skipped) -- two passes remove most of the bias that
+    patch averages leave at concave edges.  ``mis_rays``: see above.  The result is
+    smoothed over the compatible corners of each vertex.
+    L = Le + rho_d / pi * (E_direct + E_indirect) with rho_d the scene's
+    display_reflectance; degenerate triangles get 0.
     """
     from .direct import corner_gather, direct_irradiance, light_sources
     from .lights import EmitterLight
