@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .raycast import RayCaster
-from .sampling import hemicube_cells, r4_table, tangent_frames
+from .sampling import hemicube_cells, r4_table, r4_windows, tangent_frames
 
 __all__ = ["Shooter", "shooting_rays", "trace_front_hits", "front_hit_prims", "form_factor_rows", "form_factor_matrix",
            "default_hemicube_resolution", "SceneTooLarge", "MATRIX_MEMORY_LIMIT"]
@@ -44,10 +44,10 @@ def _check_method(method):
 class Shooter:
     """Per-patch frames in float32, precomputed once, that turn (patch, count) lists into rays.
 
-    Monte Carlo: sample k of patch p uses the point k of Roberts' R_4 sequence, shifted
-    per patch (Cranley-Patterson) for position and radius; the azimuth shift is applied
-    as a rotation of the patch's tangent frame, so the sines and cosines of the sequence
-    are a table shared by all patches.  Hemicube: every position carries a whole
+    Monte Carlo: a shot of n rays takes n consecutive points of Roberts' R_4 sequence
+    from a random start in a shared table (``r4_windows``: a Cranley-Patterson shifted
+    stratified set for position, radius and azimuth), already turned into barycentric
+    weights and local cosine directions, so a ray costs two 3x3 products.  Hemicube: every position carries a whole
     hemicube, rotated by a random angle about the normal, one ray per cell center.
     """
 
@@ -92,14 +92,14 @@ class Shooter:
             npts = np.maximum(counts // len(cell_dir), 1)
         else:
             npts = counts
-        base, cos_t, sin_t = r4_table(int(npts.max(initial=1)))
+        base, cos_t, sin_t = r4_table(int(npts.max(initial=1))) if method == "hemicube" else (None,) * 3
         out = []
         order = np.argsort(npts, kind="stable")
         sorted_n = npts[order]
         cuts = np.flatnonzero(np.diff(sorted_n)) + 1
         for grp in np.split(order, cuts):
             n = int(npts[grp[0]])
-            out.append(self._block(patches[grp], grp, n, shift[grp], base[:n], cos_t[:n], sin_t[:n],
+            out.append(self._block(patches[grp], grp, n, shift[grp], *(x if x is None else x[:n] for x in (base, cos_t, sin_t)),
                                    method, cell_dir if method == "hemicube" else None,
                                    cell_w if method == "hemicube" else None))
         if len(out) == 1:
@@ -109,8 +109,19 @@ class Shooter:
     def _block(self, pat, owner_ids, n, shift, base, cos_t, sin_t, method, cell_dir, cell_w):
         """Rays of patches that all shoot n samples: (P, n) broadcasting, no per-ray gathers."""
         f32 = np.float32
-        sh = shift.astype(f32)
         P = len(pat)
+        if method == "montecarlo":
+            # One block copy of n consecutive R_4 points from a random start (a shifted
+            # stratified set: see r4_windows), then [1, b, c] @ [v0 + eps n; e1; e2] and
+            # [x, y, z] @ [t; b; n] per patch.
+            win = r4_windows(n)
+            L = win[(shift[:, 0] * len(win)).astype(np.int64)]            # (P, n, 6)
+            org = np.matmul(L[..., :3], np.take(self.origin_map, pat, axis=0))
+            d = np.matmul(L[..., 3:], np.take(self.frame, pat, axis=0))
+            owner = np.repeat(owner_ids.astype(np.int32), n)
+            w = np.broadcast_to(f32(1.0 / n), (P * n,))      # a view: no per-ray work
+            return org.reshape(-1, 3), d.reshape(-1, 3), owner, w
+        sh = shift.astype(f32)
         u = base[None, :, 0] + sh[:, None, 0]
         u -= u >= 1
         v = base[None, :, 1] + sh[:, None, 1]
@@ -123,26 +134,6 @@ class Shooter:
         L[..., 2] = v
         org = np.matmul(L, np.take(self.origin_map, pat, axis=0))
         frame = np.take(self.frame, pat, axis=0)                 # (P,3,3) rows t, b, n
-        if method == "montecarlo":
-            ang = (2 * np.pi * shift[:, 3]).astype(f32)
-            # Directions: [r cos, r sin, z] @ R(ang) @ [t; b; n]: the frame turned about n
-            # by the per-patch azimuth shift.
-            rot = np.zeros((P, 3, 3), f32)
-            rot[:, 0, 0] = rot[:, 1, 1] = np.cos(ang)
-            rot[:, 0, 1] = np.sin(ang)
-            rot[:, 1, 0] = -rot[:, 0, 1]
-            rot[:, 2, 2] = 1.0
-            Md = np.matmul(rot, frame)
-            r2 = base[None, :, 2] + sh[:, None, 2]
-            r2 -= r2 >= 1
-            np.sqrt(np.maximum(np.subtract(1, r2, out=L[..., 2]), 0, out=L[..., 2]), out=L[..., 2])
-            r = np.sqrt(r2, out=r2)
-            np.multiply(r, cos_t[None, :], out=L[..., 0])
-            np.multiply(r, sin_t[None, :], out=L[..., 1])
-            d = np.matmul(L, Md)
-            owner = np.repeat(owner_ids.astype(np.int32), n)
-            w = np.broadcast_to(f32(1.0 / n), (P * n,))      # a view: no per-ray work
-            return org.reshape(-1, 3), d.reshape(-1, 3), owner, w
         # Hemicube: n positions per patch, each with a whole hemicube rotated about the normal.
         w2 = base[None, :, 2] + sh[:, None, 2]
         w2 -= w2 >= 1

@@ -39,8 +39,8 @@ class RayCaster:
     ``intersect`` returns the index (into the PatchScene's triangles) of the first
     triangle hit, -1 for a miss; ``occluded`` tells whether anything lies within a
     distance.  Large batches are split across threads (embreex releases the GIL).
-    ``seconds`` accumulates thread-seconds spent inside Embree calls (a call split over
-    two threads counts twice its wall time), so ``seconds / (threads * wall)`` is the
+    ``seconds`` accumulates thread-seconds spent inside Embree calls, building the scene
+    included (a call split over two threads counts twice its wall time), so ``seconds / (threads * wall)`` is the
     share of the machine's time that Embree had.
     """
 
@@ -51,13 +51,20 @@ class RayCaster:
         self.normal32 = scene.normal.astype(np.float32)
         self.prim_normal = self.normal32[self.prim_to_tri]
         self.threads = max(1, int(threads or os.cpu_count() or 1))
-        self.seconds = 0.0
         self.rays = 0
         self._lock = threading.Lock()
+        # Building the Embree scene counts as time inside Embree (not the NumPy before it).
+        t0 = time.perf_counter()
         self._embree = rtcore_scene.EmbreeScene()
+        self.seconds = time.perf_counter() - t0
         if len(self.prim_to_tri):
-            tri = np.ascontiguousarray(scene.tri_vertices[self.prim_to_tri], dtype=np.float32)
-            self._mesh = TriangleMesh(self._embree, tri)
+            # Indexed (shared vertices): embreex copies them element by element, so this
+            # is twice as fast as three vertices per triangle.
+            verts = np.ascontiguousarray(scene.vertices, np.float32)
+            idx = np.ascontiguousarray(scene.triangles[self.prim_to_tri], np.int32)
+            t0 = time.perf_counter()
+            self._mesh = TriangleMesh(self._embree, verts, idx)
+            self.seconds += time.perf_counter() - t0
         else:
             self._mesh = None
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None

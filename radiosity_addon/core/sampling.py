@@ -11,7 +11,7 @@ import threading
 import numpy as np
 
 __all__ = ["r_sequence", "triangle_points", "tangent_frames", "cosine_directions",
-           "hemicube_cells", "local_to_world", "r4_table", "frames_of", "cosine_block"]
+           "hemicube_cells", "local_to_world", "r4_table", "r4_windows", "frames_of", "cosine_block"]
 
 
 def _phi(d: int) -> float:
@@ -111,6 +111,41 @@ def r4_table(K: int):
                 sin_t = np.sin(2 * np.pi * b64[:, 3]).astype(np.float32)
                 _TABLE["data"] = (n, base, cos_t, sin_t)
     return base, cos_t, sin_t
+
+
+_ROWS = {"data": None}
+
+
+def r4_windows(n: int):
+    """A read-only (K - n + 1, n, 6) float32 view: window k holds points k .. k + n - 1 of
+    the unshifted R_4 sequence as rows [1, b, c, x, y, z].
+
+    (1, b, c) are the barycentric weights of a uniform point on a triangle
+    (v0 + b e1 + c e2), (x, y, z) a cosine-weighted direction in a patch's frame.  A
+    window at a random start k is the first n points Cranley-Patterson shifted by
+    frac(k alpha), a shift that the K starts spread evenly over the 4-torus, so a shooter
+    takes its n stratified samples with one block copy and no per-ray arithmetic.
+    K >= max(2^16, 2 n); the table is cached and grown as needed (swapped under a lock).
+    """
+    n = max(int(n), 1)
+    rows = _ROWS["data"]
+    if rows is None or len(rows) < 2 * n:
+        with _TABLE_LOCK:
+            rows = _ROWS["data"]
+            if rows is None or len(rows) < 2 * n:
+                K = max(1 << 16, 2 * n, 2 * (0 if rows is None else len(rows)))
+                x = r_sequence(np.arange(K), np.zeros((K, 4)), 4)
+                su = np.sqrt(x[:, 0])
+                r = np.sqrt(x[:, 2])
+                phi = 2.0 * np.pi * x[:, 3]
+                rows = np.stack([np.ones(K), su * (1.0 - x[:, 1]), su * x[:, 1],
+                                 r * np.cos(phi), r * np.sin(phi),
+                                 np.sqrt(np.maximum(0.0, 1.0 - x[:, 2]))], axis=1).astype(np.float32)
+                rows.flags.writeable = False
+                _ROWS["data"] = rows
+    s0, s1 = rows.strides
+    return np.lib.stride_tricks.as_strided(rows, shape=(len(rows) - n + 1, n, 6),
+                                           strides=(s0, s0, s1), writeable=False)
 
 
 def frames_of(normals: np.ndarray) -> np.ndarray:

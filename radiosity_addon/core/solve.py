@@ -452,6 +452,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                     unit = np.exp2(np.ceil(np.log2(np.maximum(total, 1e-200))) - 50)
                     if form_factors == "montecarlo":    # every ray of a shooter carries pw / n
                         pw = np.rint(pw / sub[:, None] / unit) * unit
+                    pwT = np.ascontiguousarray(pw.T)      # a channel's powers contiguous
                     shift = rng.random((len(pat), 4))
                     group = (np.cumsum(sub) - 1) // cut
                     bounds = np.r_[0, np.flatnonzero(np.diff(group)) + 1, len(pat)]
@@ -497,9 +498,8 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                             facing = np.einsum("ij,ij->i", dirs,
                                                np.take(normal_ext, jb, axis=0, mode="wrap"))
                             np.putmask(jb, facing >= 0.0, n_patches)
-                            pwT = pw[sl].T
                             for c in range(C):            # mode="clip": no buffered copy of out
-                                np.take(pwT[c], owner, out=wbuf[c, held:held + M], mode="clip")
+                                np.take(pwT[c, sl], owner, out=wbuf[c, held:held + M], mode="clip")
                             if form_factors != "montecarlo":   # hemicube: per-cell weights
                                 wb = wbuf[:C, held:held + M]
                                 np.multiply(wb, w / unit[:, None], out=wb)
