@@ -154,6 +154,7 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
     cancelled = False
     last_take = 0
     inv_area = 1.0 / area[:, None]
+    ones3 = np.ones(3)
     sent = arrived = 0.0
     while residual > tolerance:
         if max_seconds is not None and time.perf_counter() - t0 >= max_seconds:
@@ -163,14 +164,22 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
             reason = "shot limit"
             break
         # Select the patches with the most unshot power: dB_i * A_i.
-        unshot = (dB * area[:, None]).sum(1)
+        unshot = (dB @ ones3) * area
         cand_n = N if max_batch_patches is None else min(N, max_batch_patches)
         if max_shots is not None:
             cand_n = min(cand_n, max_shots - shots)
         # Sort only about twice as many candidates as the last batch took (all of them if
         # that turns out too few): the batch is the head of the sorted list either way.
         guess = cand_n if ray_counts is None else min(cand_n, max(256, 2 * last_take))
-        while True:
+        if ray_counts is not None:
+            # Late in the solve every patch with unshot power fits in one batch: then the
+            # batch is all of them and needs no sorting.
+            cand = np.flatnonzero(unshot > 0)
+            if len(cand) <= cand_n:
+                counts = ray_counts(unshot[cand])
+                if counts.sum() <= batch_rays:
+                    guess = 0
+        while guess:
             cand = np.argpartition(-unshot, guess - 1)[:guess] if guess < N else np.arange(N)
             cand = cand[np.argsort(-unshot[cand], kind="stable")]
             cand = cand[unshot[cand] > 0]
@@ -184,6 +193,8 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
             if take < len(cand) or guess >= cand_n or len(cand) < guess:
                 break
             guess = cand_n
+        if not guess:
+            take = len(cand)
         if len(cand) == 0:
             break
         last_take = take
@@ -411,11 +422,16 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
 
                 shooter = Shooter(scene)
                 n_patches = len(compact.index)
-                spatial = morton_keys(scene.centroid[compact.index])
+                # Rank of every patch along a Morton (Z-order) curve: unique sort keys.
+                spatial = np.empty(len(compact.index), np.int64)
+                spatial[np.argsort(morton_keys(scene.centroid[compact.index]), kind="stable")] = \
+                    np.arange(len(compact.index))
                 slice_rays = min(1 << 15, per_call)
-                # A thread reduces its hits once it holds this many (O(N) output per flush).
-                flush_rays = max(1 << 20, 2 * n_patches)
-                normal_ext = np.vstack([caster.prim_normal, np.zeros((1, 3), np.float32)])
+                # A thread reduces its hits once it holds this many (O(N) output per flush);
+                # small buffers stay in the core's cache.
+                flush_rays = max(1 << 16, 2 * n_patches)
+                # Row 0 is a dummy patch with normal 0; patch k is row k + 1.
+                normal_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
                 local = threading.local()
 
                 def thread_buffers():
@@ -439,7 +455,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                     sums are exact and the result does not depend on which thread summed
                     which slice: bit-identical runs for a seed.
                     """
-                    order = np.lexsort((spatial[shooters], counts))  # equal counts: one block
+                    order = np.argsort(counts * n_patches + spatial[shooters])  # equal counts: one block
                     shooters, counts, power = shooters[order], counts[order], power[order]
                     # A small batch is cut finer (down to 4k rays), so every thread gets work.
                     cut = int(min(slice_rays, max(1 << 12, int(counts.sum()) // (4 * caster.threads))))
@@ -492,12 +508,15 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                             if held + M > cap:
                                 held = flush(held)
                             jb = jbuf[held:held + M]
-                            jb[:] = prim                  # Embree's numbering is the compact one
-                            # A miss (-1 wraps to the dummy's normal, 0) or a hit on the back
-                            # of a patch is absorbed: it counts on the dummy patch.
-                            facing = np.einsum("ij,ij->i", dirs,
-                                               np.take(normal_ext, jb, axis=0, mode="wrap"))
-                            np.putmask(jb, facing >= 0.0, n_patches)
+                            # Embree's numbering is the compact one; + 1 for the dummy.
+                            np.add(prim, 1, out=jb)
+                            # A miss (-1: the dummy, normal 0) or a hit on the back of a
+                            # patch is absorbed: it counts on the dummy patch.
+                            nrm = np.take(normal_ext, jb, axis=0, mode="clip")
+                            facing = dirs[:, 0] * nrm[:, 0]
+                            facing += dirs[:, 1] * nrm[:, 1]
+                            facing += dirs[:, 2] * nrm[:, 2]
+                            np.putmask(jb, facing >= 0.0, 0)
                             for c in range(C):            # mode="clip": no buffered copy of out
                                 np.take(pwT[c, sl], owner, out=wbuf[c, held:held + M], mode="clip")
                             if form_factors != "montecarlo":   # hemicube: per-cell weights
@@ -513,7 +532,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                         if not flushed[0]:
                             return
                         with lock:                    # exact sums: any order gives the same bits
-                            np.add(received, out[:C, :n_patches], out=received)
+                            np.add(received, out[:C, 1:], out=received)
 
                     caster.map(work, list(range(caster.threads)))
                     return received.T
