@@ -117,6 +117,12 @@ def test_deterministic():
     b = solve(sc, tolerance=1e-3, seed=7)
     c = solve(sc, tolerance=1e-3, seed=8)
     assert np.array_equal(a.radiosity, b.radiosity)
+    # The shared sample table grows for long shots (here: as a huge one would); what a
+    # shot draws from it must not depend on how large it has grown in this process.
+    from radiosity_addon.core import sampling
+    sampling.r4_windows(len(sampling._ROWS["data"]) + 1)
+    grown = solve(sc, tolerance=1e-3, seed=7)
+    assert np.array_equal(a.radiosity, grown.radiosity)
     assert not np.array_equal(a.radiosity, c.radiosity)
     for ff in ("montecarlo", "hemicube"):
         F1 = form_factor_matrix(sc, ff, rays_per_patch=2048, seed=1)

@@ -116,24 +116,30 @@ def r4_table(K: int):
 _ROWS = {"data": None}
 
 
+#: Number of window starts: fixed, so a shot's rays never depend on how large the table
+#: has grown in this process.
+R4_STARTS = 1 << 16
+
+
 def r4_windows(n: int):
-    """A read-only (K - n + 1, n, 6) float32 view: window k holds points k .. k + n - 1 of
+    """A read-only (R4_STARTS, n, 6) float32 view: window k holds points k .. k + n - 1 of
     the unshifted R_4 sequence as rows [1, b, c, x, y, z].
 
     (1, b, c) are the barycentric weights of a uniform point on a triangle
     (v0 + b e1 + c e2), (x, y, z) a cosine-weighted direction in a patch's frame.  A
     window at a random start k is the first n points Cranley-Patterson shifted by
-    frac(k alpha), a shift that the K starts spread evenly over the 4-torus, so a shooter
-    takes its n stratified samples with one block copy and no per-ray arithmetic.
-    K >= max(2^16, 2 n); the table is cached and grown as needed (swapped under a lock).
+    frac(k alpha), a shift that the starts spread evenly over the 4-torus, so a shooter
+    takes its n stratified samples with one block copy and no per-ray arithmetic.  The
+    table is cached and grown as needed (swapped under a lock); growing appends rows.
     """
     n = max(int(n), 1)
+    need = R4_STARTS + n - 1
     rows = _ROWS["data"]
-    if rows is None or len(rows) < 2 * n:
+    if rows is None or len(rows) < need:
         with _TABLE_LOCK:
             rows = _ROWS["data"]
-            if rows is None or len(rows) < 2 * n:
-                K = max(1 << 16, 2 * n, 2 * (0 if rows is None else len(rows)))
+            if rows is None or len(rows) < need:
+                K = max(need, 2 * (0 if rows is None else len(rows)))
                 x = r_sequence(np.arange(K), np.zeros((K, 4)), 4)
                 su = np.sqrt(x[:, 0])
                 r = np.sqrt(x[:, 2])
@@ -144,7 +150,7 @@ def r4_windows(n: int):
                 rows.flags.writeable = False
                 _ROWS["data"] = rows
     s0, s1 = rows.strides
-    return np.lib.stride_tricks.as_strided(rows, shape=(len(rows) - n + 1, n, 6),
+    return np.lib.stride_tricks.as_strided(rows, shape=(R4_STARTS, n, 6),
                                            strides=(s0, s0, s1), writeable=False)
 
 
