@@ -33,15 +33,30 @@ def embree_available() -> bool:
         return False
 
 
+class _Done:
+    """A finished ``submit``."""
+
+    def __init__(self, value):
+        self._value = value
+
+    def result(self):
+        return self._value
+
+    def done(self):
+        return True
+
+
 class RayCaster:
     """Embree scene built once from the valid triangles of a PatchScene.
 
     ``intersect`` returns the index (into the PatchScene's triangles) of the first
     triangle hit, -1 for a miss; ``occluded`` tells whether anything lies within a
-    distance.  Large batches are split across threads (embreex releases the GIL).
-    ``seconds`` accumulates thread-seconds spent inside Embree calls, building the scene
-    included (a call split over two threads counts twice its wall time), so ``seconds / (threads * wall)`` is the
-    share of the machine's time that Embree had.
+    distance.  Large batches are split across threads (embreex releases the GIL);
+    ``submit`` traces on a worker thread while the caller goes on.
+    ``seconds`` accumulates the CPU time threads spent inside Embree calls, building the
+    scene included (``time.thread_time`` of the calling thread: a thread the OS pauses
+    mid-call does not count), so ``seconds / (cores * wall)`` is the share of the
+    machine's time that Embree had.
     """
 
     def __init__(self, scene, threads: int | None = None):
@@ -54,25 +69,27 @@ class RayCaster:
         self.rays = 0
         self._lock = threading.Lock()
         # Building the Embree scene counts as time inside Embree (not the NumPy before it).
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         self._embree = rtcore_scene.EmbreeScene()
-        self.seconds = time.perf_counter() - t0
+        self.seconds = time.thread_time() - t0
         if len(self.prim_to_tri):
             # Indexed (shared vertices): embreex copies them element by element, so this
             # is twice as fast as three vertices per triangle.
             verts = np.ascontiguousarray(scene.vertices, np.float32)
             idx = np.ascontiguousarray(scene.triangles[self.prim_to_tri], np.int32)
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             self._mesh = TriangleMesh(self._embree, verts, idx)
-            self.seconds += time.perf_counter() - t0
+            self.seconds += time.thread_time() - t0
         else:
             self._mesh = None
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self._tracer = None
 
     def close(self):
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
+        for pool in (self._pool, self._tracer):
+            if pool is not None:
+                pool.shutdown(wait=True)
+        self._pool = self._tracer = None
 
     def __enter__(self):
         return self
@@ -88,12 +105,10 @@ class RayCaster:
         o = np.ascontiguousarray(origins, dtype=np.float32)
         d = np.ascontiguousarray(directions, dtype=np.float32)
         dd = None if dists is None else np.ascontiguousarray(dists, dtype=np.float32)
-        t0 = time.perf_counter()
-        used = 1
         if self._mesh is None:
             out = np.full(n, -1, np.int32)
         elif serial or self._pool is None or n < 2 * _MIN_RAYS_PER_THREAD:
-            out = self._embree.run(o, d, dists=dd, query=query)
+            out = self._traced(o, d, dd, query)
         else:
             parts = min(self.threads, n // _MIN_RAYS_PER_THREAD)
             bounds = np.linspace(0, n, parts + 1).astype(np.int64)
@@ -101,15 +116,32 @@ class RayCaster:
 
             def work(k):
                 a, b = bounds[k], bounds[k + 1]
-                out[a:b] = self._embree.run(o[a:b], d[a:b],
-                                            dists=None if dd is None else dd[a:b], query=query)
+                out[a:b] = self._traced(o[a:b], d[a:b], None if dd is None else dd[a:b], query)
 
             list(self._pool.map(work, range(parts)))
-            used = parts
-        with self._lock:
-            self.seconds += (time.perf_counter() - t0) * used
-            self.rays += n
         return np.asarray(out)
+
+    def _traced(self, o, d, dd, query, output=0):
+        """One embreex call on this thread, its CPU time and rays counted."""
+        t0 = time.thread_time()
+        res = self._embree.run(o, d, dists=dd, query=query, output=output)
+        dt = time.thread_time() - t0
+        with self._lock:
+            self.seconds += dt
+            self.rays += len(o)
+        return res
+
+    def submit(self, origins, directions):
+        """Queue rays for tracing (like ``intersect_prims``) on the ``threads - 1`` tracer
+        threads, while the caller, the remaining thread, goes on; returns an object with
+        ``done()`` and ``result()`` (the primitive ids).  With one thread it traces now."""
+        o = np.ascontiguousarray(origins, dtype=np.float32)
+        d = np.ascontiguousarray(directions, dtype=np.float32)
+        if self.threads < 2 or self._mesh is None or len(o) == 0:
+            return _Done(self._run(o, d, None, "INTERSECT", serial=True))
+        if self._tracer is None:
+            self._tracer = ThreadPoolExecutor(self.threads - 1)
+        return self._tracer.submit(self._traced, o, d, None, "INTERSECT")
 
     def map(self, func, items):
         """Run ``func`` over ``items`` on the caster's threads (in order, results in order).
@@ -133,12 +165,8 @@ class RayCaster:
         n = len(origins)
         if n == 0 or self._mesh is None:
             return np.full(n, -1, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32)
-        t0 = time.perf_counter()
-        res = self._embree.run(np.ascontiguousarray(origins, np.float32),
-                               np.ascontiguousarray(directions, np.float32), output=1)
-        with self._lock:
-            self.seconds += time.perf_counter() - t0
-            self.rays += n
+        res = self._traced(np.ascontiguousarray(origins, np.float32),
+                           np.ascontiguousarray(directions, np.float32), None, "INTERSECT", output=1)
         return np.asarray(res["primID"]), np.asarray(res["u"]), np.asarray(res["v"])
 
     def intersect(self, origins, directions, serial=False):

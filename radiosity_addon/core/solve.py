@@ -6,8 +6,8 @@ E = pi * Le.  All per-patch arrays are (N, 3) RGB.
 """
 from __future__ import annotations
 
-import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -427,38 +427,37 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                 spatial[np.argsort(morton_keys(scene.centroid[compact.index]), kind="stable")] = \
                     np.arange(len(compact.index))
                 slice_rays = min(1 << 15, per_call)
-                # A thread reduces its hits once it holds this many (O(N) output per flush);
-                # small buffers stay in the core's cache.
+                # Hits are reduced once this many are held (O(N) output per flush); small
+                # buffers stay in the core's cache.
                 flush_rays = max(1 << 16, 2 * n_patches)
+                cap = flush_rays + slice_rays
+                jbuf, wbuf = np.empty(cap, np.int64), np.empty((6, cap))
+                acc = np.zeros((6, n_patches + 1))
                 # Row 0 is a dummy patch with normal 0; patch k is row k + 1.
                 normal_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
-                local = threading.local()
-
-                def thread_buffers():
-                    """Per-thread hit buffers, kept for the whole solve (no page faults per batch)."""
-                    if not hasattr(local, "bufs"):
-                        cap = flush_rays + slice_rays
-                        local.bufs = (np.empty(cap, np.int64), np.empty((6, cap)),
-                                      np.zeros((6, n_patches + 1)))
-                    return local.bufs
+                # Rays queued per tracer, relative to a slice this thread traces itself.
+                backlog_factor = 2.0 * (caster.threads - 1) if caster.threads > 1 else 0.0
 
                 def transport(shooters, counts, power):
                     """Power (N,C) arriving on the front of every patch from the shooters.
 
                     Shooters of equal ray count are taken in spatial (Morton) order, so
-                    consecutive rays start close together; a bright shooter is split into pieces of at most one
-                    slice (each with its own random shift: an independent stratified set).
-                    The batch is cut into slices of about 32k rays that the threads take
-                    from a shared counter as they go (no thread waits for a slower one);
-                    each thread makes, traces and reduces its slices.  Every ray's power
-                    is a whole multiple of a power-of-two unit per channel, so all partial
-                    sums are exact and the result does not depend on which thread summed
-                    which slice: bit-identical runs for a seed.
+                    consecutive rays start close together; a bright shooter is split into
+                    pieces of at most one slice (each with its own random start: an
+                    independent stratified set).  The batch is cut into slices of about
+                    32k rays.  This thread makes each slice's rays and reduces its hits --
+                    all the NumPy work, so no two threads take turns at the GIL -- and
+                    keeps the other cores' tracer threads (``caster.submit``) fed with
+                    slices; while they are busy it traces slices itself.  Every ray's
+                    power is a whole multiple of a power-of-two unit per channel, so all
+                    sums are exact and the order in which slices come back does not
+                    matter: a seed gives bit-identical results with any number of threads.
                     """
-                    order = np.argsort(counts * n_patches + spatial[shooters])  # equal counts: one block
+                    # Largest counts first (equal counts: one block, in Morton order).
+                    order = np.argsort(spatial[shooters] - counts * n_patches)
                     shooters, counts, power = shooters[order], counts[order], power[order]
-                    # A small batch is cut finer (down to 4k rays), so every thread gets work.
-                    cut = int(min(slice_rays, max(1 << 12, int(counts.sum()) // (4 * caster.threads))))
+                    # A small batch is cut finer (down to 4k rays), so every worker gets work.
+                    cut = int(min(slice_rays, max(1 << 12, int(counts.sum()) // 8)))
                     pieces = -(-counts // cut)
                     pat = np.repeat(compact.index[shooters], pieces)
                     sub = np.repeat(Shooter.round_counts(-(-counts // pieces)), pieces)
@@ -470,72 +469,69 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                         pw = np.rint(pw / sub[:, None] / unit) * unit
                     pwT = np.ascontiguousarray(pw.T)      # a channel's powers contiguous
                     shift = rng.random((len(pat), 4))
-                    group = (np.cumsum(sub) - 1) // cut
+                    # Slices of ``cut`` rays, but the last ones (the small shots) of 4k, so
+                    # that all threads run out of work at about the same time.
+                    start = np.cumsum(sub) - sub
+                    head = max(int(start[-1] + sub[-1]) - 2 * cut * caster.threads, 0)
+                    group = np.where(start < head, start // cut,
+                                     head // cut + 1 + (start - head) // (1 << 12))
                     bounds = np.r_[0, np.flatnonzero(np.diff(group)) + 1, len(pat)]
-                    next_slice = iter(range(len(bounds) - 1))
-                    lock = threading.Lock()
-                    received = np.zeros((C, n_patches))
+                    n_slices = len(bounds) - 1
+                    acc[:C] = 0.0
 
-                    def work(_):
-                        # Hits and their powers go straight into this thread's buffers (no
-                        # compaction: a miss or a back-face hit counts on the dummy patch N).
-                        jbuf, wbuf, out = thread_buffers()
-                        cap = len(jbuf)
-                        flushed = [False]
-                        held = 0
+                    def flush(held):
+                        j = jbuf[:held]
+                        for c in range(C):
+                            acc[c] += np.bincount(j, weights=wbuf[c, :held], minlength=n_patches + 1)
+                        return 0
 
-                        def flush(held):
-                            j = jbuf[:held]
-                            for c in range(C):
-                                b = np.bincount(j, weights=wbuf[c, :held], minlength=n_patches + 1)
-                                if flushed[0]:
-                                    out[c] += b
-                                else:
-                                    out[c] = b
-                            flushed[0] = True
-                            return 0
+                    def make(k):
+                        sl = slice(bounds[k], bounds[k + 1])
+                        return (sl,) + shooter.rays(pat[sl], sub[sl], shift[sl], form_factors, hres)
 
-                        while True:
-                            with lock:
-                                k = next(next_slice, None)
-                            if k is None:
-                                break
-                            sl = slice(bounds[k], bounds[k + 1])
-                            org, dirs, owner, w = shooter.rays(pat[sl], sub[sl], shift[sl],
-                                                               form_factors, hres)
+                    pending = deque()
+                    held = k = 0
+                    while k < n_slices or pending:
+                        if pending and (k >= n_slices or pending[0][-1].done()):
+                            sl, dirs, owner, w, job = pending.popleft()
+                            prim = job.result()
+                        else:
+                            sl, org, dirs, owner, w = make(k)
+                            # Rays queued for the tracers and not yet traced: while this
+                            # thread traces a slice, they must keep the tracers busy.
+                            backlog = sum(len(p[2]) for p in pending if not p[-1].done())
+                            k += 1
+                            if backlog < backlog_factor * len(org):
+                                pending.append((sl, dirs, owner, w, caster.submit(org, dirs)))
+                                continue
                             prim = caster.intersect_prims(org, dirs, serial=True)
-                            M = len(prim)
-                            if held + M > cap:
-                                held = flush(held)
-                            jb = jbuf[held:held + M]
-                            # Embree's numbering is the compact one; + 1 for the dummy.
-                            np.add(prim, 1, out=jb)
-                            # A miss (-1: the dummy, normal 0) or a hit on the back of a
-                            # patch is absorbed: it counts on the dummy patch.
-                            nrm = np.take(normal_ext, jb, axis=0, mode="clip")
-                            facing = dirs[:, 0] * nrm[:, 0]
-                            facing += dirs[:, 1] * nrm[:, 1]
-                            facing += dirs[:, 2] * nrm[:, 2]
-                            np.putmask(jb, facing >= 0.0, 0)
-                            for c in range(C):            # mode="clip": no buffered copy of out
-                                np.take(pwT[c, sl], owner, out=wbuf[c, held:held + M], mode="clip")
-                            if form_factors != "montecarlo":   # hemicube: per-cell weights
-                                wb = wbuf[:C, held:held + M]
-                                np.multiply(wb, w / unit[:, None], out=wb)
-                                np.rint(wb, out=wb)
-                                wb *= unit[:, None]
-                            held += M
-                            if held >= flush_rays:
-                                held = flush(held)
-                        if held:
-                            flush(held)
-                        if not flushed[0]:
-                            return
-                        with lock:                    # exact sums: any order gives the same bits
-                            np.add(received, out[:C, 1:], out=received)
-
-                    caster.map(work, list(range(caster.threads)))
-                    return received.T
+                        M = len(prim)
+                        if held + M > cap:
+                            held = flush(held)
+                        # Hits and their powers go straight into the buffers, with no
+                        # compaction.  Embree's numbering is the compact one; + 1 for the
+                        # dummy: a miss (-1) or a hit on the back of a patch is absorbed,
+                        # it counts on the dummy patch.
+                        jb = jbuf[held:held + M]
+                        np.add(prim, 1, out=jb)
+                        nrm = np.take(normal_ext, jb, axis=0, mode="clip")
+                        facing = dirs[:, 0] * nrm[:, 0]
+                        facing += dirs[:, 1] * nrm[:, 1]
+                        facing += dirs[:, 2] * nrm[:, 2]
+                        np.putmask(jb, facing >= 0.0, 0)
+                        wb = wbuf[:C, held:held + M]
+                        for c in range(C):                # mode="clip": no buffered copy of out
+                            np.take(pwT[c, sl], owner, out=wb[c], mode="clip")
+                        if form_factors != "montecarlo":  # hemicube: per-cell weights
+                            np.multiply(wb, w / unit[:, None], out=wb)
+                            np.rint(wb, out=wb)
+                            wb *= unit[:, None]
+                        held += M
+                        if held >= flush_rays:
+                            held = flush(held)
+                    if held:
+                        flush(held)
+                    return acc[:C, 1:].T.copy()
                 rays_fn = lambda: caster.rays  # noqa: E731
             report = _progress_adapter(progress, compact, t0, rays_fn)
             # Large scenes get proportionally larger batches, so the O(N) bookkeeping of a

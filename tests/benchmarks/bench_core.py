@@ -4,6 +4,11 @@ Closed room with boxes at ~1k, 10k, 100k and 1M triangles, progressive refinemen
 1% residual.  Each size runs in its own subprocess so peak memory is per size.
 Prints triangles, rays cast, seconds, rays/s, share of wall time inside Embree calls,
 peak RSS and the residual reached.
+
+"in Embree" is the CPU time threads spent inside Embree calls (building the scene
+included) over cores x wall time.  Each process first solves a 200-triangle room, so the
+timed solve does not include what a process pays once (importing embreex, building the
+shared sample table: about 20 ms); the solver's own setup is timed.
 """
 import json
 import os
@@ -20,6 +25,7 @@ def run_one(target, tolerance, rays_per_patch):
     sys.path.insert(0, ROOT)
     from radiosity_addon.core import solve
     from radiosity_addon.core.scenes import room_with_boxes
+    solve(room_with_boxes(200), tolerance=0.05, seed=1)      # once per process: imports, tables
     t0 = time.perf_counter()
     sc = room_with_boxes(target)
     t_scene = time.perf_counter() - t0
