@@ -25,7 +25,7 @@ def run_one(target, tolerance, rays_per_patch):
     sys.path.insert(0, ROOT)
     from radiosity_addon.core import solve
     from radiosity_addon.core.scenes import room_with_boxes
-    solve(room_with_boxes(200), tolerance=0.05, seed=1)      # once per process: imports, tables
+    solve(room_with_boxes(200), tolerance=0.01, seed=1)      # once per process: imports, tables
     t0 = time.perf_counter()
     sc = room_with_boxes(target)
     t_scene = time.perf_counter() - t0
