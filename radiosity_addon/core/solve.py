@@ -436,7 +436,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                 # Row 0 is a dummy patch with normal 0; patch k is row k + 1.
                 normal_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
                 # Rays queued per tracer, relative to a slice this thread traces itself.
-                backlog_factor = 2.0 * (caster.threads - 1) if caster.threads > 1 else 0.0
+                backlog_factor = 3.0 * (caster.threads - 1) if caster.threads > 1 else 0.0
 
                 def transport(shooters, counts, power):
                     """Power (N,C) arriving on the front of every patch from the shooters.
@@ -513,7 +513,8 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                         # dummy: a miss (-1) or a hit on the back of a patch is absorbed,
                         # it counts on the dummy patch.
                         jb = jbuf[held:held + M]
-                        np.add(prim, 1, out=jb)
+                        jb[:] = prim                      # (a cast and an add in place: faster
+                        jb += 1                           # than one casting add)
                         nrm = np.take(normal_ext, jb, axis=0, mode="clip")
                         facing = dirs[:, 0] * nrm[:, 0]
                         facing += dirs[:, 1] * nrm[:, 1]
