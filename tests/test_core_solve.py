@@ -120,7 +120,7 @@ def test_deterministic():
     # The shared sample table grows for long shots (here: as a huge one would); what a
     # shot draws from it must not depend on how large it has grown in this process.
     from radiosity_addon.core import sampling
-    sampling.r4_windows(len(sampling._ROWS["data"]) + 1)
+    sampling.r4_windows(len(sampling._ROWS["data"][0]) + 1)
     grown = solve(sc, tolerance=1e-3, seed=7)
     assert np.array_equal(a.radiosity, grown.radiosity)
     assert not np.array_equal(a.radiosity, c.radiosity)

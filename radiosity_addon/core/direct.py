@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from .lights import EmitterLight, SkyLight
-from .sampling import cosine_block, frames_of, r_sequence
+from .sampling import R4_STARTS, cosine_block, frames_of, r4_windows, r_sequence
 
 __all__ = ["light_sources", "direct_irradiance", "patch_points", "corner_gather"]
 
@@ -36,8 +36,10 @@ def light_sources(scene, emitters=True):
 def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
-    Each point takes ``samples`` stratified samples of every source (Roberts' R_4 sequence,
-    shifted per point); a sample counts when its shadow ray reaches the source.
+    Each point takes ``samples`` stratified samples of every source (consecutive points of
+    Roberts' R_4 sequence from a random start per point and source, ``r4_windows``); a
+    sample counts when its shadow ray reaches the source.  The sky's cosine-weighted
+    directions come from the shared table, turned into each point's frame.
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -45,23 +47,39 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     E = np.zeros((M, 3))
     if M == 0 or not sources:
         return E
-    samples = max(int(samples), 1)
+    S = max(int(samples), 1)
     eps = scene.ray_epsilon()
     rng = np.random.default_rng(seed)
-    chunks = _chunks(M, samples, caster.threads)
-    shifts = [rng.random((b - a, 4)) for a, b in chunks for _ in sources]
+    chunks = _chunks(M, S, caster.threads)
+    starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in chunks for _ in sources]
+    raw = r4_windows(S, raw=True)                     # (starts, S, 4): the sample points
+    rows = r4_windows(S)                              # the same, as [1, b, c, x, y, z]
 
     def work(k):
-        (a, b), shift_rows = chunks[k], shifts[k * len(sources):(k + 1) * len(sources)]
+        (a, b), start_k = chunks[k], starts[k * len(sources):(k + 1) * len(sources)]
         m = b - a
-        idx = np.repeat(np.arange(m), samples)
-        kk = np.tile(np.arange(samples), m)
-        Xr, Nr = X[a:b][idx], N[a:b][idx]
+        Xr, Nr = np.repeat(X[a:b], S, axis=0), np.repeat(N[a:b], S, axis=0)
+        idx = np.repeat(np.arange(m), S)
+        frames = None
         out = np.zeros((m, 3))
-        for src, shift in zip(sources, shift_rows):
-            u = r_sequence(kk, shift[idx], 4)
-            d, dist, contrib = src.sample(Xr, Nr, u)
-            live = np.flatnonzero(contrib.max(axis=1) > 0)
+        for src, start in zip(sources, start_k):
+            if isinstance(src, SkyLight):
+                # Cosine-weighted directions in the point's frame; every sample counts.
+                if frames is None:
+                    frames = frames_of(N[a:b])
+                d = np.matmul(rows[start][..., 3:], frames).reshape(-1, 3)
+                org = Xr + eps * Nr
+                blocked = caster.occluded(org, d, np.full(len(d), 1e30), serial=True)
+                g = np.bincount(idx, weights=~blocked, minlength=m)
+                out += g[:, None] * (np.pi * src.radiance)[None, :]
+                continue
+            u = raw[start].reshape(-1, 4)
+            if hasattr(src, "sample_g"):                # one color: one channel to sum
+                d, dist, g, color = src.sample_g(Xr, Nr, u)
+                live = np.flatnonzero(g > 0)
+            else:
+                d, dist, contrib = src.sample(Xr, Nr, u)
+                live = np.flatnonzero(contrib.max(axis=1) > 0)
             if len(live) == 0:
                 continue
             org = Xr[live] + eps * Nr[live]
@@ -69,9 +87,12 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             lim = np.where(far, 1e30, dist[live] * (1 - 1e-5) - 2 * eps)
             blocked = caster.occluded(org, d[live], np.maximum(lim, 0.0), serial=True)
             vis = live[~blocked]
-            for c in range(3):
-                out[:, c] += np.bincount(idx[vis], weights=contrib[vis, c], minlength=m)
-        return out / samples
+            if hasattr(src, "sample_g"):
+                out += np.bincount(idx[vis], weights=g[vis], minlength=m)[:, None] * color[None, :]
+            else:
+                for c in range(3):
+                    out[:, c] += np.bincount(idx[vis], weights=contrib[vis, c], minlength=m)
+        return out / S
 
     for (a, b), part in zip(chunks, caster.map(work, list(range(len(chunks))))):
         E[a:b] = part

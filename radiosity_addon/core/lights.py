@@ -4,7 +4,9 @@ Every light answers ``sample(X, N, u)`` for receiving points X with normals N an
 square samples u (M, 2): the unit direction from X to a point on the light, the distance
 (``inf`` for the sun), and the irradiance that sample contributes at X if nothing blocks
 it (receiver cosine included).  Averaging over samples, with shadow rays, gives the
-direct irradiance E; a diffuse surface then shows L = rho E / pi.
+direct irradiance E; a diffuse surface then shows L = rho E / pi.  Lights of one color
+also answer ``sample_g``: the same with the irradiance split as g (M,) x color (3,), so
+that a caller sums one channel instead of three.
 """
 from __future__ import annotations
 
@@ -79,11 +81,16 @@ class PointLight:
     def emits(self):
         return bool(np.any(self.power > 0))
 
-    def _intensity(self, dirs):
-        """Intensity (W/sr, RGB) along ``dirs`` (unit, from the light toward the receiver)."""
-        return np.broadcast_to(self.power / (4 * np.pi), (len(dirs), 3))
+    def _falloff(self, dirs):
+        """Intensity along ``dirs`` (unit, from the light toward the receiver) relative
+        to P / (4 pi): 1 for a point light."""
+        return 1.0
 
     def sample(self, X, N, u):
+        d, dist, g, color = self.sample_g(X, N, u)
+        return d, dist, np.asarray(g)[:, None] * color[None, :]
+
+    def sample_g(self, X, N, u):
         c = self.position
         w = c - X
         dc = np.maximum(np.linalg.norm(w, axis=1), 1e-12)
@@ -103,12 +110,12 @@ class PointLight:
             omega = 2 * np.pi * (1 - cos_max)
             radiance_scale = omega / (np.pi * r * r)        # I / (pi r^2) * Omega
             cos_x = np.maximum(np.einsum("ij,ij->i", d, N), 0.0)
-            E = self._intensity(-d) * (cos_x * radiance_scale)[:, None]
+            g = self._falloff(-d) * cos_x * radiance_scale
             if np.any(inside):                             # receiver inside the sphere: a point
                 cx = np.maximum(np.einsum("ij,ij->i", wn, N), 0.0)
-                E[inside] = self._intensity(-wn[inside]) * (cx / dc ** 2)[inside, None]
+                g[inside] = (self._falloff(-wn) * cx / dc ** 2)[inside]
                 d[inside], dist[inside] = wn[inside], dc[inside]
-            return d, np.maximum(dist, 1e-12), E
+            return d, np.maximum(dist, 1e-12), g, self.power / (4 * np.pi)
         if r > 0:
             # Disc facing the receiver: each sample P/(4 pi) cos_x cos_y / d^2.
             a, b = _basis(-wn)
@@ -122,8 +129,8 @@ class PointLight:
             d, dist, cos_y = wn, dc, 1.0
         cos_x = np.maximum(np.einsum("ij,ij->i", d, N), 0.0)
         # A spot's cone is evaluated along each sample's own ray, as Cycles does.
-        E = self._intensity(-d) * (cos_x * cos_y / dist ** 2)[:, None]
-        return d, dist, E
+        g = self._falloff(-d) * cos_x * cos_y / dist ** 2
+        return d, dist, g, self.power / (4 * np.pi)
 
 
 @dataclass
@@ -147,7 +154,7 @@ class SpotLight(PointLight):
         if not 0 <= self.spot_blend <= 1:
             raise ValueError("spot_blend: must lie in [0, 1]")
 
-    def _intensity(self, dirs):
+    def _falloff(self, dirs):
         """``dirs``: unit vectors from the light center toward the receivers."""
         cos_half = np.cos(self.spot_size / 2)
         smooth = (1.0 - cos_half) * self.spot_blend
@@ -157,7 +164,7 @@ class SpotLight(PointLight):
         if smooth > 0:
             s = np.clip(t / smooth, 0.0, 1.0)
             f = np.where((c > cos_half) & (t < smooth), s * s * (3 - 2 * s), f)
-        return (self.power / (4 * np.pi))[None, :] * f[:, None]
+        return f
 
 
 @dataclass
@@ -179,19 +186,23 @@ class SunLight:
         return bool(np.any(self.irradiance > 0))
 
     def sample(self, X, N, u):
+        d, dist, g, color = self.sample_g(X, N, u)
+        return d, dist, g[:, None] * color[None, :]
+
+    def sample_g(self, X, N, u):
         M = len(X)
-        w = np.broadcast_to(-self.direction, (M, 3))
+        w = -self.direction
         if self.angle > 0:
             cmax = np.cos(self.angle / 2)
             ct = 1 - u[:, 0] * (1 - cmax)
             st = np.sqrt(np.maximum(0, 1 - ct * ct))
             phi = 2 * np.pi * u[:, 1]
-            a, b = _basis(np.ascontiguousarray(w))
+            a, b = (x[0] for x in _basis(w[None, :]))      # one frame for every sample
             d = (st * np.cos(phi))[:, None] * a + (st * np.sin(phi))[:, None] * b + ct[:, None] * w
         else:
-            d = np.array(w)
+            d = np.repeat(w[None, :], M, axis=0)
         cos_x = np.maximum(np.einsum("ij,ij->i", d, N), 0.0)
-        return d, np.full(M, np.inf), self.irradiance[None, :] * cos_x[:, None]
+        return d, np.full(M, np.inf), cos_x, self.irradiance
 
 
 @dataclass
@@ -236,6 +247,10 @@ class AreaLight:
         return bool(np.any(self.power > 0))
 
     def sample(self, X, N, u):
+        d, dist, g, color = self.sample_g(X, N, u)
+        return d, dist, g[:, None] * color[None, :]
+
+    def sample_g(self, X, N, u):
         if self.shape in ("SQUARE", "RECTANGLE"):
             sx, sy = u[:, 0] - 0.5, u[:, 1] - 0.5
         else:
@@ -247,8 +262,7 @@ class AreaLight:
         d /= dist[:, None]
         cos_x = np.maximum(np.einsum("ij,ij->i", d, N), 0.0)
         cos_y = np.maximum(-np.einsum("ij,j->i", d, self.normal), 0.0)
-        g = cos_x * cos_y * self.area / dist ** 2
-        return d, dist, self.radiance[None, :] * g[:, None]
+        return d, dist, cos_x * cos_y * self.area / dist ** 2, self.radiance
 
 
 class EmitterLight:
@@ -318,9 +332,13 @@ class SkyLight:
         return bool(np.any(self.radiance > 0))
 
     def sample(self, X, N, u):
+        d, dist, g, color = self.sample_g(X, N, u)
+        return d, dist, g[:, None] * color[None, :]
+
+    def sample_g(self, X, N, u):
         # Cosine-weighted directions: each escaping sample carries pi * L / n.
         a, b = _basis(N)
         x, y = _disk(u)
         z = np.sqrt(np.maximum(0.0, 1 - x * x - y * y))
         d = x[:, None] * a + y[:, None] * b + z[:, None] * N
-        return d, np.full(len(X), np.inf), np.broadcast_to(np.pi * self.radiance, (len(X), 3))
+        return d, np.full(len(X), np.inf), np.ones(len(X)), np.pi * self.radiance

@@ -121,25 +121,26 @@ _ROWS = {"data": None}
 R4_STARTS = 1 << 16
 
 
-def r4_windows(n: int):
+def r4_windows(n: int, raw: bool = False):
     """A read-only (R4_STARTS, n, 6) float32 view: window k holds points k .. k + n - 1 of
-    the unshifted R_4 sequence as rows [1, b, c, x, y, z].
+    the unshifted R_4 sequence as rows [1, b, c, x, y, z] (``raw``: (R4_STARTS, n, 4), the
+    points themselves, the same windows).
 
     (1, b, c) are the barycentric weights of a uniform point on a triangle
     (v0 + b e1 + c e2), (x, y, z) a cosine-weighted direction in a patch's frame.  A
     window at a random start k is the first n points Cranley-Patterson shifted by
     frac(k alpha), a shift that the starts spread evenly over the 4-torus, so a shooter
     takes its n stratified samples with one block copy and no per-ray arithmetic.  The
-    table is cached and grown as needed (swapped under a lock); growing appends rows.
+    tables are cached and grown as needed (swapped under a lock); growing appends rows.
     """
     n = max(int(n), 1)
     need = R4_STARTS + n - 1
-    rows = _ROWS["data"]
-    if rows is None or len(rows) < need:
+    data = _ROWS["data"]
+    if data is None or len(data[0]) < need:
         with _TABLE_LOCK:
-            rows = _ROWS["data"]
-            if rows is None or len(rows) < need:
-                K = max(need, 2 * (0 if rows is None else len(rows)))
+            data = _ROWS["data"]
+            if data is None or len(data[0]) < need:
+                K = max(need, 2 * (0 if data is None else len(data[0])))
                 x = r_sequence(np.arange(K), np.zeros((K, 4)), 4)
                 su = np.sqrt(x[:, 0])
                 r = np.sqrt(x[:, 2])
@@ -147,10 +148,12 @@ def r4_windows(n: int):
                 rows = np.stack([np.ones(K), su * (1.0 - x[:, 1]), su * x[:, 1],
                                  r * np.cos(phi), r * np.sin(phi),
                                  np.sqrt(np.maximum(0.0, 1.0 - x[:, 2]))], axis=1).astype(np.float32)
-                rows.flags.writeable = False
-                _ROWS["data"] = rows
-    s0, s1 = rows.strides
-    return np.lib.stride_tricks.as_strided(rows, shape=(R4_STARTS, n, 6),
+                pts = np.minimum(x, 1.0 - 2.0 ** -24).astype(np.float32)    # stays below 1
+                rows.flags.writeable = pts.flags.writeable = False
+                data = _ROWS["data"] = (rows, pts)
+    t = data[1] if raw else data[0]
+    s0, s1 = t.strides
+    return np.lib.stride_tricks.as_strided(t, shape=(R4_STARTS, n, t.shape[1]),
                                            strides=(s0, s0, s1), writeable=False)
 
 
