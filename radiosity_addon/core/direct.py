@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from .lights import EmitterLight, SkyLight
-from .sampling import R4_STARTS, cosine_block, frames_of, r4_windows, r_sequence
+from .sampling import R4_STARTS, frames_of, r4_windows, r_sequence
 
 __all__ = ["light_sources", "direct_irradiance", "patch_points", "corner_gather"]
 
@@ -141,7 +141,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     eps = scene.ray_epsilon()
     rng = np.random.default_rng(seed)
     chunks = _chunks(M, samples, caster.threads)
-    shifts = [rng.random((b - a, 2)) for a, b in chunks]
+    starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in chunks]
+    rows_w = r4_windows(samples)          # per point: consecutive R_4 points from a random start
     # Per Embree primitive, float32: normals, the 3 corner values as one row of 9, and
     # whether it emits (one gather per hit instead of several).
     nrm_p = caster.prim_normal
@@ -150,18 +151,23 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     emits_p = None if emitters is None else emitters.pdf_area[caster.prim_to_tri] > 0
     valid_p = (None if valid_corners is None or refl_p is None else
                np.asarray(valid_corners, np.float32)[caster.prim_to_tri])
+    partial_p = None if valid_p is None else valid_p.min(axis=1) < 1
     Le = scene.emission
 
     def work(k):
-        (a, b), shift = chunks[k], shifts[k]
+        (a, b), start = chunks[k], starts[k]
         m = b - a
         idx = np.repeat(np.arange(m), samples)
-        d = cosine_block(frames_of(N[a:b]), shift, samples).reshape(-1, 3)
+        d = np.matmul(rows_w[start][..., 3:], frames_of(N[a:b])).reshape(-1, 3)
         org = np.repeat((X[a:b] + eps * N[a:b]).astype(np.float32), samples, axis=0)
         prim, hu, hv = caster.intersect_uv(org, d)
         ok = np.flatnonzero(prim >= 0)
         p = prim[ok]
-        cos_y_all = -np.einsum("ij,ij->i", d[ok], np.take(nrm_p, p, axis=0))
+        dh, nh = d[ok], np.take(nrm_p, p, axis=0)
+        cos_y_all = dh[:, 0] * nh[:, 0]                   # (component-wise: faster than einsum)
+        cos_y_all += dh[:, 1] * nh[:, 1]
+        cos_y_all += dh[:, 2] * nh[:, 2]
+        np.negative(cos_y_all, out=cos_y_all)
         front = cos_y_all > 0                             # back faces absorb
         h, p_all, p, cos_y = ok[front], p, p[front], cos_y_all[front]
         ih = idx[h]
@@ -175,11 +181,10 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
             bu, bv = hu[h, None], hv[h, None]
             at_hit = c0 + bu * (rows[:, 3:6] - c0) + bv * (rows[:, 6:9] - c0)
             if valid_p is not None:
-                vw = np.take(valid_p, p, axis=0)                  # (H,3) 1: readable corner
-                part = vw.min(axis=1) < 1
-                if np.any(part):
-                    q = np.flatnonzero(part)
-                    wq = vw[q] * np.concatenate([1 - bu[q] - bv[q], bu[q], bv[q]], axis=1)
+                q = np.flatnonzero(np.take(partial_p, p))         # hits on a buried corner's triangle
+                if len(q):
+                    vw = np.take(valid_p, p[q], axis=0)           # (Q,3) 1: readable corner
+                    wq = vw * np.concatenate([1 - bu[q] - bv[q], bu[q], bv[q]], axis=1)
                     sw = wq.sum(axis=1, keepdims=True)
                     blend = (wq[:, :, None] * rows[q].reshape(-1, 3, 3)).sum(axis=1) / np.maximum(sw, 1e-12)
                     at_hit[q] = np.where(sw > 1e-6, blend, at_hit[q])

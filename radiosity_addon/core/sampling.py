@@ -11,7 +11,7 @@ import threading
 import numpy as np
 
 __all__ = ["r_sequence", "triangle_points", "tangent_frames", "cosine_directions",
-           "hemicube_cells", "local_to_world", "r4_table", "r4_windows", "frames_of", "cosine_block"]
+           "hemicube_cells", "local_to_world", "r4_table", "r4_windows", "frames_of"]
 
 
 def _phi(d: int) -> float:
@@ -164,29 +164,6 @@ def frames_of(normals: np.ndarray) -> np.ndarray:
     t = np.cross(a, n)
     t /= np.linalg.norm(t, axis=1, keepdims=True)
     return np.stack([t, np.cross(n, t), n], axis=1).astype(np.float32)
-
-
-def cosine_block(frames: np.ndarray, shift: np.ndarray, S: int) -> np.ndarray:
-    """(M,S,3) float32 cosine-weighted directions, S per frame: R_4 points 0..S-1 with a
-    per-frame shift (radius: Cranley-Patterson; azimuth: a rotation of the frame), as one
-    batched matmul [r cos, r sin, z] @ R(angle) @ frame."""
-    base, cos_t, sin_t = r4_table(S)
-    M = len(frames)
-    sh = shift.astype(np.float32)
-    r2 = base[None, :S, 2] + sh[:, None, 0]
-    r2 -= r2 >= 1
-    L = np.empty((M, S, 3), np.float32)
-    np.sqrt(np.maximum(np.subtract(1, r2, out=L[..., 2]), 0, out=L[..., 2]), out=L[..., 2])
-    r = np.sqrt(r2, out=r2)
-    np.multiply(r, cos_t[None, :S], out=L[..., 0])
-    np.multiply(r, sin_t[None, :S], out=L[..., 1])
-    ang = (2 * np.pi * shift[:, 1]).astype(np.float32)
-    rot = np.zeros((M, 3, 3), np.float32)
-    rot[:, 0, 0] = rot[:, 1, 1] = np.cos(ang)
-    rot[:, 0, 1] = np.sin(ang)
-    rot[:, 1, 0] = -rot[:, 0, 1]
-    rot[:, 2, 2] = 1.0
-    return np.matmul(L, np.matmul(rot, frames))
 
 
 def morton_keys(points: np.ndarray, bits: int = 10) -> np.ndarray:
