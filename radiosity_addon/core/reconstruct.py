@@ -40,12 +40,17 @@ def smooth_corner_values(scene, corner_vals, angle_deg: float = 30.0) -> np.ndar
     return _smooth(scene, xc.reshape(3 * T, -1), tail, angle_deg, per_corner=True)
 
 
-def _smooth(scene, x, tail, angle_deg, per_corner):
+#: Smoothing plans (the compatible corner pairs and their weights) are kept on the scene
+#: for reuse by the next call when they have at most this many pairs (20 bytes a pair).
+_CACHED_PAIRS = 1 << 21
+
+
+def _smooth_plan(scene, angle_deg):
+    """Chunks of (corners, local pair index, pair weight, partner corner, partner triangle,
+    weight sum per corner): every corner's compatible partners at its vertex (same
+    material, normals within ``angle_deg``), area-weighted.  Depends only on the scene's
+    geometry and the angle, so a bake's several smoothing passes share it."""
     T = scene.n_triangles
-    C = x.shape[1]
-    out = np.zeros((T * 3, C))
-    if T == 0:
-        return out.reshape((T, 3) + tail)
     cos_lim = np.cos(np.radians(angle_deg))
     corner_tri = np.repeat(np.arange(T), 3)
     order = np.argsort(scene.triangles.ravel(), kind="stable")
@@ -58,28 +63,49 @@ def _smooth(scene, x, tail, angle_deg, per_corner):
     start = gstart[gid]
     w_tri = scene.area * scene.valid
     ends = np.cumsum(deg)
+    idx = np.int32 if 3 * T < 2 ** 31 else np.int64
     a = 0
     while a < len(order):
         b = max(a + 1, int(np.searchsorted(ends, (ends[a - 1] if a else 0) + _MAX_PAIRS, side="right")))
         d = deg[a:b]
         rep = np.repeat(np.arange(a, b), d)
         offs = np.arange(len(rep)) - np.repeat(np.cumsum(d) - d, d)
-        partner = start[rep] + offs
+        partner = order[start[rep] + offs]
         ta = corner_tri[order[rep]]
-        tb = corner_tri[order[partner]]
+        tb = corner_tri[partner]
         ok = ((scene.material_index[ta] == scene.material_index[tb])
               & (np.einsum("ij,ij->i", scene.normal[ta], scene.normal[tb]) >= cos_lim))
         w = w_tri[tb] * ok
-        local = rep - a
+        local = (rep - a).astype(idx)
         den = np.bincount(local, weights=w, minlength=b - a)
-        own = x[order[a:b]] if per_corner else x[corner_tri[order[a:b]]]
-        src = order[partner] if per_corner else tb
-        vals = np.empty((b - a, C))
-        for c in range(C):
-            num = np.bincount(local, weights=w * x[src, c], minlength=b - a)
-            vals[:, c] = np.where(den > 0, num / np.where(den > 0, den, 1.0), own[:, c])
-        out[order[a:b]] = vals
+        yield order[a:b], local, w, partner.astype(idx), tb.astype(idx), den
         a = b
+
+
+def _smooth(scene, x, tail, angle_deg, per_corner):
+    T = scene.n_triangles
+    C = x.shape[1]
+    out = np.zeros((T * 3, C))
+    if T == 0:
+        return out.reshape((T, 3) + tail)
+    cache = scene.__dict__.setdefault("_smooth_plans", {})
+    key = float(angle_deg)
+    plan = cache.get(key)
+    if plan is None:
+        plan = _smooth_plan(scene, angle_deg)
+        if 3 * T * 8 <= _CACHED_PAIRS:                 # at most ~8 partners a corner: keep it
+            plan = list(plan)
+            if sum(len(c[1]) for c in plan) <= _CACHED_PAIRS:
+                cache[key] = plan
+    for corners, local, w, partner, tb, den in plan:
+        own = x[corners] if per_corner else x[corners // 3]
+        src = partner if per_corner else tb
+        safe = np.where(den > 0, den, 1.0)
+        vals = np.empty((len(corners), C))
+        for c in range(C):
+            num = np.bincount(local, weights=w * x[src, c], minlength=len(corners))
+            vals[:, c] = np.where(den > 0, num / safe, own[:, c])
+        out[corners] = vals
     return out.reshape((T, 3) + tail)
 
 
