@@ -59,7 +59,6 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
         (a, b), start_k = chunks[k], starts[k * len(sources):(k + 1) * len(sources)]
         m = b - a
         Xr, Nr = np.repeat(X[a:b], S, axis=0), np.repeat(N[a:b], S, axis=0)
-        idx = np.repeat(np.arange(m), S)
         frames = None
         out = np.zeros((m, 3))
         for src, start in zip(sources, start_k):
@@ -70,7 +69,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
                 d = np.matmul(rows[start][..., 3:], frames).reshape(-1, 3)
                 org = Xr + eps * Nr
                 blocked = caster.occluded(org, d, np.full(len(d), 1e30), serial=True)
-                g = np.bincount(idx, weights=~blocked, minlength=m)
+                g = S - blocked.reshape(m, S).sum(axis=1)   # a point's samples are consecutive
                 out += g[:, None] * (np.pi * src.radiance)[None, :]
                 continue
             u = raw[start].reshape(-1, 4)
@@ -88,10 +87,10 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             blocked = caster.occluded(org, d[live], np.maximum(lim, 0.0), serial=True)
             vis = live[~blocked]
             if hasattr(src, "sample_g"):
-                out += np.bincount(idx[vis], weights=g[vis], minlength=m)[:, None] * color[None, :]
+                out += np.bincount(vis // S, weights=g[vis], minlength=m)[:, None] * color[None, :]
             else:
                 for c in range(3):
-                    out[:, c] += np.bincount(idx[vis], weights=contrib[vis, c], minlength=m)
+                    out[:, c] += np.bincount(vis // S, weights=contrib[vis, c], minlength=m)
         return out / S
 
     for (a, b), part in zip(chunks, caster.map(work, list(range(len(chunks))))):
@@ -145,10 +144,11 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     rows_w = r4_windows(samples)          # per point: consecutive R_4 points from a random start
     # Per Embree primitive, float32: normals, the 3 corner values as one row of 9, and
     # whether it emits (one gather per hit instead of several).
-    nrm_p = caster.prim_normal
+    nrm_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
     refl_p = (None if reflected is None else
               np.asarray(reflected, np.float32)[caster.prim_to_tri].reshape(-1, 9))
     emits_p = None if emitters is None else emitters.pdf_area[caster.prim_to_tri] > 0
+    emits_ext = None if emits_p is None else np.r_[False, emits_p]
     valid_p = (None if valid_corners is None or refl_p is None else
                np.asarray(valid_corners, np.float32)[caster.prim_to_tri])
     partial_p = None if valid_p is None else valid_p.min(axis=1) < 1
@@ -157,20 +157,21 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     def work(k):
         (a, b), start = chunks[k], starts[k]
         m = b - a
-        idx = np.repeat(np.arange(m), samples)
         d = np.matmul(rows_w[start][..., 3:], frames_of(N[a:b])).reshape(-1, 3)
         org = np.repeat((X[a:b] + eps * N[a:b]).astype(np.float32), samples, axis=0)
         prim, hu, hv = caster.intersect_uv(org, d)
-        ok = np.flatnonzero(prim >= 0)
-        p = prim[ok]
-        dh, nh = d[ok], np.take(nrm_p, p, axis=0)
-        cos_y_all = dh[:, 0] * nh[:, 0]                   # (component-wise: faster than einsum)
-        cos_y_all += dh[:, 1] * nh[:, 1]
-        cos_y_all += dh[:, 2] * nh[:, 2]
+        # Embree's numbering + 1: row 0 is a miss, with normal 0 (so it is no front hit).
+        j = prim.astype(np.int64)
+        j += 1
+        nh = np.take(nrm_ext, j, axis=0, mode="clip")
+        cos_y_all = d[:, 0] * nh[:, 0]                    # (component-wise: faster than einsum)
+        cos_y_all += d[:, 1] * nh[:, 1]
+        cos_y_all += d[:, 2] * nh[:, 2]
         np.negative(cos_y_all, out=cos_y_all)
         front = cos_y_all > 0                             # back faces absorb
-        h, p_all, p, cos_y = ok[front], p, p[front], cos_y_all[front]
-        ih = idx[h]
+        h = np.flatnonzero(front)
+        p, cos_y = prim[h], cos_y_all[h]
+        ih = h // samples                                 # a point's rays are consecutive
         out_e = np.zeros((m, 3))
         out_r = np.zeros((m, 3))
         if reflected is not None:
@@ -195,22 +196,24 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                 em = np.take(emits_p, p)
                 he, te, cy = h[em], caster.prim_to_tri[p[em]], cos_y[em].astype(np.float64)
             else:                                         # emitters seen from behind count
-                em = np.take(emits_p, p_all) & (cos_y_all != 0)
+                em = np.take(emits_ext, j, mode="clip") & (cos_y_all != 0)
                 if emitters.side == "back":
                     em &= cos_y_all < 0
-                he, te = ok[em], caster.prim_to_tri[p_all[em]]
-                cy = np.abs(cos_y_all[em]).astype(np.float64)
+                he = np.flatnonzero(em)
+                te = caster.prim_to_tri[prim[he]]
+                cy = np.abs(cos_y_all[he]).astype(np.float64)
             if len(he):
                 # Hit distance from the triangle's plane (the ray hits that triangle).
                 v0 = scene.tri_vertices[te, 0]
                 dist = np.abs(np.einsum("ij,ij->i", v0 - org[he], scene.normal[te])) / cy
                 p_l = emitters.pdf_area[te] * dist ** 2 / cy
                 # (n_b / n_l) p_b against p_l: the counts of the two techniques.
-                p_b = emitters.mis_ratio * np.einsum("ij,ij->i", d[he], N[a:b][idx[he]]) / np.pi
+                pe = he // samples
+                p_b = emitters.mis_ratio * np.einsum("ij,ij->i", d[he], N[a:b][pe]) / np.pi
                 w = p_b * p_b / (p_b * p_b + p_l * p_l)       # Veach's power heuristic
                 for c in range(3):
-                    out_e[:, c] = np.bincount(idx[he], weights=Le[te, c] * w, minlength=m)
-        n_back = np.bincount(idx[ok[~front]], minlength=m) / samples
+                    out_e[:, c] = np.bincount(pe, weights=Le[te, c] * w, minlength=m)
+        n_back = ((prim >= 0) & ~front).reshape(m, samples).sum(axis=1) / samples
         return out_e * (np.pi / samples), out_r * (np.pi / samples), n_back
 
     for (a, b), (pe, pr, nb) in zip(chunks, caster.map(work, list(range(len(chunks))))):
