@@ -47,8 +47,9 @@ class Shooter:
     Monte Carlo: a shot of n rays takes n consecutive points of Roberts' R_4 sequence
     from a random start in a shared table (``r4_windows``: a Cranley-Patterson shifted
     stratified set for position, radius and azimuth), already turned into barycentric
-    weights and local cosine directions, so a ray costs two 3x3 products.  Hemicube: every position carries a whole
-    hemicube, rotated by a random angle about the normal, one ray per cell center.
+    weights and local cosine directions, so a ray costs one 6x6 product (origin and
+    direction at once).  Hemicube: every position carries a whole hemicube, rotated by a
+    random angle about the normal, one ray per cell center.
     """
 
     def __init__(self, scene):
@@ -57,16 +58,15 @@ class Shooter:
         t, b = tangent_frames(tri, n) if len(tri) else (n, n)
         f32 = np.float32
         self.scene = scene
-        self.v0 = tri[:, 0].astype(f32)
-        self.e1 = (tri[:, 1] - tri[:, 0]).astype(f32)
-        self.e2 = (tri[:, 2] - tri[:, 0]).astype(f32)
-        self.n = n.astype(f32)
-        self.t = t.astype(f32)
-        self.b = b.astype(f32)
         self.eps = f32(scene.ray_epsilon())
-        # Per patch: origin map rows [v0 + eps n; e1; e2] and frame rows [t; b; n].
-        self.origin_map = np.stack([self.v0 + self.eps * self.n, self.e1, self.e2], axis=1)
-        self.frame = np.stack([self.t, self.b, self.n], axis=1)
+        # Per patch: origin map rows [v0 + eps n; e1; e2] and frame rows [t; b; n], and
+        # both as one block-diagonal 6x6 map: [1, b, c, x, y, z] -> [origin, direction].
+        self.ray_map = np.zeros((len(tri), 6, 6), np.float32)
+        self.ray_map[:, :3, :3] = np.stack([tri[:, 0] + self.eps * n, tri[:, 1] - tri[:, 0],
+                                            tri[:, 2] - tri[:, 0]], axis=1)
+        self.ray_map[:, 3:, 3:] = np.stack([t, b, n], axis=1)
+        self.origin_map = self.ray_map[:, :3, :3]          # views, no copies
+        self.frame = self.ray_map[:, 3:, 3:]
 
     @staticmethod
     def round_counts(counts):
@@ -116,11 +116,16 @@ class Shooter:
             # [x, y, z] @ [t; b; n] per patch.
             win = r4_windows(n)
             L = win[(shift[:, 0] * len(win)).astype(np.int64)]            # (P, n, 6)
-            org = np.matmul(L[..., :3], np.take(self.origin_map, pat, axis=0))
-            d = np.matmul(L[..., 3:], np.take(self.frame, pat, axis=0))
+            # One 6x6 product per ray (faster than two 3x3 ones); origins and directions
+            # are views into its (M, 6) result.  A long shot is multiplied in blocks of at
+            # most 4096 rows: a larger BLAS call would start BLAS's own threads, which
+            # then fight the tracer threads for the cores (2x slower solves measured).
+            c = int(np.gcd(n, 4096))
+            od = np.matmul(L.reshape(P, n // c, c, 6),
+                           np.take(self.ray_map, pat, axis=0)[:, None]).reshape(-1, 6)
             owner = np.repeat(owner_ids.astype(np.int32), n)
             w = np.broadcast_to(f32(1.0 / n), (P * n,))      # a view: no per-ray work
-            return org.reshape(-1, 3), d.reshape(-1, 3), owner, w
+            return od[:, :3], od[:, 3:], owner, w
         sh = shift.astype(f32)
         u = base[None, :, 0] + sh[:, None, 0]
         u -= u >= 1

@@ -33,6 +33,15 @@ def embree_available() -> bool:
         return False
 
 
+def _rays(x):
+    """(M,3) float32 for embreex: rows may be strided (embreex reads any row stride, so
+    origins and directions can be views into one (M,6) array), the 3 values of a row not."""
+    x = np.asarray(x)
+    if x.dtype == np.float32 and x.ndim == 2 and x.strides[-1] == 4:
+        return x
+    return np.ascontiguousarray(x, dtype=np.float32)
+
+
 class _Done:
     """A finished ``submit``."""
 
@@ -102,8 +111,7 @@ class RayCaster:
         n = len(origins)
         if n == 0:
             return np.zeros(0, np.int32)
-        o = np.ascontiguousarray(origins, dtype=np.float32)
-        d = np.ascontiguousarray(directions, dtype=np.float32)
+        o, d = _rays(origins), _rays(directions)
         dd = None if dists is None else np.ascontiguousarray(dists, dtype=np.float32)
         if self._mesh is None:
             out = np.full(n, -1, np.int32)
@@ -135,8 +143,7 @@ class RayCaster:
         """Queue rays for tracing (like ``intersect_prims``) on the ``threads - 1`` tracer
         threads, while the caller, the remaining thread, goes on; returns an object with
         ``done()`` and ``result()`` (the primitive ids).  With one thread it traces now."""
-        o = np.ascontiguousarray(origins, dtype=np.float32)
-        d = np.ascontiguousarray(directions, dtype=np.float32)
+        o, d = _rays(origins), _rays(directions)
         if self.threads < 2 or self._mesh is None or len(o) == 0:
             return _Done(self._run(o, d, None, "INTERSECT", serial=True))
         if self._tracer is None:
@@ -165,8 +172,7 @@ class RayCaster:
         n = len(origins)
         if n == 0 or self._mesh is None:
             return np.full(n, -1, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32)
-        res = self._traced(np.ascontiguousarray(origins, np.float32),
-                           np.ascontiguousarray(directions, np.float32), None, "INTERSECT", output=1)
+        res = self._traced(_rays(origins), _rays(directions), None, "INTERSECT", output=1)
         return np.asarray(res["primID"]), np.asarray(res["u"]), np.asarray(res["v"])
 
     def intersect(self, origins, directions, serial=False):

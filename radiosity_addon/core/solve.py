@@ -154,7 +154,6 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
     cancelled = False
     last_take = 0
     inv_area = 1.0 / area[:, None]
-    ones3 = np.ones(3)
     sent = arrived = 0.0
     while residual > tolerance:
         if max_seconds is not None and time.perf_counter() - t0 >= max_seconds:
@@ -164,7 +163,7 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
             reason = "shot limit"
             break
         # Select the patches with the most unshot power: dB_i * A_i.
-        unshot = (dB @ ones3) * area
+        unshot = (dB[:, 0] + dB[:, 1] + dB[:, 2]) * area   # (no BLAS call: see Shooter)
         cand_n = N if max_batch_patches is None else min(N, max_batch_patches)
         if max_shots is not None:
             cand_n = min(cand_n, max_shots - shots)
