@@ -144,6 +144,7 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
     B = (E + refl).astype(np.float64)
     dB = B.copy()
     dE = E.astype(np.float64).copy()                  # unshot part that is still emission
+    emitting = bool(dE.any())
     H_emit = np.zeros((N, 3))
     H_refl = np.zeros((N, 3))
     total = _power(dB, area)
@@ -199,10 +200,15 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
         last_take = take
         shooters, counts = cand[:take], counts[:take]
         a_s = area[shooters, None]
-        p_emit = dE[shooters] * a_s                        # dB_i A_i, split by origin
-        p_refl = dB[shooters] * a_s - p_emit
+        if emitting:                                       # dB_i A_i, split by origin
+            p_emit = dE[shooters] * a_s
+            p_refl = dB[shooters] * a_s - p_emit
+            dE[shooters] = 0.0
+            emitting = bool(dE.any())
+        else:                                              # all emission has been shot
+            p_refl = dB[shooters] * a_s
+            p_emit = np.zeros_like(p_refl)
         dB[shooters] = 0.0
-        dE[shooters] = 0.0
         if not np.any(p_refl > 0):                         # only emission: 3 channels
             h = transport(shooters, counts, p_emit) * inv_area
             H_emit += h
@@ -459,7 +465,33 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                     cut = int(min(slice_rays, max(1 << 12, int(counts.sum()) // 8)))
                     pieces = -(-counts // cut)
                     pat = np.repeat(compact.index[shooters], pieces)
-                    sub = np.repeat(Shooter.round_counts(-(-counts // pieces)), pieces)
+                    split = pieces > 1                    # counts are already rounded
+                    sub = counts.copy()
+                    if split.any():
+                        sub[split] = Shooter.round_counts(-(-counts[split] // pieces[split]))
+                    sub = np.repeat(sub, pieces)
+                    shift = rng.random((len(pat), 4 if form_factors == "hemicube" else 1))
+                    # Slices of ``cut`` rays, but the first (so that the tracers start at
+                    # once) and the last ones (the small shots, so that all threads run out
+                    # of work at about the same time) of 4k.
+                    start = np.cumsum(sub) - sub
+                    head = max(int(start[-1] + sub[-1]) - 2 * cut * caster.threads, 0)
+                    first = min(1 << 12, head)
+                    group = np.where(start < head, 1 + (start - first) // cut,
+                                     head // cut + 2 + (start - head) // (1 << 12))
+                    group[start < first] = 0
+                    bounds = np.r_[0, np.flatnonzero(np.diff(group)) + 1, len(pat)]
+                    n_slices = len(bounds) - 1
+
+                    def make(k):
+                        sl = slice(bounds[k], bounds[k + 1])
+                        return (sl,) + shooter.rays(pat[sl], sub[sl], shift[sl], form_factors, hres)
+
+                    # The first slice goes to the tracers before the powers are prepared.
+                    pending = deque()
+                    if caster.threads > 1:
+                        sl, org, dirs, owner, w = make(0)
+                        pending.append((sl, dirs, owner, w, caster.submit(org, dirs)))
                     pw = np.repeat(power / pieces[:, None], pieces, axis=0)
                     C = pw.shape[1]
                     total = pw.sum(0)
@@ -467,15 +499,6 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                     if form_factors == "montecarlo":    # every ray of a shooter carries pw / n
                         pw = np.rint(pw / sub[:, None] / unit) * unit
                     pwT = np.ascontiguousarray(pw.T)      # a channel's powers contiguous
-                    shift = rng.random((len(pat), 4))
-                    # Slices of ``cut`` rays, but the last ones (the small shots) of 4k, so
-                    # that all threads run out of work at about the same time.
-                    start = np.cumsum(sub) - sub
-                    head = max(int(start[-1] + sub[-1]) - 2 * cut * caster.threads, 0)
-                    group = np.where(start < head, start // cut,
-                                     head // cut + 1 + (start - head) // (1 << 12))
-                    bounds = np.r_[0, np.flatnonzero(np.diff(group)) + 1, len(pat)]
-                    n_slices = len(bounds) - 1
                     acc[:C] = 0.0
 
                     def flush(held):
@@ -484,12 +507,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                             acc[c] += np.bincount(j, weights=wbuf[c, :held], minlength=n_patches + 1)
                         return 0
 
-                    def make(k):
-                        sl = slice(bounds[k], bounds[k + 1])
-                        return (sl,) + shooter.rays(pat[sl], sub[sl], shift[sl], form_factors, hres)
-
-                    pending = deque()
-                    held = k = 0
+                    held, k = 0, len(pending)
                     while k < n_slices or pending:
                         if pending and (k >= n_slices or pending[0][-1].done()):
                             sl, dirs, owner, w, job = pending.popleft()
