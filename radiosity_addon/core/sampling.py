@@ -140,7 +140,9 @@ def r4_windows(n: int, raw: bool = False):
         with _TABLE_LOCK:
             data = _ROWS["data"]
             if data is None or len(data[0]) < need:
-                K = max(need, 2 * (0 if data is None else len(data[0])))
+                # At first use, room for shots of up to 32k rays (a solver slice), so a
+                # process builds the table once.
+                K = max(need, R4_STARTS + (1 << 15), 2 * (0 if data is None else len(data[0])))
                 x = r_sequence(np.arange(K), np.zeros((K, 4)), 4)
                 su = np.sqrt(x[:, 0])
                 r = np.sqrt(x[:, 2])
