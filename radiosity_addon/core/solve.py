@@ -507,6 +507,8 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                             acc[c] += np.bincount(j, weights=wbuf[c, :held], minlength=n_patches + 1)
                         return 0
 
+                    # Rays from each slice to the end of the batch.
+                    rest = np.cumsum(np.add.reduceat(sub, bounds[:-1])[::-1])[::-1]
                     held, k = 0, len(pending)
                     while k < n_slices or pending:
                         if pending and (k >= n_slices or pending[0][-1].done()):
@@ -516,9 +518,12 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                             sl, org, dirs, owner, w = make(k)
                             # Rays queued for the tracers and not yet traced: while this
                             # thread traces a slice, they must keep the tracers busy.
+                            # (In a small batch, once they hold what is left, this thread
+                            # takes its share.)
                             backlog = sum(len(p[2]) for p in pending if not p[-1].done())
                             k += 1
-                            if backlog < backlog_factor * len(org):
+                            if backlog < min(backlog_factor * len(org),
+                                             (caster.threads - 1) * rest[k - 1]):
                                 pending.append((sl, dirs, owner, w, caster.submit(org, dirs)))
                                 continue
                             prim = caster.intersect_prims(org, dirs, serial=True)
