@@ -7,10 +7,12 @@ the progressive solver, which never stores F.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .raycast import RayCaster
-from .sampling import hemicube_cells, r4_table, r4_windows, tangent_frames
+from .sampling import R4_STARTS, hemicube_cells, r4_table, r4_windows, tangent_frames
 
 __all__ = ["Shooter", "shooting_rays", "trace_front_hits", "front_hit_prims", "form_factor_rows", "form_factor_matrix",
            "default_hemicube_resolution", "SceneTooLarge", "MATRIX_MEMORY_LIMIT"]
@@ -86,46 +88,65 @@ class Shooter:
         """
         patches = np.asarray(patches, np.int64)
         counts = np.maximum(np.asarray(counts, np.int64), 1)
-        if method == "hemicube":
-            res = hemicube_resolution or default_hemicube_resolution(int(counts.max(initial=1)))
-            cell_dir, cell_w, _ = hemicube_cells(res)
-            npts = np.maximum(counts // len(cell_dir), 1)
-        else:
-            npts = counts
-        base, cos_t, sin_t = r4_table(int(npts.max(initial=1))) if method == "hemicube" else (None,) * 3
+        _check_method(method)
+        if method == "montecarlo":
+            return self._mc_rays(patches, counts, shift)
+        res = hemicube_resolution or default_hemicube_resolution(int(counts.max(initial=1)))
+        cell_dir, cell_w, _ = hemicube_cells(res)
+        npts = np.maximum(counts // len(cell_dir), 1)
+        base, cos_t, sin_t = r4_table(int(npts.max(initial=1)))
         out = []
         order = np.argsort(npts, kind="stable")
         sorted_n = npts[order]
         cuts = np.flatnonzero(np.diff(sorted_n)) + 1
         for grp in np.split(order, cuts):
             n = int(npts[grp[0]])
-            out.append(self._block(patches[grp], grp, n, shift[grp], *(x if x is None else x[:n] for x in (base, cos_t, sin_t)),
-                                   method, cell_dir if method == "hemicube" else None,
-                                   cell_w if method == "hemicube" else None))
+            out.append(self._block(patches[grp], grp, n, shift[grp], base[:n], cos_t[:n], sin_t[:n],
+                                   cell_dir, cell_w))
         if len(out) == 1:
             return out[0]
         return tuple(np.concatenate(x) for x in zip(*out))
 
-    def _block(self, pat, owner_ids, n, shift, base, cos_t, sin_t, method, cell_dir, cell_w):
-        """Rays of patches that all shoot n samples: (P, n) broadcasting, no per-ray gathers."""
+    def _mc_rays(self, patches, counts, shift):
+        """Monte Carlo rays: per count, one block copy of n consecutive R_4 points from a
+        random start per patch (a shifted stratified set: see r4_windows), then one 6x6
+        product per ray, [1, b, c, x, y, z] @ blockdiag([v0 + eps n; e1; e2], [t; b; n]):
+        origin and direction at once, views into the (M, 6) result.  A long shot is
+        multiplied in blocks of at most 4096 rows: a larger BLAS call would start BLAS's
+        own threads, which then fight the tracer threads for the cores (2x slower solves
+        measured).  Few NumPy calls per count: small shots are made in many counts."""
+        f32 = np.float32
+        k0 = (shift[:, 0] * R4_STARTS).astype(np.int64)
+        if counts.min() == counts.max():
+            order, edges = None, [0, len(counts)]
+        else:
+            order = np.argsort(counts, kind="stable")
+            sc = counts[order]
+            edges = [0, *(np.flatnonzero(sc[1:] != sc[:-1]) + 1).tolist(), len(order)]
+        parts = []
+        for a, b in zip(edges[:-1], edges[1:]):
+            grp = slice(a, b) if order is None else order[a:b]
+            n = int(counts[grp][0])
+            c = math.gcd(n, 4096)
+            L = r4_windows(n)[k0[grp]]                                     # (P, n, 6)
+            parts.append(np.matmul(L.reshape(b - a, n // c, c, 6),
+                                   np.take(self.ray_map, patches[grp], axis=0)[:, None]))
+        if order is None:
+            n = int(counts[0])
+            od = parts[0].reshape(-1, 6)
+            owner = np.repeat(np.arange(len(counts), dtype=np.int32), n)
+            w = np.ndarray((len(od),), f32, np.full(1, 1.0 / n, f32), strides=(0,))  # one value
+        else:
+            od = np.concatenate([x.reshape(-1, 6) for x in parts])
+            n = counts[order]
+            owner = np.repeat(order.astype(np.int32), n)
+            w = np.repeat((1.0 / n).astype(f32), n)
+        return od[:, :3], od[:, 3:], owner, w
+
+    def _block(self, pat, owner_ids, n, shift, base, cos_t, sin_t, cell_dir, cell_w):
+        """Hemicube rays of patches that all shoot n positions: (P, n) broadcasting."""
         f32 = np.float32
         P = len(pat)
-        if method == "montecarlo":
-            # One block copy of n consecutive R_4 points from a random start (a shifted
-            # stratified set: see r4_windows), then [1, b, c] @ [v0 + eps n; e1; e2] and
-            # [x, y, z] @ [t; b; n] per patch.
-            win = r4_windows(n)
-            L = win[(shift[:, 0] * len(win)).astype(np.int64)]            # (P, n, 6)
-            # One 6x6 product per ray (faster than two 3x3 ones); origins and directions
-            # are views into its (M, 6) result.  A long shot is multiplied in blocks of at
-            # most 4096 rows: a larger BLAS call would start BLAS's own threads, which
-            # then fight the tracer threads for the cores (2x slower solves measured).
-            c = int(np.gcd(n, 4096))
-            od = np.matmul(L.reshape(P, n // c, c, 6),
-                           np.take(self.ray_map, pat, axis=0)[:, None]).reshape(-1, 6)
-            owner = np.repeat(owner_ids.astype(np.int32), n)
-            w = np.broadcast_to(f32(1.0 / n), (P * n,))      # a view: no per-ray work
-            return od[:, :3], od[:, 3:], owner, w
         sh = shift.astype(f32)
         u = base[None, :, 0] + sh[:, None, 0]
         u -= u >= 1

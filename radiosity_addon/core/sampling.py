@@ -113,7 +113,7 @@ def r4_table(K: int):
     return base, cos_t, sin_t
 
 
-_ROWS = {"data": None}
+_ROWS = {"data": None, "views": {}}
 
 
 #: Number of window starts: fixed, so a shot's rays never depend on how large the table
@@ -134,6 +134,9 @@ def r4_windows(n: int, raw: bool = False):
     tables are cached and grown as needed (swapped under a lock); growing appends rows.
     """
     n = max(int(n), 1)
+    view = _ROWS["views"].get((n, raw))
+    if view is not None:
+        return view
     need = R4_STARTS + n - 1
     data = _ROWS["data"]
     if data is None or len(data[0]) < need:
@@ -152,11 +155,15 @@ def r4_windows(n: int, raw: bool = False):
                                  np.sqrt(np.maximum(0.0, 1.0 - x[:, 2]))], axis=1).astype(np.float32)
                 pts = np.minimum(x, 1.0 - 2.0 ** -24).astype(np.float32)    # stays below 1
                 rows.flags.writeable = pts.flags.writeable = False
+                _ROWS["views"] = {}                  # (the views of the old tables go)
                 data = _ROWS["data"] = (rows, pts)
     t = data[1] if raw else data[0]
     s0, s1 = t.strides
-    return np.lib.stride_tricks.as_strided(t, shape=(R4_STARTS, n, t.shape[1]),
+    view = np.lib.stride_tricks.as_strided(t, shape=(R4_STARTS, n, t.shape[1]),
                                            strides=(s0, s0, s1), writeable=False)
+    if data is _ROWS["data"]:
+        _ROWS["views"][(n, raw)] = view          # (a dict: safe to share between threads)
+    return view
 
 
 def frames_of(normals: np.ndarray) -> np.ndarray:
