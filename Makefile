@@ -12,7 +12,9 @@ PY      = $(VENV)/bin/python
 $(VENV)/.installed: requirements.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -r requirements.txt
+	# Tried up to three times: a download cut off by the network is the usual failure.
+	$(PY) -m pip install --quiet -r requirements.txt || (sleep 5; $(PY) -m pip install --quiet -r requirements.txt) \
+		|| (sleep 10; $(PY) -m pip install --quiet -r requirements.txt)
 	touch $@
 
 venv: $(VENV)/.installed

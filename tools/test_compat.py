@@ -119,6 +119,24 @@ def venv_python(venv: str) -> str:
     return os.path.join(ROOT, venv, sub)
 
 
+def pip_install(py, args, attempts=3):
+    """pip install, tried again after a failure: a bpy wheel is 200-350 MB, and a
+    download cut off by the network is the usual reason a fresh venv fails.  Each venv
+    takes about 1 GB: with less free disk than that, say so first."""
+    free = shutil.disk_usage(ROOT).free
+    if free < 2 * 1024 ** 3:
+        say(f"warning: only {free / 1024 ** 3:.1f} GB free on the disk of {ROOT}; "
+            "a bpy venv needs about 1 GB")
+    for k in range(attempts):
+        r = subprocess.run([py, "-m", "pip", "install", "--quiet", *args])
+        if r.returncode == 0:
+            return
+        if k + 1 < attempts:
+            say(f"pip install {' '.join(args)} failed (exit {r.returncode}); trying again")
+            time.sleep(5 * (k + 1))
+    raise subprocess.CalledProcessError(r.returncode, [py, "-m", "pip", "install", *args])
+
+
 def ensure_venv(target, interp) -> str:
     """Build or refresh the target's venv; return its python. Raises on failure."""
     venv = os.path.join(ROOT, target["venv"])
@@ -136,8 +154,8 @@ def ensure_venv(target, interp) -> str:
     if os.path.isdir(venv):
         shutil.rmtree(venv)
     subprocess.run(cmd + ["-m", "venv", venv], env=env, check=True)
-    subprocess.run([py, "-m", "pip", "install", "--quiet", "--upgrade", "pip"], check=True)
-    subprocess.run([py, "-m", "pip", "install", "--quiet", "-r", req], check=True)
+    pip_install(py, ["--upgrade", "pip"])
+    pip_install(py, ["-r", req])
     with open(stamp, "w"):
         pass
     return py
