@@ -127,7 +127,8 @@ class Shooter:
         for a, b in zip(edges[:-1], edges[1:]):
             grp = slice(a, b) if order is None else order[a:b]
             n = int(counts[grp][0])
-            c = math.gcd(n, 4096)
+            c = n if n <= 4096 else math.gcd(n, 4096)   # rows per product (gcd(18, 4096)
+            #                                            = 2 rows: 4x slower per ray)
             L = r4_windows(n)[k0[grp]]                                     # (P, n, 6)
             parts.append(np.matmul(L.reshape(b - a, n // c, c, 6),
                                    np.take(self.ray_map, patches[grp], axis=0)[:, None]))
