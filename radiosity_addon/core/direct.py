@@ -58,8 +58,9 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     def work(k):
         (a, b), start_k = chunks[k], starts[k * len(sources):(k + 1) * len(sources)]
         m = b - a
-        Xr, Nr = np.repeat(X[a:b], S, axis=0), np.repeat(N[a:b], S, axis=0)
-        frames = None
+        # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
+        org_all = np.repeat((X[a:b] + eps * N[a:b]).astype(np.float32), S, axis=0)
+        Xr = Nr = frames = None
         out = np.zeros((m, 3))
         for src, start in zip(sources, start_k):
             if isinstance(src, SkyLight):
@@ -67,12 +68,13 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
                 if frames is None:
                     frames = frames_of(N[a:b])
                 d = np.matmul(rows[start][..., 3:], frames).reshape(-1, 3)
-                org = Xr + eps * Nr
-                blocked = caster.occluded(org, d, np.full(len(d), 1e30), serial=True)
+                blocked = caster.occluded(org_all, d, np.full(len(d), 1e30), serial=True)
                 g = S - blocked.reshape(m, S).sum(axis=1)   # a point's samples are consecutive
                 out += g[:, None] * (np.pi * src.radiance)[None, :]
                 continue
             u = raw[start].reshape(-1, 4)
+            if Xr is None:
+                Xr, Nr = np.repeat(X[a:b], S, axis=0), np.repeat(N[a:b], S, axis=0)
             if hasattr(src, "sample_g"):                # one color: one channel to sum
                 d, dist, g, color = src.sample_g(Xr, Nr, u)
                 live = np.flatnonzero(g > 0)
@@ -81,10 +83,9 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
                 live = np.flatnonzero(contrib.max(axis=1) > 0)
             if len(live) == 0:
                 continue
-            org = Xr[live] + eps * Nr[live]
-            far = ~np.isfinite(dist[live])
-            lim = np.where(far, 1e30, dist[live] * (1 - 1e-5) - 2 * eps)
-            blocked = caster.occluded(org, d[live], np.maximum(lim, 0.0), serial=True)
+            dl = dist[live]
+            lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * eps, 1e30)
+            blocked = caster.occluded(org_all[live], d[live], np.maximum(lim, 0.0), serial=True)
             vis = live[~blocked]
             if hasattr(src, "sample_g"):
                 out += np.bincount(vis // S, weights=g[vis], minlength=m)[:, None] * color[None, :]
@@ -145,13 +146,14 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     # Per Embree primitive, float32: normals, the 3 corner values as one row of 9, and
     # whether it emits (one gather per hit instead of several).
     nrm_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
-    refl_p = (None if reflected is None else
-              np.asarray(reflected, np.float32)[caster.prim_to_tri].reshape(-1, 9))
-    emits_p = None if emitters is None else emitters.pdf_area[caster.prim_to_tri] > 0
-    emits_ext = None if emits_p is None else np.r_[False, emits_p]
-    valid_p = (None if valid_corners is None or refl_p is None else
-               np.asarray(valid_corners, np.float32)[caster.prim_to_tri])
-    partial_p = None if valid_p is None else valid_p.min(axis=1) < 1
+    # Row 0 of each table is the dummy that misses and back faces read (zeros, False).
+    refl_ext = (None if reflected is None else np.vstack([
+        np.zeros((1, 9), np.float32),
+        np.asarray(reflected, np.float32)[caster.prim_to_tri].reshape(-1, 9)]))
+    emits_ext = None if emitters is None else np.r_[False, emitters.pdf_area[caster.prim_to_tri] > 0]
+    valid_ext = (None if valid_corners is None or refl_ext is None else np.vstack([
+        np.ones((1, 3), np.float32), np.asarray(valid_corners, np.float32)[caster.prim_to_tri]]))
+    partial_ext = None if valid_ext is None else valid_ext.min(axis=1) < 1
     Le = scene.emission
 
     def work(k):
@@ -169,40 +171,49 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         cos_y_all += d[:, 2] * nh[:, 2]
         np.negative(cos_y_all, out=cos_y_all)
         front = cos_y_all > 0                             # back faces absorb
-        h = np.flatnonzero(front)
-        p, cos_y = prim[h], cos_y_all[h]
-        ih = h // samples                                 # a point's rays are consecutive
         out_e = np.zeros((m, 3))
         out_r = np.zeros((m, 3))
         if reflected is not None:
             # Reflected radiance at the hit point: barycentric blend of the hit triangle's
-            # corner values (smooth where the patch solution is smooth).
-            rows = np.take(refl_p, p, axis=0)
-            c0 = rows[:, 0:3]
-            bu, bv = hu[h, None], hv[h, None]
-            at_hit = c0 + bu * (rows[:, 3:6] - c0) + bv * (rows[:, 6:9] - c0)
-            if valid_p is not None:
-                q = np.flatnonzero(np.take(partial_p, p))         # hits on a buried corner's triangle
-                if len(q):
-                    vw = np.take(valid_p, p[q], axis=0)           # (Q,3) 1: readable corner
-                    wq = vw * np.concatenate([1 - bu[q] - bv[q], bu[q], bv[q]], axis=1)
-                    sw = wq.sum(axis=1, keepdims=True)
-                    blend = (wq[:, :, None] * rows[q].reshape(-1, 3, 3)).sum(axis=1) / np.maximum(sw, 1e-12)
-                    at_hit[q] = np.where(sw > 1e-6, blend, at_hit[q])
+            # corner values (smooth where the patch solution is smooth), one channel at a
+            # time on 1-D arrays (a (H,3) blend runs NumPy's inner loop over 3 elements:
+            # 2.5x slower).
+            h = np.flatnonzero(front)
+            jh = j[h]
+            rows = np.take(refl_ext, jh, axis=0, mode="clip")           # (H, 9)
+            bu, bv = hu[h], hv[h]
+            w0 = np.subtract(1.0, bu, dtype=np.float32)
+            w0 -= bv
+            if valid_ext is not None:
+                q = np.flatnonzero(np.take(partial_ext, jh, mode="clip"))  # hits on a buried
+                if len(q):                                                 # corner's triangle
+                    # Blend only the readable corners: renormalized barycentric weights.
+                    wq = np.take(valid_ext, jh[q], axis=0) * np.stack([w0[q], bu[q], bv[q]], axis=1)
+                    sw = wq.sum(axis=1)
+                    ok = sw > 1e-6
+                    wq = wq[ok] / sw[ok, None]
+                    q = q[ok]
+                    w0[q], bu[q], bv[q] = wq[:, 0], wq[:, 1], wq[:, 2]
+            ih = h // samples                                 # a point's rays are consecutive
+            at = np.empty(len(h), np.float32)
+            tmp = np.empty(len(h), np.float32)
             for c in range(3):
-                out_r[:, c] = np.bincount(ih, weights=at_hit[:, c], minlength=m)
+                np.multiply(rows[:, c], w0, out=at)
+                at += np.multiply(rows[:, 3 + c], bu, out=tmp)
+                at += np.multiply(rows[:, 6 + c], bv, out=tmp)
+                out_r[:, c] = np.bincount(ih, weights=at, minlength=m)
         if emitters is not None:
+            em = np.take(emits_ext, j, mode="clip")
             if emitters.side == "front":
-                em = np.take(emits_p, p)
-                he, te, cy = h[em], caster.prim_to_tri[p[em]], cos_y[em].astype(np.float64)
+                em &= front
             else:                                         # emitters seen from behind count
-                em = np.take(emits_ext, j, mode="clip") & (cos_y_all != 0)
+                em &= cos_y_all != 0
                 if emitters.side == "back":
                     em &= cos_y_all < 0
-                he = np.flatnonzero(em)
+            he = np.flatnonzero(em)
+            if len(he):
                 te = caster.prim_to_tri[prim[he]]
                 cy = np.abs(cos_y_all[he]).astype(np.float64)
-            if len(he):
                 # Hit distance from the triangle's plane (the ray hits that triangle).
                 v0 = scene.tri_vertices[te, 0]
                 dist = np.abs(np.einsum("ij,ij->i", v0 - org[he], scene.normal[te])) / cy

@@ -190,18 +190,32 @@ class SunLight:
         return d, dist, g[:, None] * color[None, :]
 
     def sample_g(self, X, N, u):
-        M = len(X)
+        """Uniform directions in the sun's cone, float32 (what the shadow rays take), one
+        component at a time: an (M,3) broadcast runs NumPy's inner loop over 3 elements,
+        and this runs at every mesh corner times the direct-light samples."""
+        M = len(N)
         w = -self.direction
+        f32 = np.float32
+        d = np.empty((M, 3), f32)
         if self.angle > 0:
-            cmax = np.cos(self.angle / 2)
-            ct = 1 - u[:, 0] * (1 - cmax)
-            st = np.sqrt(np.maximum(0, 1 - ct * ct))
-            phi = 2 * np.pi * u[:, 1]
+            # 1 - cos(theta) = u (1 - cos_max), uniform in solid angle; sin from it without
+            # the cancellation of 1 - cos^2 (the sun's cone is ~0.5 degrees wide).
+            s1 = np.multiply(u[:, 0], f32(1 - np.cos(self.angle / 2)), dtype=f32)
+            ct = np.subtract(f32(1), s1, dtype=f32)
+            st = np.sqrt(s1 * (f32(2) - s1))
+            phi = np.multiply(u[:, 1], f32(2 * np.pi), dtype=f32)
+            cx, cy = st * np.cos(phi), st * np.sin(phi)
             a, b = (x[0] for x in _basis(w[None, :]))      # one frame for every sample
-            d = (st * np.cos(phi))[:, None] * a + (st * np.sin(phi))[:, None] * b + ct[:, None] * w
+            for k in range(3):
+                np.multiply(cx, f32(a[k]), out=d[:, k])
+                d[:, k] += cy * f32(b[k])
+                d[:, k] += ct * f32(w[k])
         else:
-            d = np.repeat(w[None, :], M, axis=0)
-        cos_x = np.maximum(np.einsum("ij,ij->i", d, N), 0.0)
+            d[:] = w.astype(f32)
+        cos_x = d[:, 0] * N[:, 0]
+        cos_x += d[:, 1] * N[:, 1]
+        cos_x += d[:, 2] * N[:, 2]
+        np.maximum(cos_x, 0.0, out=cos_x)
         return d, np.full(M, np.inf), cos_x, self.irradiance
 
 
