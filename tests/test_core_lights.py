@@ -338,6 +338,22 @@ def test_back_emission_is_skipped_when_nothing_is_behind_an_emitter():
                      np.full((T + 2 + len(ct), 3), 0.5), np.vstack([em, np.zeros((len(ct), 3))]),
                      two_sided_emission=True)
     assert _behind_any(sc2, emitters)                    # a ceiling above it
+    # A tilted panel that cuts a corner off the receivers' bounding box, where no vertex
+    # lies (a triangular floor): the box test cannot decide, the vertices do.
+    fv = np.array([[-1, -1, 0], [1, -1, 0], [-1, 1, 0.0]])
+    pv = np.array([[0.5, 0.7, 0.1], [0.7, 0.5, 0.1], [0.7, 0.5, 0.5], [0.5, 0.7, 0.5]])
+    tri = np.array([[0, 1, 2], [3, 4, 5], [3, 5, 6]])
+    sc3 = PatchScene(np.vstack([fv, pv]), tri, np.full((3, 3), 0.5),
+                     np.array([[0.0] * 3, [1.0] * 3, [1.0] * 3]), two_sided_emission=True)
+    if sc3.normal[1] @ [1, 1, 0] > 0:                    # the panel faces the floor's middle
+        sc3 = PatchScene(np.vstack([fv, pv]), tri[:, [0, 2, 1]], np.full((3, 3), 0.5),
+                         np.array([[0.0] * 3, [1.0] * 3, [1.0] * 3]), two_sided_emission=True)
+    assert sc3.normal[0, 2] != 0 and sc3.normal[1] @ [1, 1, 0] < 0
+    assert not _behind_any(sc3, np.array([1, 2]))
+    far = sc3.vertices.copy()
+    far[2] = [-1, 3, 0]                                  # now a floor corner lies behind it
+    sc4 = PatchScene(far, sc3.triangles, sc3.reflectance, sc3.emission, two_sided_emission=True)
+    assert _behind_any(sc4, np.array([1, 2]))
 
 
 def test_patches_that_do_not_receive_still_reflect_into_the_gather():

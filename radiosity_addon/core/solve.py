@@ -310,9 +310,23 @@ def _behind_any(scene, emitters, limit=2 * 10 ** 8):
     n = scene.normal[emitters]
     c = np.einsum("ij,ij->i", n, scene.tri_vertices[emitters, 0])
     tol = 1e-6 * max(scene.diagonal, 1e-30)
-    step = max(1, int(2 ** 24 // max(len(V), 1)))
-    for a in range(0, len(emitters), step):
-        if np.any((V @ n[a:a + step].T).min(axis=0) - c[a:a + step] < -tol):
+    # The receivers' bounding box first: an emitter with all 8 box corners in front of
+    # its plane (a ceiling light, a wall panel) has nothing behind it.
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    box = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    straddle = (box @ n.T).min(axis=0) - c < -tol          # (8, E): a tiny product
+    n, c = n[straddle], c[straddle]
+    # Blocks of about 1M dot products, component by component (emitter-major, so the
+    # min runs along contiguous rows): a BLAS product this large would start BLAS's own
+    # threads just before the tracers need the cores.
+    VT = np.ascontiguousarray(V.T)
+    step = max(1, int(2 ** 20 // max(len(V), 1)))
+    for a in range(0, len(n), step):
+        nb = n[a:a + step]
+        dots = np.multiply.outer(nb[:, 0], VT[0])
+        dots += np.multiply.outer(nb[:, 1], VT[1])
+        dots += np.multiply.outer(nb[:, 2], VT[2])
+        if np.any(dots.min(axis=1) - c[a:a + step] < -tol):
             return True
     return False
 
