@@ -68,6 +68,8 @@ def build_parser():
                    help="split patches into receiving elements of this size (0: off)")
     b.add_argument("--two-sided-emission", action=argparse.BooleanOptionalAction, default=None,
                    help="glowing faces emit from their backs too, as in Cycles (default: on)")
+    b.add_argument("--two-sided", action=argparse.BooleanOptionalAction, default=None,
+                   help="faces reflect light on both sides, as in Cycles (default: on)")
     b.add_argument("--time-limit", type=float, metavar="SECONDS", help="stop the solve after this long (0: none)")
     b.add_argument("--seed", type=int, metavar="N")
     b.add_argument("--attribute", metavar="NAME", help="color attribute name")
@@ -131,7 +133,7 @@ def settings_overrides(args, presets):
     if args.direct_samples is not None:
         o["direct_samples"] = args.direct_samples
     for name in ("final_gather", "gather_samples", "gather_bounces", "element_size",
-                 "two_sided_emission"):
+                 "two_sided_emission", "two_sided"):
         if getattr(args, name) is not None:
             o[name] = getattr(args, name)
     if args.time_limit is not None:

@@ -376,6 +376,22 @@ def test_emissive_quad_lights_from_both_sides_like_cycles(bpy_clean):
     assert x[n:].mean() > 0.5 * x[:n].mean()            # the ceiling is lit, not just bounce
 
 
+def test_plane_facing_away_still_bounces_light_like_cycles(bpy_clean):
+    """Cycles' diffuse shader reflects on both sides: a ceiling plane whose normal points
+    up, away from the lamp below it, still bounces the lamp's light onto the floor.  The
+    add-on's Two-Sided Surfaces (the default) do the same; one-sided, the floor loses
+    that bounce."""
+    bpy = bpy_clean
+    plane = floor_plane(bpy)
+    grid_mesh(bpy, "Ceiling", (-1, -1, 1.0), (2, 0, 0), (0, 2, 0), 10,
+              diffuse(bpy, "Ceiling", (RHO,) * 3))                           # faces up
+    add_light(bpy, "POINT", loc=(0.1, 0.05, 0.5), energy=100.0, shadow_soft_size=0.0)
+    err, ratio, x, r = compare(bpy, [plane], samples=512)
+    assert err < 0.03, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+    one, _ = addon_bake(bpy, [plane], two_sided=False)
+    assert one[plane.name].mean() < 0.85 * r.mean()          # without the bounce: too dark
+
+
 def box(bpy, name, center, size, material, n=2):
     """An axis-aligned box of quads facing outward (n x n per side)."""
     c = np.asarray(center, float)

@@ -185,6 +185,8 @@ def test_cli_two_sided_emission_flag():
     assert cli.settings_overrides(p.parse_args(["x.blend", "--two-sided-emission"]), {})[
         "two_sided_emission"] is True
     assert "two_sided_emission" not in cli.settings_overrides(p.parse_args(["x.blend"]), {})
+    assert cli.settings_overrides(p.parse_args(["x.blend", "--no-two-sided"]), {})["two_sided"] is False
+    assert "two_sided" not in cli.settings_overrides(p.parse_args(["x.blend"]), {})
 
 
 @pytest.mark.parametrize("name, meshes", [("cornell_box", 8), ("courtyard", 15)])

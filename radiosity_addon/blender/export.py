@@ -239,7 +239,7 @@ def _is_editable(ob):
 
 
 def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_name="Radiosity",
-                 two_sided_emission=True):
+                 two_sided_emission=True, two_sided=True):
     """Export the visible mesh-like objects of an evaluated depsgraph.
 
     Returns ``(PatchScene, ExportMap)``.  ``selected_only``: only selected objects receive
@@ -387,6 +387,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     scene = PatchScene(np.concatenate(verts), np.concatenate(tris), np.concatenate(rho_l), le,
                        material_index=np.concatenate(mid_l), receives=np.concatenate(rec_l),
                        lights=lights, sky=sky, two_sided_emission=two_sided_emission,
+                       two_sided=two_sided,
                        display_reflectance=np.concatenate(rhod_l))
     emap = ExportMap(objects=objects, tri_object=np.concatenate(tri_obj_l),
                      tri_polygon=np.concatenate(poly_l), tri_loops=np.concatenate(loops_l),

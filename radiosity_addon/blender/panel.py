@@ -38,6 +38,7 @@ class VIEW3D_PT_radiosity(bpy.types.Panel):
         sub.prop(st, "gather_bounces")
         col.prop(st, "element_size")
         col.prop(st, "two_sided_emission")
+        col.prop(st, "two_sided")
         col.prop(st, "max_seconds")
         col.prop(st, "seed")
         col.prop(st, "selected_only")

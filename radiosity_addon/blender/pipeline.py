@@ -46,6 +46,7 @@ class BakeSettings:
     gather_samples: int = 256         # cosine rays per corner (final gather, emitter MIS)
     element_size: float = 0.0         # substructuring: receiving elements (world units, 0: off)
     two_sided_emission: bool = True   # glowing faces emit from their backs too, as in Cycles
+    two_sided: bool = True            # faces reflect on both sides, as in Cycles
     attribute_name: str = "Radiosity"
     domain: str = "CORNER"
     data_type: str = "FLOAT_COLOR"
@@ -105,6 +106,7 @@ class BakeSettings:
 @dataclass
 class BakeReport:
     patches: int = 0
+    back_patches: int = 0         # Two-Sided Surfaces: faces whose back reflects too
     triangles: int = 0
     degenerate: int = 0
     rays: int = 0
@@ -285,7 +287,8 @@ class BakeJob:
         try:
             self.patch_scene, self.emap = _export.export_scene(
                 dg, view_layer=self.view_layer, selected_only=st.selected_only,
-                attribute_name=st.attribute_name, two_sided_emission=st.two_sided_emission)
+                attribute_name=st.attribute_name, two_sided_emission=st.two_sided_emission,
+                two_sided=st.two_sided)
         except ValueError as exc:
             raise BakeError(str(exc)) from None
         self.warnings.extend(self.emap.warnings)
@@ -367,7 +370,8 @@ class BakeJob:
                          "corners": o.corners, "instance": o.instance, "mode": o.mode,
                          "written": o.write, "skipped": o.skip_reason})
         return BakeReport(
-            patches=int(stats.get("patches", 0)), triangles=ps.n_triangles,
+            patches=int(stats.get("patches", 0)), back_patches=int(stats.get("back_patches", 0)),
+            triangles=ps.n_triangles,
             degenerate=int(stats.get("degenerate", ps.n_degenerate)), rays=int(stats.get("rays", 0)),
             shots=int(stats.get("shots", 0)), iterations=int(stats.get("iterations", 0)),
             solve_seconds=float(stats.get("seconds", 0.0)), residual=float(stats.get("residual", 0.0)),

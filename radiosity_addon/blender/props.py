@@ -135,6 +135,13 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
         "floor lights the ceiling above it too); off: only toward their normal",
         default=True,
     )
+    two_sided: BoolProperty(
+        name="Two-Sided Surfaces",
+        description="Faces reflect light on both sides, as in Cycles (a plane whose normal "
+        "points away still bounces light into the room); the color written is the side the "
+        "normal points to, as Cycles bakes it. Off: light reaching a back face is absorbed",
+        default=True,
+    )
     seed: IntProperty(name="Seed", description="Random seed: the same seed gives the same colors",
                       default=0, min=0)
     attribute_name: StringProperty(name="Attribute", description="Name of the color attribute to write",

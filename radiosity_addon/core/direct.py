@@ -114,7 +114,7 @@ def patch_points(scene, patches, per_patch, seed=0):
 
 
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
-                  seed=0, valid_corners=None, back_fraction=False):
+                  seed=0, valid_corners=None, back_fraction=False, reflected_back=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -127,7 +127,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     those (a floor corner that a wall standing on it buries is dark, and would darken
     the lit floor beside the wall).  ``back_fraction``: also return, per point, the
     fraction of its rays that hit the back of a face (1: the point is buried inside a
-    closed object).
+    closed object).  ``reflected_back`` (T,3): the reflected radiance of the back sides
+    (two-sided scenes), which a ray that hits the back of a face reads; else a back absorbs.
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -150,9 +151,15 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     refl_ext = (None if reflected is None else np.vstack([
         np.zeros((1, 9), np.float32),
         np.asarray(reflected, np.float32)[caster.prim_to_tri].reshape(-1, 9)]))
+    n_prim = len(caster.prim_to_tri)
+    two_sided = reflected_back is not None and refl_ext is not None
+    if two_sided:                     # then the back of primitive k is row 1 + n_prim + k
+        rb = np.asarray(reflected_back, np.float32)[caster.prim_to_tri]
+        refl_ext = np.vstack([refl_ext, np.tile(rb, (1, 3))])
     emits_ext = None if emitters is None else np.r_[False, emitters.pdf_area[caster.prim_to_tri] > 0]
     valid_ext = (None if valid_corners is None or refl_ext is None else np.vstack([
-        np.ones((1, 3), np.float32), np.asarray(valid_corners, np.float32)[caster.prim_to_tri]]))
+        np.ones((1, 3), np.float32), np.asarray(valid_corners, np.float32)[caster.prim_to_tri]]
+        + ([np.ones((n_prim, 3), np.float32)] if two_sided else [])))
     partial_ext = None if valid_ext is None else valid_ext.min(axis=1) < 1
     Le = scene.emission
 
@@ -178,8 +185,13 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
             # corner values (smooth where the patch solution is smooth), one channel at a
             # time on 1-D arrays (a (H,3) blend runs NumPy's inner loop over 3 elements:
             # 2.5x slower).
-            h = np.flatnonzero(front)
-            jh = j[h]
+            if two_sided:                                 # backs read their back row
+                h = np.flatnonzero(prim >= 0)
+                jh = j[h]
+                jh[~front[h]] += n_prim
+            else:
+                h = np.flatnonzero(front)
+                jh = j[h]
             rows = np.take(refl_ext, jh, axis=0, mode="clip")           # (H, 9)
             bu, bv = hu[h], hv[h]
             w0 = np.subtract(1.0, bu, dtype=np.float32)

@@ -89,7 +89,7 @@ def subdivide(scene: PatchScene, element_size: float, max_elements: int = 4_000_
     el = PatchScene(V, el_tris, scene.reflectance[parent], scene.emission[parent],
                     material_index=scene.material_index[parent], receives=scene.receives[parent],
                     lights=scene.lights, sky=scene.sky,
-                    two_sided_emission=scene.two_sided_emission,
+                    two_sided_emission=scene.two_sided_emission, two_sided=scene.two_sided,
                     display_reflectance=scene.display_reflectance[parent])
     # Sub-triangles of a valid parent are valid; degenerate parents stay degenerate.
     el.valid &= scene.valid[parent]

@@ -70,6 +70,18 @@ class Shooter:
         self.origin_map = self.ray_map[:, :3, :3]          # views, no copies
         self.frame = self.ray_map[:, 3:, 3:]
 
+    def add_backs(self, triangles):
+        """Append the back sides of ``triangles`` as rows ``T, T + 1, ...``: the same points
+        nudged the other way, directions about -n (frame [t; -b; -n])."""
+        tri = np.asarray(triangles, np.int64)
+        back = self.ray_map[tri].copy()
+        n = self.ray_map[tri, 5, 3:]
+        back[:, 0, :3] -= 2 * self.eps * n
+        back[:, 4:, 3:] *= -1
+        self.ray_map = np.concatenate([self.ray_map, back])
+        self.origin_map = self.ray_map[:, :3, :3]
+        self.frame = self.ray_map[:, 3:, 3:]
+
     @staticmethod
     def round_counts(counts):
         """Round ray counts up to a few values per octave (at most 12.5% more rays).

@@ -42,7 +42,7 @@ class PatchScene:
 
     def __init__(self, vertices, triangles, reflectance, emission, *, material_index=None,
                  receives=None, lights=None, sky=None, two_sided_emission=False,
-                 display_reflectance=None):
+                 two_sided=False, display_reflectance=None):
         v = _as_array("vertices", vertices, (3,), np.float64)
         try:
             t_raw = np.asarray(triangles)
@@ -111,9 +111,12 @@ class PatchScene:
         self.receives = rec
         self.lights = list(lights) if lights else []
         self.sky = sky
-        #: emissive triangles also emit from their back (Cycles' emission shader does);
-        #: reflection stays one-sided: light that reaches a back face is absorbed
+        #: emissive triangles also emit from their back (Cycles' emission shader does)
         self.two_sided_emission = bool(two_sided_emission)
+        #: surfaces reflect on both sides, as Cycles' diffuse shader does: a triangle whose
+        #: back is not buried inside a closed object gets a back patch of its own in the
+        #: progressive Monte Carlo solve (else light that reaches a back face is absorbed)
+        self.two_sided = bool(two_sided)
 
         tri = v[t] if T else np.zeros((0, 3, 3))
         self.tri_vertices = tri                       # (T,3,3)

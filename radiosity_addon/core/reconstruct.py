@@ -231,6 +231,10 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                 # darken the lit floor at the wall's foot.
                 valid = np.ones((T, 3), bool)
                 valid[tri_ok] = (back < 0.9).reshape(-1, 3)
+            # Two-sided scenes: a gather ray that hits the back of a face reads the back's
+            # patch value (reflected only: the back's own emission is found as light).
+            refl_back = (None if getattr(sol, "back_radiosity", None) is None
+                         else sol.back_radiosity / np.pi)
             for bounce in range(int(final_gather)):
                 # Reflected radiance at every corner from the current estimate (direct light
                 # at the corners, indirect from the patches or the previous gather); the
@@ -238,7 +242,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                 refl = scene.reflectance[:, None, :] / np.pi * (field_dir + field_ind)
                 _, gr = corner_gather(scene, caster, pts, nrm, refl, None,
                                       samples=gather_samples, seed=seed + 49979687 + bounce,
-                                      valid_corners=valid)
+                                      valid_corners=valid, reflected_back=refl_back)
                 field_ind = field_ind.copy()
                 field_ind[tri_ok] = gr.reshape(-1, 3, 3)
                 ind = smooth_corner_values(scene, field_ind, angle_deg)

@@ -47,6 +47,8 @@ class Solution:
     irradiance_direct: np.ndarray | None = None
     #: (T,3) irradiance from reflected light (what corner reconstruction interpolates)
     irradiance_indirect: np.ndarray | None = None
+    #: (T,3) radiosity of the back sides (two-sided scenes; 0 where a back is buried)
+    back_radiosity: np.ndarray | None = None
 
     @property
     def radiance(self) -> np.ndarray:
@@ -239,8 +241,10 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
 def _progress_adapter(progress, compact, t0, rays_fn):
     if progress is None:
         return None
+    n = len(compact.index)
 
     def report(it, shots, B, dB, residual):
+        B, dB = B[:n], dB[:n]                  # the fronts (back patches follow them)
         sol = Solution(compact.expand(B), compact.expand(dB),
                        ambient=_ambient(compact.rho, compact.area, dB),
                        reflectance=compact.scene.reflectance,
@@ -298,6 +302,28 @@ def matrix_solve(F, rho, E, area, method="gauss-seidel", *, tolerance=1e-3, omeg
     return B, it, history, cancelled
 
 
+def _exposed_backs(scene, caster, compact, seed, samples=16):
+    """Compact positions of the patches whose back side gets a patch of its own.
+
+    A few cosine rays from the back of each centroid.  A back whose rays nearly all hit
+    the backs of faces is buried inside a closed object; one whose rays all miss (the
+    underside of a ground plane) can send what it receives nowhere but into the void.
+    Any other back sees other surfaces, and what it reflects reaches them.
+    """
+    from .direct import corner_gather
+    tri = compact.index
+    if caster is None or len(tri) == 0:
+        return np.zeros(0, np.int64)
+    # Reflected radiance 1/pi everywhere: E_refl / pi is the fraction of (cosine-weighted)
+    # rays that land on the front of a face.
+    _, e, back = corner_gather(scene, caster, scene.centroid[tri], -scene.normal[tri],
+                               np.full((scene.n_triangles, 3, 3), 1 / np.pi), None,
+                               samples=samples, seed=seed + 15731, back_fraction=True)
+    sees_fronts = e[:, 0] / np.pi > 0.5 / samples
+    sees_open_backs = (back > 0.5 / samples) & (back < 0.9)
+    return np.flatnonzero(sees_fronts | sees_open_backs)
+
+
 def _behind_any(scene, emitters, limit=2 * 10 ** 8):
     """Whether any receiving vertex lies behind the plane of one of the ``emitters``
     (else their backs light nothing).  True without looking when that would take more
@@ -353,6 +379,8 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
     min_rays (per shot, 16), max_shots, hemicube_resolution, threads.
     Options (matrix): rays_per_patch (rays per row of F, 4096), omega (SOR, 1.2),
     max_iterations, hemicube_resolution, threads.
+    A scene with ``two_sided`` reflects on both sides (progressive only): back patches
+    for the triangles whose back sees other surfaces; ``Solution.back_radiosity``.
     element_size (world units): substructuring -- patches longer than this are split
     into elements that receive light (the solve runs on the elements); results are
     returned per patch, and ``corner_radiance`` reconstructs from the elements.
@@ -408,6 +436,29 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                                   samples=samples, seed=seed + 104729)
             E_lights = group_mean(owner, e, len(compact.index))
         reflected = compact.rho * E_lights
+        # Two-sided reflection: back patches after the fronts (progressive ray casting).
+        n_front = len(compact.index)
+        backs = np.zeros(0, np.int64)
+        if scene.two_sided and method == "progressive" and matrix is None:
+            backs = _exposed_backs(scene, caster, compact, seed)
+        elif scene.two_sided:
+            stats["two_sided"] = "ignored: back sides need the progressive ray-cast solve"
+        nb = len(backs)
+        E_lights_b = np.zeros((nb, 3))
+        if nb and sources:
+            per_patch = 4
+            samples = max(1, int(options.get("light_samples", 64)) // per_patch)
+            pts, owner = patch_points(scene, compact.index[backs], per_patch, seed=seed + 7927)
+            e = direct_irradiance(scene, caster, pts, -scene.normal[compact.index[backs]][owner],
+                                  sources, samples=samples, seed=seed + 104743)
+            E_lights_b = group_mean(owner, e, nb)
+        s_area = np.r_[compact.area, compact.area[backs]]
+        s_rho = np.vstack([compact.rho, compact.rho[backs]])
+        s_E = np.vstack([compact.E, np.zeros((nb, 3))])
+        s_refl = np.vstack([reflected, compact.rho[backs] * E_lights_b])
+        s_row = np.r_[compact.index, scene.n_triangles + np.arange(nb)]   # Shooter rows
+        s_tri = np.r_[compact.index, compact.index[backs]]
+        stats["back_patches"] = int(nb)
         if method == "progressive":
             opts = dict(_PROGRESSIVE_DEFAULTS, **options)
             if matrix is not None:
@@ -425,8 +476,8 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                 rays_fn = lambda: 0  # noqa: E731
             else:
                 rng = np.random.default_rng(seed)
-                total = _power(compact.E + reflected, compact.area)
-                p_ray = total / (opts["rays_per_patch"] * len(compact.index))
+                total = _power(s_E + s_refl, s_area)
+                p_ray = total / (opts["rays_per_patch"] * n_front)
                 min_rays = int(opts["min_rays"])
                 per_call = int(opts["max_rays_per_call"])
                 hres = opts.get("hemicube_resolution")
@@ -440,11 +491,13 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                     return Shooter.round_counts(np.maximum(np.ceil(P / p_ray), min_rays))
 
                 shooter = Shooter(scene)
-                n_patches = len(compact.index)
+                if nb:
+                    shooter.add_backs(compact.index[backs])
+                n_patches = len(s_tri)
                 # Rank of every patch along a Morton (Z-order) curve: unique sort keys.
-                spatial = np.empty(len(compact.index), np.int64)
-                spatial[np.argsort(morton_keys(scene.centroid[compact.index]), kind="stable")] = \
-                    np.arange(len(compact.index))
+                spatial = np.empty(n_patches, np.int64)
+                spatial[np.argsort(morton_keys(scene.centroid[s_tri]), kind="stable")] = \
+                    np.arange(n_patches)
                 slice_rays = min(1 << 15, per_call)
                 # Hits are reduced once this many are held (O(N) output per flush); small
                 # buffers stay in the core's cache.
@@ -454,6 +507,11 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                 acc = np.zeros((6, n_patches + 1))
                 # Row 0 is a dummy patch with normal 0; patch k is row k + 1.
                 normal_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
+                # Two-sided: row of the back patch of patch k (k + 1), 0 (the dummy) for none.
+                back_ext = None
+                if nb:
+                    back_ext = np.zeros(n_front + 1, np.int64)
+                    back_ext[1 + backs] = 1 + n_front + np.arange(nb)
                 # Rays queued per tracer, relative to a slice this thread traces itself.
                 backlog_factor = 3.0 * (caster.threads - 1) if caster.threads > 1 else 0.0
 
@@ -478,7 +536,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                     # A small batch is cut finer (down to 4k rays), so every worker gets work.
                     cut = int(min(slice_rays, max(1 << 12, int(counts.sum()) // 8)))
                     pieces = -(-counts // cut)
-                    pat = np.repeat(compact.index[shooters], pieces)
+                    pat = np.repeat(s_row[shooters], pieces)
                     split = pieces > 1                    # counts are already rounded
                     sub = counts.copy()
                     if split.any():
@@ -555,7 +613,10 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                         facing = dirs[:, 0] * nrm[:, 0]
                         facing += dirs[:, 1] * nrm[:, 1]
                         facing += dirs[:, 2] * nrm[:, 2]
-                        np.putmask(jb, facing >= 0.0, 0)
+                        if back_ext is None:
+                            np.putmask(jb, facing >= 0.0, 0)
+                        else:                             # counts on the back patch, if any
+                            np.copyto(jb, np.take(back_ext, jb, mode="clip"), where=facing >= 0.0)
                         wb = wbuf[:C, held:held + M]
                         for c in range(C):                # mode="clip": no buffered copy of out
                             np.take(pwT[c, sl], owner, out=wb[c], mode="clip")
@@ -577,12 +638,13 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                 max(int(opts["batch_rays"]), 16 * len(compact.index))
             max_batch = None if ray_counts is None else batch_rays // max(min_rays, 1) + 1
             r = progressive_refinement(
-                compact.E, compact.rho, compact.area, transport, reflected=reflected,
+                s_E, s_rho, s_area, transport, reflected=s_refl,
                 tolerance=tolerance, max_seconds=max_seconds, max_shots=options.get("max_shots"),
                 ray_counts=ray_counts, batch_rays=batch_rays, max_batch_patches=max_batch,
                 report=report)
-            B, dB = r["B"], r["dB"]
-            H_direct, H_indirect = r["H_emit"] + E_lights, r["H_refl"]
+            B, dB = r["B"][:n_front], r["dB"][:n_front]
+            B_back = r["B"][n_front:]
+            H_direct, H_indirect = r["H_emit"][:n_front] + E_lights, r["H_refl"][:n_front]
             residual = r["residual"]
             hit = r["hit_fraction"]
             stats.update(shots=r["shots"], iterations=r["iterations"], residual=residual,
@@ -630,11 +692,16 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
             caster.close()
     stats["seconds"] = time.perf_counter() - t0
     stats["hit_fraction"] = hit
+    back_radiosity = None
+    if scene.two_sided and method == "progressive" and matrix is None:
+        back_radiosity = np.zeros((scene.n_triangles, 3))
+        back_radiosity[compact.index[backs]] = B_back
     return Solution(compact.expand(B), compact.expand(dB), stats,
                     ambient=_ambient(compact.rho, compact.area, dB, hit),
                     reflectance=scene.reflectance,
                     irradiance_direct=compact.expand(H_direct),
-                    irradiance_indirect=compact.expand(H_indirect))
+                    irradiance_indirect=compact.expand(H_indirect),
+                    back_radiosity=back_radiosity)
 
 
 def _to_parents(emap, x, n_parent):
@@ -665,4 +732,6 @@ def _solve_on_elements(scene, method, form_factors, tolerance, max_seconds, seed
                     ambient=el.ambient, reflectance=scene.reflectance,
                     irradiance_direct=_to_parents(emap, el.irradiance_direct, T),
                     irradiance_indirect=_to_parents(emap, el.irradiance_indirect, T),
+                    back_radiosity=(None if el.back_radiosity is None else
+                                    _to_parents(emap, el.back_radiosity, T)),
                     elements=(emap, el))

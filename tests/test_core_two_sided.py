@@ -1,0 +1,91 @@
+"""Two-sided reflection (``PatchScene(two_sided=True)``): a face reflects on both sides,
+as Cycles' diffuse shader does, so which way a plane's normal points does not change the
+light it bounces onto the rest of the scene."""
+import numpy as np
+import pytest
+
+from radiosity_addon.core import PatchScene, PointLight, scenes, solve
+from radiosity_addon.core.reconstruct import corner_radiance
+
+FLOOR_V, FLOOR_T = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 8, 8)   # faces up
+NF = len(FLOOR_T)
+
+
+def floor_and_ceiling(ceiling_faces_down, two_sided):
+    """A floor and a ceiling plane 1 above it, a point light between them."""
+    u, v = ([0, 2, 0], [2, 0, 0]) if ceiling_faces_down else ([2, 0, 0], [0, 2, 0])
+    cv, ct = scenes.grid([-1, -1, 1], u, v, 8, 8)
+    T = NF + len(ct)
+    return PatchScene(np.vstack([FLOOR_V, cv]), np.vstack([FLOOR_T, ct + len(FLOOR_V)]),
+                      np.full((T, 3), 0.8), np.zeros((T, 3)),
+                      lights=[PointLight([0, 0, 0.5], [100, 100, 100])], two_sided=two_sided)
+
+
+def floor_light(sc, seeds=4):
+    """Mean floor radiance over a few seeds: patch level and corners (final gather)."""
+    patch, corner = [], []
+    for seed in range(seeds):
+        sol = solve(sc, tolerance=0.001, seed=seed, light_samples=256)
+        patch.append(sol.radiance[:NF].mean())
+        corner.append(corner_radiance(sc, sol, samples=64, final_gather=2, seed=seed)[:NF].mean())
+    return np.mean(patch), np.mean(corner), sol
+
+
+def test_a_plane_bounces_the_same_light_whichever_way_it_faces():
+    down = floor_and_ceiling(True, True)
+    up = floor_and_ceiling(False, True)
+    assert down.normal[NF, 2] == -1 and up.normal[NF, 2] == 1
+    p_down, c_down, s_down = floor_light(down)
+    p_up, c_up, s_up = floor_light(up)
+    # Measured: patch level 2.974 vs 2.975 (20 seeds, +-0.0025); corners 2.944 vs 2.953.
+    assert abs(p_up / p_down - 1) < 0.01, (p_up, p_down)
+    assert abs(c_up / c_down - 1) < 0.015, (c_up, c_down)
+    # The ceiling's lit side is its back when it faces up: the bake shows the front (dark,
+    # as Cycles bakes it), and the back's radiosity is what it bounces.
+    assert s_up.stats["back_patches"] > 0
+    assert s_up.radiosity[NF:].max() == 0.0
+    lit_down = s_down.radiosity[NF:].mean()
+    assert abs(s_up.back_radiosity[NF:].mean() / lit_down - 1) < 0.02
+    # One-sided, the same upward plane absorbs the light: the floor gets only the lamp.
+    p_one, c_one, _ = floor_light(floor_and_ceiling(False, False), seeds=1)
+    assert p_one < 0.7 * p_down and c_one < 0.7 * c_down
+
+
+def test_closed_box_has_no_back_patches_and_solves_bit_identically():
+    """The backs of a closed room's walls face the void and nothing lights them there: no
+    back patches, and the solve is the one-sided one, bit for bit."""
+    one = scenes.closed_box(n=2, rho=0.6, emission=1.0)
+    two = PatchScene(one.vertices, one.triangles, one.reflectance, one.emission, two_sided=True)
+    a = solve(one, tolerance=0.01, seed=3)
+    b = solve(two, tolerance=0.01, seed=3)
+    assert b.stats["back_patches"] == 0
+    assert np.array_equal(a.radiosity, b.radiosity)
+    assert not b.back_radiosity.any()
+
+
+def test_only_backs_that_see_other_surfaces_get_patches():
+    # A closed cube (outward normals) on the floor: its faces' backs are inside it, and the
+    # floor's underside sees only the void: no back patches.  A ceiling facing up: its
+    # back sees the floor, and those are the only back patches.
+    cube = scenes.merge(scenes._box_faces([-0.2, -0.2, 0.1], [0.2, 0.2, 0.5], 1, inward=False))
+    cv, ct = scenes.grid([-1, -1, 1], [2, 0, 0], [0, 2, 0], 4, 4)
+    V = np.vstack([FLOOR_V, cube[0], cv])
+    T = np.vstack([FLOOR_T, cube[1] + len(FLOOR_V), ct + len(FLOOR_V) + len(cube[0])])
+    lamp = [PointLight([0, 0, 0.8], [50, 50, 50])]
+    n = NF + len(cube[1])
+    sc = PatchScene(V[:len(FLOOR_V) + len(cube[0])], T[:n], np.full((n, 3), 0.5),
+                    np.zeros((n, 3)), lights=lamp, two_sided=True)
+    assert solve(sc, tolerance=0.01, seed=0).stats["back_patches"] == 0
+    sc = PatchScene(V, T, np.full((len(T), 3), 0.5), np.zeros((len(T), 3)), lights=lamp,
+                    two_sided=True)
+    sol = solve(sc, tolerance=0.01, seed=0)
+    assert sol.stats["back_patches"] == len(ct)
+    assert not sol.back_radiosity[:n].any() and sol.back_radiosity[n:].min() > 0
+
+
+@pytest.mark.parametrize("method", ["gauss-seidel"])
+def test_matrix_solvers_say_they_ignore_two_sided(method):
+    sc = floor_and_ceiling(False, True)
+    sol = solve(sc, method=method, tolerance=1e-3, seed=0, rays_per_patch=256)
+    assert "ignored" in sol.stats["two_sided"]
+    assert sol.back_radiosity is None
