@@ -452,12 +452,16 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
             e = direct_irradiance(scene, caster, pts, -scene.normal[compact.index[backs]][owner],
                                   sources, samples=samples, seed=seed + 104743)
             E_lights_b = group_mean(owner, e, nb)
-        s_area = np.r_[compact.area, compact.area[backs]]
-        s_rho = np.vstack([compact.rho, compact.rho[backs]])
-        s_E = np.vstack([compact.E, np.zeros((nb, 3))])
-        s_refl = np.vstack([reflected, compact.rho[backs] * E_lights_b])
-        s_row = np.r_[compact.index, scene.n_triangles + np.arange(nb)]   # Shooter rows
-        s_tri = np.r_[compact.index, compact.index[backs]]
+        # Per patch, fronts then backs (no copies without backs: 100 MB at 1M triangles).
+        s_area, s_rho, s_E, s_refl = compact.area, compact.rho, compact.E, reflected
+        s_row = s_tri = compact.index                   # Shooter rows; scene triangles
+        if nb:
+            s_area = np.r_[compact.area, compact.area[backs]]
+            s_rho = np.vstack([compact.rho, compact.rho[backs]])
+            s_E = np.vstack([compact.E, np.zeros((nb, 3))])
+            s_refl = np.vstack([reflected, compact.rho[backs] * E_lights_b])
+            s_row = np.r_[compact.index, scene.n_triangles + np.arange(nb)]
+            s_tri = np.r_[compact.index, compact.index[backs]]
         stats["back_patches"] = int(nb)
         if method == "progressive":
             opts = dict(_PROGRESSIVE_DEFAULTS, **options)
