@@ -127,8 +127,9 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     those (a floor corner that a wall standing on it buries is dark, and would darken
     the lit floor beside the wall).  ``back_fraction``: also return, per point, the
     fraction of its rays that hit the back of a face (1: the point is buried inside a
-    closed object).  ``reflected_back`` (T,3): the reflected radiance of the back sides
-    (two-sided scenes), which a ray that hits the back of a face reads; else a back absorbs.
+    closed object).  ``reflected_back`` (T,3,3) per corner or (T,3) per triangle: the
+    reflected radiance of the back sides (two-sided scenes; 0 where there is none), which
+    a ray that hits the back of a face reads; else a back absorbs.
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -155,7 +156,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     two_sided = reflected_back is not None and refl_ext is not None
     if two_sided:                     # then the back of primitive k is row 1 + n_prim + k
         rb = np.asarray(reflected_back, np.float32)[caster.prim_to_tri]
-        refl_ext = np.vstack([refl_ext, np.tile(rb, (1, 3))])
+        refl_ext = np.vstack([refl_ext, np.tile(rb, (1, 3)) if rb.ndim == 2 else rb.reshape(-1, 9)])
     emits_ext = None if emitters is None else np.r_[False, emitters.pdf_area[caster.prim_to_tri] > 0]
     valid_ext = (None if valid_corners is None or refl_ext is None else np.vstack([
         np.ones((1, 3), np.float32), np.asarray(valid_corners, np.float32)[caster.prim_to_tri]]

@@ -137,6 +137,37 @@ def corners_to_vertices(scene, corner_vals) -> np.ndarray:
                      np.repeat(scene.valid.astype(np.float64), 3))
     return out.reshape((V,) + xc.shape[2:])
 
+def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
+    """(T,3,3) reflected radiance at the back corners of the triangles with a back patch
+    (two-sided scenes; 0 elsewhere), what a gather ray that hits a back reads: direct
+    light evaluated at the corners, as for the fronts (a per-face value of a big plane
+    next to a lamp is as noisy as its 4 patch-level points), plus the back's patch-level
+    reflected light.  The back's own emission is found by the rays as light."""
+    from .direct import direct_irradiance, light_sources
+    from .lights import EmitterLight
+
+    T = scene.n_triangles
+    out = np.zeros((T, 3, 3))
+    backs = np.asarray(sol.backs, np.int64)
+    if len(backs) == 0:
+        return out
+    sources = [s for s in light_sources(scene, emitters=True) if not isinstance(s, EmitterLight)]
+    emitters = EmitterLight(scene)                  # light sampling alone (no MIS pair)
+    if emitters.emits():
+        sources.append(emitters)
+    tri = scene.tri_vertices[backs]
+    pts = (tri + 1e-3 * (tri.mean(axis=1, keepdims=True) - tri)).reshape(-1, 3)
+    nrm = -np.repeat(scene.normal[backs], 3, axis=0)
+    e = np.zeros((len(pts), 3))
+    if sources:
+        e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
+                              seed=seed + 179424673)
+    ind = (sol.back_irradiance_indirect[backs][:, None, :]
+           + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1))
+    out[backs] = scene.reflectance[backs][:, None, :] / np.pi * (e.reshape(-1, 3, 3) + ind)
+    return out
+
+
 def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed: int = 0,
                     caster=None, final_gather: int = 0, gather_samples: int = 256,
                     mis_rays=None) -> np.ndarray:
@@ -231,10 +262,9 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                 # darken the lit floor at the wall's foot.
                 valid = np.ones((T, 3), bool)
                 valid[tri_ok] = (back < 0.9).reshape(-1, 3)
-            # Two-sided scenes: a gather ray that hits the back of a face reads the back's
-            # patch value (reflected only: the back's own emission is found as light).
-            refl_back = (None if getattr(sol, "back_radiosity", None) is None
-                         else sol.back_radiosity / np.pi)
+            refl_back = None
+            if final_gather and getattr(sol, "backs", None) is not None:
+                refl_back = _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg)
             for bounce in range(int(final_gather)):
                 # Reflected radiance at every corner from the current estimate (direct light
                 # at the corners, indirect from the patches or the previous gather); the

@@ -47,8 +47,11 @@ class Solution:
     irradiance_direct: np.ndarray | None = None
     #: (T,3) irradiance from reflected light (what corner reconstruction interpolates)
     irradiance_indirect: np.ndarray | None = None
-    #: (T,3) radiosity of the back sides (two-sided scenes; 0 where a back is buried)
+    #: two-sided scenes: (T,3) radiosity of the back sides (0 where a triangle has no back
+    #: patch), the irradiance of its reflected-light part, and (K,) the triangles with one
     back_radiosity: np.ndarray | None = None
+    back_irradiance_indirect: np.ndarray | None = None
+    backs: np.ndarray | None = None
 
     @property
     def radiance(self) -> np.ndarray:
@@ -647,7 +650,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                 ray_counts=ray_counts, batch_rays=batch_rays, max_batch_patches=max_batch,
                 report=report)
             B, dB = r["B"][:n_front], r["dB"][:n_front]
-            B_back = r["B"][n_front:]
+            B_back, H_back = r["B"][n_front:], r["H_refl"][n_front:]
             H_direct, H_indirect = r["H_emit"][:n_front] + E_lights, r["H_refl"][:n_front]
             residual = r["residual"]
             hit = r["hit_fraction"]
@@ -696,16 +699,20 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
             caster.close()
     stats["seconds"] = time.perf_counter() - t0
     stats["hit_fraction"] = hit
-    back_radiosity = None
+    back_radiosity = back_indirect = back_tris = None
     if scene.two_sided and method == "progressive" and matrix is None:
+        back_tris = compact.index[backs]
         back_radiosity = np.zeros((scene.n_triangles, 3))
-        back_radiosity[compact.index[backs]] = B_back
+        back_radiosity[back_tris] = B_back
+        back_indirect = np.zeros((scene.n_triangles, 3))
+        back_indirect[back_tris] = H_back
     return Solution(compact.expand(B), compact.expand(dB), stats,
                     ambient=_ambient(compact.rho, compact.area, dB, hit),
                     reflectance=scene.reflectance,
                     irradiance_direct=compact.expand(H_direct),
                     irradiance_indirect=compact.expand(H_indirect),
-                    back_radiosity=back_radiosity)
+                    back_radiosity=back_radiosity, back_irradiance_indirect=back_indirect,
+                    backs=back_tris)
 
 
 def _to_parents(emap, x, n_parent):
@@ -738,4 +745,7 @@ def _solve_on_elements(scene, method, form_factors, tolerance, max_seconds, seed
                     irradiance_indirect=_to_parents(emap, el.irradiance_indirect, T),
                     back_radiosity=(None if el.back_radiosity is None else
                                     _to_parents(emap, el.back_radiosity, T)),
+                    back_irradiance_indirect=(None if el.back_irradiance_indirect is None else
+                                              _to_parents(emap, el.back_irradiance_indirect, T)),
+                    backs=None if el.backs is None else np.unique(emap.parent[el.backs]),
                     elements=(emap, el))
