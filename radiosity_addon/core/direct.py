@@ -8,7 +8,7 @@ import numpy as np
 from .lights import EmitterLight, SkyLight
 from .sampling import R4_STARTS, frames_of, r4_windows, r_sequence
 
-__all__ = ["light_sources", "direct_irradiance", "patch_points", "corner_gather"]
+__all__ = ["light_sources", "direct_irradiance", "patch_points", "corner_gather", "HitLight"]
 
 _RAYS_PER_CHUNK = 1 << 17
 
@@ -33,24 +33,27 @@ def light_sources(scene, emitters=True):
     return out
 
 
-def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0):
+def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
+                      split=False):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
     Roberts' R_4 sequence from a random start per point and source, ``r4_windows``); a
     sample counts when its shadow ray reaches the source.  The sky's cosine-weighted
-    directions come from the shared table, turned into each point's frame.
+    directions come from the shared table, turned into each point's frame.  ``serial``:
+    all on the calling thread (a caller that is already one of the caster's workers).
+    ``split``: (len(sources), M, 3), each source's part (their sum is the usual result).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
     M = len(X)
-    E = np.zeros((M, 3))
+    E = np.zeros((len(sources), M, 3))
     if M == 0 or not sources:
-        return E
+        return E if split else np.zeros((M, 3))
     S = max(int(samples), 1)
     eps = scene.ray_epsilon()
     rng = np.random.default_rng(seed)
-    chunks = _chunks(M, S, caster.threads)
+    chunks = [(0, M)] if serial else _chunks(M, S, caster.threads)
     starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in chunks for _ in sources]
     raw = r4_windows(S, raw=True)                     # (starts, S, 4): the sample points
     rows = r4_windows(S)                              # the same, as [1, b, c, x, y, z]
@@ -61,8 +64,8 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
         # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
         org_all = np.repeat((X[a:b] + eps * N[a:b]).astype(np.float32), S, axis=0)
         Xr = Nr = frames = None
-        out = np.zeros((m, 3))
-        for src, start in zip(sources, start_k):
+        outs = np.zeros((len(sources), m, 3))
+        for out, src, start in zip(outs, sources, start_k):
             if isinstance(src, SkyLight):
                 # Cosine-weighted directions in the point's frame; every sample counts.
                 if frames is None:
@@ -92,11 +95,12 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             else:
                 for c in range(3):
                     out[:, c] += np.bincount(vis // S, weights=contrib[vis, c], minlength=m)
-        return out / S
+        return outs / S
 
-    for (a, b), part in zip(chunks, caster.map(work, list(range(len(chunks))))):
-        E[a:b] = part
-    return E
+    parts = [work(0)] if serial else caster.map(work, list(range(len(chunks))))
+    for (a, b), part in zip(chunks, parts):
+        E[:, a:b] = part
+    return E if split else E.sum(axis=0)
 
 
 def patch_points(scene, patches, per_patch, seed=0):
@@ -113,8 +117,25 @@ def patch_points(scene, patches, per_patch, seed=0):
     return pts, owner
 
 
+class HitLight:
+    """For :func:`corner_gather`: faces whose hits take the direct light at the hit point
+    itself (one shadow ray per source) instead of the interpolated corner values.
+
+    ``front`` / ``back`` (T,) bool: the faces (sides); ``indirect`` / ``back_indirect``
+    (T,3,3): the reflected radiance of their indirect light per corner, interpolated;
+    ``sources``: the lights, sky and emitters to sample."""
+
+    def __init__(self, sources, front, indirect, back=None, back_indirect=None):
+        self.sources = sources
+        self.front = np.asarray(front, bool)
+        self.indirect = indirect
+        self.back = np.zeros_like(self.front) if back is None else np.asarray(back, bool)
+        self.back_indirect = np.zeros_like(indirect) if back_indirect is None else back_indirect
+
+
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
-                  seed=0, valid_corners=None, back_fraction=False, reflected_back=None):
+                  seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
+                  hit_light=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -162,6 +183,20 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         np.ones((1, 3), np.float32), np.asarray(valid_corners, np.float32)[caster.prim_to_tri]]
         + ([np.ones((n_prim, 3), np.float32)] if two_sided else [])))
     partial_ext = None if valid_ext is None else valid_ext.min(axis=1) < 1
+    # Next-event estimation at the hits on chosen faces (HitLight), per table row.
+    nee_ext = ind_ext = rho_ext = None
+    if hit_light is not None and refl_ext is not None:
+        p2t = caster.prim_to_tri
+        sides = 2 if two_sided else 1
+        nee_ext = np.r_[False, hit_light.front[p2t],
+                        hit_light.back[p2t] if two_sided else np.zeros(0, bool)]
+        ind_rows = [np.asarray(hit_light.indirect, np.float32)[p2t].reshape(-1, 9)]
+        if two_sided:
+            ind_rows.append(np.asarray(hit_light.back_indirect, np.float32)[p2t].reshape(-1, 9))
+        ind_ext = np.vstack([np.zeros((1, 9), np.float32)] + ind_rows)
+        rho_ext = np.vstack([np.zeros((1, 3))] + [scene.reflectance[p2t] / np.pi] * sides)
+        if not nee_ext.any():
+            nee_ext = None
     Le = scene.emission
 
     def work(k):
@@ -208,12 +243,31 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                     q = q[ok]
                     w0[q], bu[q], bv[q] = wq[:, 0], wq[:, 1], wq[:, 2]
             ih = h // samples                                 # a point's rays are consecutive
+            q = None if nee_ext is None else np.flatnonzero(np.take(nee_ext, jh, mode="clip"))
+            if q is not None and len(q):
+                # Faces whose corners miss their light (a big face next to a lamp): the
+                # direct light at the hit point itself, plus the interpolated indirect.
+                hq = h[q]
+                tq = caster.prim_to_tri[prim[hq]]
+                uq, vq = hu[hq].astype(np.float64), hv[hq].astype(np.float64)
+                tv = scene.tri_vertices[tq]
+                P = (1 - uq - vq)[:, None] * tv[:, 0] + uq[:, None] * tv[:, 1] + vq[:, None] * tv[:, 2]
+                side = np.where(jh[q] > n_prim, -1.0, 1.0)
+                Eq = direct_irradiance(scene, caster, P, scene.normal[tq] * side[:, None],
+                                       hit_light.sources, samples=1, seed=seed + 7 * k + 1,
+                                       serial=True)
+                ind = np.take(ind_ext, jh[q], axis=0)
+                wq3 = np.stack([w0[q], bu[q], bv[q]], axis=1).astype(np.float64)
+                fixed = np.take(rho_ext, jh[q], axis=0) * Eq + np.einsum(
+                    "qk,qkc->qc", wq3, ind.reshape(-1, 3, 3))
             at = np.empty(len(h), np.float32)
             tmp = np.empty(len(h), np.float32)
             for c in range(3):
                 np.multiply(rows[:, c], w0, out=at)
                 at += np.multiply(rows[:, 3 + c], bu, out=tmp)
                 at += np.multiply(rows[:, 6 + c], bv, out=tmp)
+                if q is not None and len(q):
+                    at[q] = fixed[:, c]
                 out_r[:, c] = np.bincount(ih, weights=at, minlength=m)
         if emitters is not None:
             em = np.take(emits_ext, j, mode="clip")

@@ -137,20 +137,32 @@ def corners_to_vertices(scene, corner_vals) -> np.ndarray:
                      np.repeat(scene.valid.astype(np.float64), 3))
     return out.reshape((V,) + xc.shape[2:])
 
+def _hit_light_faces(E_corner, E_patch):
+    """(T,) faces whose corner-interpolated direct light misses their light: the mean of
+    the corner values and the patch-level average differ by more than 10 % (a big face
+    next to a lamp, whose hot spot no corner sees)."""
+    c = np.asarray(E_corner).sum(axis=2).mean(axis=1)
+    p = np.asarray(E_patch).sum(axis=1)
+    big = np.maximum(c, p)
+    return np.abs(c - p) > 0.1 * big + 1e-12 * max(float(big.max(initial=0.0)), 1e-300)
+
+
 def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
-    """(T,3,3) reflected radiance at the back corners of the triangles with a back patch
-    (two-sided scenes; 0 elsewhere), what a gather ray that hits a back reads: direct
-    light evaluated at the corners, as for the fronts (a per-face value of a big plane
-    next to a lamp is as noisy as its 4 patch-level points), plus the back's patch-level
-    reflected light.  The back's own emission is found by the rays as light."""
+    """Two-sided scenes: what a gather ray that hits a back reads, for the triangles with
+    a back patch (0 elsewhere): (reflected radiance (T,3,3), its indirect part (T,3,3),
+    faces whose corners miss their light (T,) bool).  Direct light is evaluated at the
+    corners, as for the fronts; the indirect is the back's patch value.  The back's own
+    emission is found by the rays as light."""
     from .direct import direct_irradiance, light_sources
     from .lights import EmitterLight
 
     T = scene.n_triangles
     out = np.zeros((T, 3, 3))
+    ind_out = np.zeros((T, 3, 3))
+    flags = np.zeros(T, bool)
     backs = np.asarray(sol.backs, np.int64)
     if len(backs) == 0:
-        return out
+        return out, ind_out, flags
     sources = [s for s in light_sources(scene, emitters=True) if not isinstance(s, EmitterLight)]
     emitters = EmitterLight(scene)                  # light sampling alone (no MIS pair)
     if emitters.emits():
@@ -158,14 +170,21 @@ def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
     tri = scene.tri_vertices[backs]
     pts = (tri + 1e-3 * (tri.mean(axis=1, keepdims=True) - tri)).reshape(-1, 3)
     nrm = -np.repeat(scene.normal[backs], 3, axis=0)
-    e = np.zeros((len(pts), 3))
+    es = np.zeros((1, len(pts), 3))
     if sources:
-        e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
-                              seed=seed + 179424673)
+        es = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
+                               seed=seed + 179424673, split=True)
+    n_lamps = len(sources) - (1 if emitters.emits() else 0)
+    e = es.sum(axis=0).reshape(-1, 3, 3)
+    e_lamps = es[:n_lamps].sum(axis=0).reshape(-1, 3, 3)
     ind = (sol.back_irradiance_indirect[backs][:, None, :]
            + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1))
-    out[backs] = scene.reflectance[backs][:, None, :] / np.pi * (e.reshape(-1, 3, 3) + ind)
-    return out
+    rho_pi = scene.reflectance[backs][:, None, :] / np.pi
+    out[backs] = rho_pi * (e + ind)
+    ind_out[backs] = rho_pi * (e - e_lamps + ind)   # all but the lamps' direct light
+    if sol.back_irradiance_lights is not None:
+        flags[backs] = _hit_light_faces(e_lamps, sol.back_irradiance_lights[backs])
+    return out, ind_out, flags
 
 
 def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed: int = 0,
@@ -191,7 +210,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     L = Le + rho_d / pi * (E_direct + E_indirect) with rho_d the scene's
     display_reflectance; degenerate triangles get 0.
     """
-    from .direct import corner_gather, direct_irradiance, light_sources
+    from .direct import HitLight, corner_gather, direct_irradiance, light_sources
     from .lights import EmitterLight
     from .raycast import RayCaster
 
@@ -231,8 +250,11 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
         own = caster is None
         caster = caster or RayCaster(scene)
         try:
-            e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
-                                  seed=seed + 15485863)
+            es = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
+                                   seed=seed + 15485863, split=True)
+            e = es.sum(axis=0)
+            lamp = [k for k, s in enumerate(sources) if not isinstance(s, EmitterLight)]
+            e_lamps = es[lamp].sum(axis=0)          # lights and sky only
             back = None            # per corner: the fraction of cosine rays that hit backs
             if emitters is not None:
                 # The other half of the MIS pair: mis_rays cosine rays.
@@ -262,17 +284,35 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                 # darken the lit floor at the wall's foot.
                 valid = np.ones((T, 3), bool)
                 valid[tri_ok] = (back < 0.9).reshape(-1, 3)
-            refl_back = None
+            refl_back = back_ind = back_flags = None
             if final_gather and getattr(sol, "backs", None) is not None:
-                refl_back = _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg)
+                refl_back, back_ind, back_flags = _back_corner_radiance(scene, sol, caster, samples,
+                                                                        seed, angle_deg)
+            # Faces whose corners miss their direct light (a big face next to a lamp): the
+            # gather takes the direct light at its hit points there (next-event estimation).
+            # Lights and sky only: an emissive face's light stays interpolated (its patch
+            # values come from noisy shots, so a comparison would flag faces at random).
+            front_flags = np.zeros(T, bool)
+            lamp_dir = np.zeros((T, 3, 3))          # per corner: direct light from lights, sky
+            lamp_dir[tri_ok] = e_lamps.reshape(-1, 3, 3)
+            if final_gather and getattr(sol, "irradiance_lights", None) is not None:
+                front_flags[tri_ok] = _hit_light_faces(lamp_dir[tri_ok], sol.irradiance_lights[tri_ok])
+            nee_sources = [sources[k] for k in lamp]
+            use_nee = bool(nee_sources) and (front_flags.any() or
+                                             (back_flags is not None and back_flags.any()))
+            rho_pi = scene.reflectance[:, None, :] / np.pi
             for bounce in range(int(final_gather)):
                 # Reflected radiance at every corner from the current estimate (direct light
                 # at the corners, indirect from the patches or the previous gather); the
                 # gather rays read it, interpolated, where they land.
-                refl = scene.reflectance[:, None, :] / np.pi * (field_dir + field_ind)
+                refl = rho_pi * (field_dir + field_ind)
+                # (At such hits: the lights' direct light there, plus the rest interpolated.)
+                hit_light = (HitLight(nee_sources, front_flags, rho_pi * (field_dir - lamp_dir + field_ind),
+                                      back_flags, back_ind) if use_nee else None)
                 _, gr = corner_gather(scene, caster, pts, nrm, refl, None,
                                       samples=gather_samples, seed=seed + 49979687 + bounce,
-                                      valid_corners=valid, reflected_back=refl_back)
+                                      valid_corners=valid, reflected_back=refl_back,
+                                      hit_light=hit_light)
                 field_ind = field_ind.copy()
                 field_ind[tri_ok] = gr.reshape(-1, 3, 3)
                 ind = smooth_corner_values(scene, field_ind, angle_deg)

@@ -47,9 +47,12 @@ class Solution:
     irradiance_direct: np.ndarray | None = None
     #: (T,3) irradiance from reflected light (what corner reconstruction interpolates)
     irradiance_indirect: np.ndarray | None = None
+    #: (T,3) the part of irradiance_direct from lights and sky (not emissive patches)
+    irradiance_lights: np.ndarray | None = None
     #: two-sided scenes: (T,3) radiosity of the back sides (0 where a triangle has no back
     #: patch), the irradiance of its reflected-light part, and (K,) the triangles with one
     back_radiosity: np.ndarray | None = None
+    back_irradiance_lights: np.ndarray | None = None
     back_irradiance_indirect: np.ndarray | None = None
     backs: np.ndarray | None = None
 
@@ -431,13 +434,16 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
             caster = RayCaster(scene, options.get("threads"))
         # Direct light of lights and sky at patch level: its reflection is unshot radiosity.
         E_lights = np.zeros_like(compact.E)
+        E_only_lights = E_lights                  # without the emitters' backs (for the bake)
+        lamp = np.array([not isinstance(s, EmitterLight) for s in sources], bool)
         if sources:
             per_patch = 4
             samples = max(1, int(options.get("light_samples", 64)) // per_patch)
             pts, owner = patch_points(scene, compact.index, per_patch, seed=seed + 7919)
             e = direct_irradiance(scene, caster, pts, scene.normal[compact.index][owner], sources,
-                                  samples=samples, seed=seed + 104729)
-            E_lights = group_mean(owner, e, len(compact.index))
+                                  samples=samples, seed=seed + 104729, split=True)
+            E_lights = group_mean(owner, e.sum(axis=0), len(compact.index))
+            E_only_lights = group_mean(owner, e[lamp].sum(axis=0), len(compact.index))
         reflected = compact.rho * E_lights
         # Two-sided reflection: back patches after the fronts (progressive ray casting).
         n_front = len(compact.index)
@@ -447,14 +453,15 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         elif scene.two_sided:
             stats["two_sided"] = "ignored: back sides need the progressive ray-cast solve"
         nb = len(backs)
-        E_lights_b = np.zeros((nb, 3))
+        E_lights_b = E_only_lights_b = np.zeros((nb, 3))
         if nb and sources:
             per_patch = 4
             samples = max(1, int(options.get("light_samples", 64)) // per_patch)
             pts, owner = patch_points(scene, compact.index[backs], per_patch, seed=seed + 7927)
             e = direct_irradiance(scene, caster, pts, -scene.normal[compact.index[backs]][owner],
-                                  sources, samples=samples, seed=seed + 104743)
-            E_lights_b = group_mean(owner, e, nb)
+                                  sources, samples=samples, seed=seed + 104743, split=True)
+            E_lights_b = group_mean(owner, e.sum(axis=0), nb)
+            E_only_lights_b = group_mean(owner, e[lamp].sum(axis=0), nb)
         # Per patch, fronts then backs (no copies without backs: 100 MB at 1M triangles).
         s_area, s_rho, s_E, s_refl = compact.area, compact.rho, compact.E, reflected
         s_row = s_tri = compact.index                   # Shooter rows; scene triangles
@@ -651,6 +658,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                 report=report)
             B, dB = r["B"][:n_front], r["dB"][:n_front]
             B_back, H_back = r["B"][n_front:], r["H_refl"][n_front:]
+            H_back_dir = E_only_lights_b
             H_direct, H_indirect = r["H_emit"][:n_front] + E_lights, r["H_refl"][:n_front]
             residual = r["residual"]
             hit = r["hit_fraction"]
@@ -699,19 +707,23 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
             caster.close()
     stats["seconds"] = time.perf_counter() - t0
     stats["hit_fraction"] = hit
-    back_radiosity = back_indirect = back_tris = None
+    back_radiosity = back_direct = back_indirect = back_tris = None
     if scene.two_sided and method == "progressive" and matrix is None:
         back_tris = compact.index[backs]
         back_radiosity = np.zeros((scene.n_triangles, 3))
         back_radiosity[back_tris] = B_back
         back_indirect = np.zeros((scene.n_triangles, 3))
         back_indirect[back_tris] = H_back
+        back_direct = np.zeros((scene.n_triangles, 3))
+        back_direct[back_tris] = H_back_dir
     return Solution(compact.expand(B), compact.expand(dB), stats,
                     ambient=_ambient(compact.rho, compact.area, dB, hit),
                     reflectance=scene.reflectance,
                     irradiance_direct=compact.expand(H_direct),
                     irradiance_indirect=compact.expand(H_indirect),
-                    back_radiosity=back_radiosity, back_irradiance_indirect=back_indirect,
+                    irradiance_lights=compact.expand(E_only_lights),
+                    back_radiosity=back_radiosity, back_irradiance_lights=back_direct,
+                    back_irradiance_indirect=back_indirect,
                     backs=back_tris)
 
 
@@ -743,8 +755,12 @@ def _solve_on_elements(scene, method, form_factors, tolerance, max_seconds, seed
                     ambient=el.ambient, reflectance=scene.reflectance,
                     irradiance_direct=_to_parents(emap, el.irradiance_direct, T),
                     irradiance_indirect=_to_parents(emap, el.irradiance_indirect, T),
+                    irradiance_lights=(None if el.irradiance_lights is None else
+                                       _to_parents(emap, el.irradiance_lights, T)),
                     back_radiosity=(None if el.back_radiosity is None else
                                     _to_parents(emap, el.back_radiosity, T)),
+                    back_irradiance_lights=(None if el.back_irradiance_lights is None else
+                                            _to_parents(emap, el.back_irradiance_lights, T)),
                     back_irradiance_indirect=(None if el.back_irradiance_indirect is None else
                                               _to_parents(emap, el.back_irradiance_indirect, T)),
                     backs=None if el.backs is None else np.unique(emap.parent[el.backs]),
