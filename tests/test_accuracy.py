@@ -392,6 +392,20 @@ def test_plane_facing_away_still_bounces_light_like_cycles(bpy_clean):
     assert one[plane.name].mean() < 0.85 * r.mean()          # without the bounce: too dark
 
 
+@pytest.mark.parametrize("faces_down", [True, False])
+def test_one_quad_ceiling_just_above_a_lamp_matches_cycles(bpy_clean, faces_down):
+    """Low-poly: the ceiling is one quad, and the lamp 0.2 under it lights a hot spot that
+    none of its corners sees.  The final gather takes the lamp's light at its hit points
+    on such a face (else the floor's bounce light came out 43 % too dark)."""
+    bpy = bpy_clean
+    plane = floor_plane(bpy, n=8)
+    u, v = ((0, 2, 0), (2, 0, 0)) if faces_down else ((2, 0, 0), (0, 2, 0))
+    grid_mesh(bpy, "Ceiling", (-1, -1, 1.0), u, v, 1, diffuse(bpy, "Ceiling", (RHO,) * 3))
+    add_light(bpy, "POINT", loc=(0.3, 0.2, 0.8), energy=100.0, shadow_soft_size=0.0)
+    err, ratio, x, r = compare(bpy, [plane], samples=1024)
+    assert err < 0.05 and abs(ratio - 1) < 0.04, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+
+
 def box(bpy, name, center, size, material, n=2):
     """An axis-aligned box of quads facing outward (n x n per side)."""
     c = np.asarray(center, float)

@@ -104,11 +104,13 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
 
 
 def patch_points(scene, patches, per_patch, seed=0):
-    """Stratified points on ``patches`` (``per_patch`` each): (P*per_patch, 3), owner."""
+    """Stratified points on ``patches``, ``per_patch`` each (an int, or one count per
+    patch): (points, 3) and the owner of each point."""
     rng = np.random.default_rng(seed)
     P = len(patches)
-    owner = np.repeat(np.arange(P), per_patch)
-    k = np.tile(np.arange(per_patch), P)
+    counts = np.broadcast_to(np.asarray(per_patch, np.int64), (P,))
+    owner = np.repeat(np.arange(P), counts)
+    k = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
     s = r_sequence(k, rng.random((P, 2))[owner], 2)
     tri = scene.tri_vertices[patches][owner]
     su = np.sqrt(s[:, 0])

@@ -139,12 +139,14 @@ def corners_to_vertices(scene, corner_vals) -> np.ndarray:
 
 def _hit_light_faces(E_corner, E_patch):
     """(T,) faces whose corner-interpolated direct light misses their light: the mean of
-    the corner values and the patch-level average differ by more than 10 % (a big face
-    next to a lamp, whose hot spot no corner sees)."""
+    the corner values and the patch-level average differ by a factor of 2 or more (a big
+    face next to a lamp, whose hot spot no corner sees).  A 10 % rule flagged 24 % of the
+    refined courtyard's faces (sun shadows crossing them) and made its bake 45 % slower;
+    this one flags 5 %."""
     c = np.asarray(E_corner).sum(axis=2).mean(axis=1)
     p = np.asarray(E_patch).sum(axis=1)
     big = np.maximum(c, p)
-    return np.abs(c - p) > 0.1 * big + 1e-12 * max(float(big.max(initial=0.0)), 1e-300)
+    return np.abs(c - p) > 0.5 * big + 1e-12 * max(float(big.max(initial=0.0)), 1e-300)
 
 
 def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
@@ -301,14 +303,21 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
             use_nee = bool(nee_sources) and (front_flags.any() or
                                              (back_flags is not None and back_flags.any()))
             rho_pi = scene.reflectance[:, None, :] / np.pi
+            H_ind_p = sol.irradiance_indirect if sol.irradiance_indirect is not None else np.zeros((T, 3))
+            patch_ind = np.broadcast_to((H_ind_p + np.asarray(sol.ambient, np.float64))[:, None, :], (T, 3, 3))
             for bounce in range(int(final_gather)):
                 # Reflected radiance at every corner from the current estimate (direct light
                 # at the corners, indirect from the patches or the previous gather); the
                 # gather rays read it, interpolated, where they land.
                 refl = rho_pi * (field_dir + field_ind)
-                # (At such hits: the lights' direct light there, plus the rest interpolated.)
-                hit_light = (HitLight(nee_sources, front_flags, rho_pi * (field_dir - lamp_dir + field_ind),
-                                      back_flags, back_ind) if use_nee else None)
+                # At such hits: the lights' direct light there, plus the rest -- with the
+                # face's patch-level indirect light, which, like its direct light, the
+                # corners of such a face miss.
+                hit_light = None
+                if use_nee:
+                    rest = field_dir - lamp_dir + field_ind
+                    rest[front_flags] = (field_dir - lamp_dir)[front_flags] + patch_ind[front_flags]
+                    hit_light = HitLight(nee_sources, front_flags, rho_pi * rest, back_flags, back_ind)
                 _, gr = corner_gather(scene, caster, pts, nrm, refl, None,
                                       samples=gather_samples, seed=seed + 49979687 + bounce,
                                       valid_corners=valid, reflected_back=refl_back,

@@ -308,6 +308,15 @@ def matrix_solve(F, rho, E, area, method="gauss-seidel", *, tolerance=1e-3, omeg
     return B, it, history, cancelled
 
 
+def _points_per_patch(area, base, reference=None):
+    """Patch-level direct-light points per patch: ``base``, and more on patches larger than
+    the median (by the square root of the ratio, at most 16x): a big face next to a lamp
+    is otherwise as noisy as its few points."""
+    ref = np.median(area if reference is None else reference) if len(area) else 1.0
+    r = np.sqrt(np.asarray(area) / max(float(ref), 1e-300))
+    return np.clip(np.rint(base * r), base, 16 * base).astype(np.int64)
+
+
 def _exposed_backs(scene, caster, compact, seed, samples=16):
     """Compact positions of the patches whose back side gets a patch of its own.
 
@@ -439,7 +448,8 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         if sources:
             per_patch = 4
             samples = max(1, int(options.get("light_samples", 64)) // per_patch)
-            pts, owner = patch_points(scene, compact.index, per_patch, seed=seed + 7919)
+            pts, owner = patch_points(scene, compact.index, _points_per_patch(compact.area, per_patch),
+                                      seed=seed + 7919)
             e = direct_irradiance(scene, caster, pts, scene.normal[compact.index][owner], sources,
                                   samples=samples, seed=seed + 104729, split=True)
             E_lights = group_mean(owner, e.sum(axis=0), len(compact.index))
@@ -457,7 +467,9 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         if nb and sources:
             per_patch = 4
             samples = max(1, int(options.get("light_samples", 64)) // per_patch)
-            pts, owner = patch_points(scene, compact.index[backs], per_patch, seed=seed + 7927)
+            pts, owner = patch_points(scene, compact.index[backs],
+                                      _points_per_patch(compact.area[backs], per_patch, compact.area),
+                                      seed=seed + 7927)
             e = direct_irradiance(scene, caster, pts, -scene.normal[compact.index[backs]][owner],
                                   sources, samples=samples, seed=seed + 104743, split=True)
             E_lights_b = group_mean(owner, e.sum(axis=0), nb)
