@@ -125,7 +125,7 @@ class HitLight:
 
     ``front`` / ``back`` (T,) bool: the faces (sides); ``indirect`` / ``back_indirect``
     (T,3,3): the reflected radiance of their indirect light per corner, interpolated;
-    ``sources``: the lights, sky and emitters to sample."""
+    ``sources``: the lights and sky to sample (emissive faces stay interpolated)."""
 
     def __init__(self, sources, front, indirect, back=None, back_indirect=None):
         self.sources = sources
