@@ -134,7 +134,8 @@ class BakeReport:
         if self.refine:
             from . import refine as _refine
             refined = "; " + _refine.summary(self.refine)
-        return (f"Radiosity: {baked} object(s), {self.patches} patches, {self.rays / 1e6:.2f}M rays, "
+        backs = f" ({self.back_patches} two-sided)" if self.back_patches else ""
+        return (f"Radiosity: {baked} object(s), {self.patches} patches{backs}, {self.rays / 1e6:.2f}M rays, "
                 f"{self.shots} shots, {self.seconds:.1f} s, residual {100 * self.residual:.2f}%{refined}")
 
 
