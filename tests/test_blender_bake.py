@@ -518,3 +518,4 @@ def test_matrix_solvers_agree_with_progressive(bpy_clean, method):
     report = bake(settings=settings(bpy, method=method, rays_per_patch=512, tolerance=0.001))
     assert report.method == {"JACOBI": "jacobi", "GAUSS_SEIDEL": "gauss-seidel", "SOR": "sor"}[method]
     assert color_array(floor, "Radiosity")[:, :3].mean() == pytest.approx(ref, rel=0.1)
+    assert any("Two-Sided Surfaces needs the Progressive solver" in w for w in report.warnings)

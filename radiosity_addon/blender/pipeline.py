@@ -326,6 +326,9 @@ class BakeJob:
 
         ``colors``: the solution's :meth:`colors`, when already computed (worker thread)."""
         stats = solution.stats
+        if "two_sided" in stats and self.settings.two_sided:
+            self.warnings.append("Two-Sided Surfaces needs the Progressive solver: this bake "
+                                 "absorbs the light that reaches the back of a face")
         report = self._report(stats)
         if report.cancelled:
             self.restore()
