@@ -406,6 +406,17 @@ def test_one_quad_ceiling_just_above_a_lamp_matches_cycles(bpy_clean, faces_down
     assert err < 0.05 and abs(ratio - 1) < 0.04, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
 
 
+def test_one_quad_ceiling_just_above_a_glowing_panel_matches_cycles(bpy_clean):
+    """The same with an emissive quad 0.2 under the one-quad ceiling for the lamp."""
+    bpy = bpy_clean
+    plane = floor_plane(bpy, n=8)
+    grid_mesh(bpy, "Ceiling", (-1, -1, 1.0), (0, 2, 0), (2, 0, 0), 1, diffuse(bpy, "Ceiling", (RHO,) * 3))
+    grid_mesh(bpy, "Panel", (0.2, 0.1, 0.8), (0.2, 0, 0), (0, 0.2, 0), 1,
+              emission(bpy, "Glow", (1, 1, 1), 50.0))                         # faces up
+    err, ratio, x, r = compare(bpy, [plane], samples=1024)
+    assert err < 0.05 and abs(ratio - 1) < 0.05, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+
+
 def box(bpy, name, center, size, material, n=2):
     """An axis-aligned box of quads facing outward (n x n per side)."""
     c = np.asarray(center, float)

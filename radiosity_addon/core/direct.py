@@ -33,8 +33,7 @@ def light_sources(scene, emitters=True):
     return out
 
 
-def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
-                      split=False):
+def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
@@ -42,14 +41,13 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     sample counts when its shadow ray reaches the source.  The sky's cosine-weighted
     directions come from the shared table, turned into each point's frame.  ``serial``:
     all on the calling thread (a caller that is already one of the caster's workers).
-    ``split``: (len(sources), M, 3), each source's part (their sum is the usual result).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
     M = len(X)
-    E = np.zeros((len(sources), M, 3))
+    E = np.zeros((M, 3))
     if M == 0 or not sources:
-        return E if split else np.zeros((M, 3))
+        return E
     S = max(int(samples), 1)
     eps = scene.ray_epsilon()
     rng = np.random.default_rng(seed)
@@ -64,8 +62,8 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
         # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
         org_all = np.repeat((X[a:b] + eps * N[a:b]).astype(np.float32), S, axis=0)
         Xr = Nr = frames = None
-        outs = np.zeros((len(sources), m, 3))
-        for out, src, start in zip(outs, sources, start_k):
+        out = np.zeros((m, 3))
+        for src, start in zip(sources, start_k):
             if isinstance(src, SkyLight):
                 # Cosine-weighted directions in the point's frame; every sample counts.
                 if frames is None:
@@ -86,21 +84,32 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
                 live = np.flatnonzero(contrib.max(axis=1) > 0)
             if len(live) == 0:
                 continue
-            dl = dist[live]
+            dl, dirs, orgs = dist[live], d[live], org_all[live]
+            fin = np.flatnonzero(np.isfinite(dl))
+            if len(fin):
+                # Aim from the nudged origin itself, and stop short of the sample point
+                # along that ray.  (Aiming from the surface point and stopping 2 eps short
+                # crossed an emitter's plane first when it is seen at a grazing angle --
+                # its own triangle then blocked the sample: a lit ceiling beside a glowing
+                # panel came out dark.)
+                v = Xr[live[fin]] + dirs[fin] * dl[fin, None] - orgs[fin]
+                L = np.maximum(np.linalg.norm(v, axis=1), 1e-30)
+                dirs[fin] = v / L[:, None]
+                dl[fin] = L
             lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * eps, 1e30)
-            blocked = caster.occluded(org_all[live], d[live], np.maximum(lim, 0.0), serial=True)
+            blocked = caster.occluded(orgs, dirs, np.maximum(lim, 0.0), serial=True)
             vis = live[~blocked]
             if hasattr(src, "sample_g"):
                 out += np.bincount(vis // S, weights=g[vis], minlength=m)[:, None] * color[None, :]
             else:
                 for c in range(3):
                     out[:, c] += np.bincount(vis // S, weights=contrib[vis, c], minlength=m)
-        return outs / S
+        return out / S
 
     parts = [work(0)] if serial else caster.map(work, list(range(len(chunks))))
     for (a, b), part in zip(chunks, parts):
-        E[:, a:b] = part
-    return E if split else E.sum(axis=0)
+        E[a:b] = part
+    return E
 
 
 def patch_points(scene, patches, per_patch, seed=0):
@@ -125,7 +134,7 @@ class HitLight:
 
     ``front`` / ``back`` (T,) bool: the faces (sides); ``indirect`` / ``back_indirect``
     (T,3,3): the reflected radiance of their indirect light per corner, interpolated;
-    ``sources``: the lights and sky to sample (emissive faces stay interpolated)."""
+    ``sources``: the lights, sky and emissive faces to sample."""
 
     def __init__(self, sources, front, indirect, back=None, back_indirect=None):
         self.sources = sources

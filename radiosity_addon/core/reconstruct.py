@@ -172,20 +172,18 @@ def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
     tri = scene.tri_vertices[backs]
     pts = (tri + 1e-3 * (tri.mean(axis=1, keepdims=True) - tri)).reshape(-1, 3)
     nrm = -np.repeat(scene.normal[backs], 3, axis=0)
-    es = np.zeros((1, len(pts), 3))
+    e = np.zeros((len(pts), 3))
     if sources:
-        es = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
-                               seed=seed + 179424673, split=True)
-    n_lamps = len(sources) - (1 if emitters.emits() else 0)
-    e = es.sum(axis=0).reshape(-1, 3, 3)
-    e_lamps = es[:n_lamps].sum(axis=0).reshape(-1, 3, 3)
+        e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
+                              seed=seed + 179424673)
+    e = e.reshape(-1, 3, 3)
     ind = (sol.back_irradiance_indirect[backs][:, None, :]
            + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1))
     rho_pi = scene.reflectance[backs][:, None, :] / np.pi
     out[backs] = rho_pi * (e + ind)
-    ind_out[backs] = rho_pi * (e - e_lamps + ind)   # all but the lamps' direct light
-    if sol.back_irradiance_lights is not None:
-        flags[backs] = _hit_light_faces(e_lamps, sol.back_irradiance_lights[backs])
+    ind_out[backs] = rho_pi * ind                   # all but the direct light
+    if sol.back_irradiance_direct is not None:
+        flags[backs] = _hit_light_faces(e, sol.back_irradiance_direct[backs])
     return out, ind_out, flags
 
 
@@ -252,11 +250,8 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
         own = caster is None
         caster = caster or RayCaster(scene)
         try:
-            es = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
-                                   seed=seed + 15485863, split=True)
-            e = es.sum(axis=0)
-            lamp = [k for k, s in enumerate(sources) if not isinstance(s, EmitterLight)]
-            e_lamps = es[lamp].sum(axis=0)          # lights and sky only
+            e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
+                                  seed=seed + 15485863)
             back = None            # per corner: the fraction of cosine rays that hit backs
             if emitters is not None:
                 # The other half of the MIS pair: mis_rays cosine rays.
@@ -292,14 +287,14 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                                                                         seed, angle_deg)
             # Faces whose corners miss their direct light (a big face next to a lamp): the
             # gather takes the direct light at its hit points there (next-event estimation).
-            # Lights and sky only: an emissive face's light stays interpolated (its patch
-            # values come from noisy shots, so a comparison would flag faces at random).
+            # (Emissive faces' light too: at patch level it comes from noisy shots, which the
+            # factor-of-2 rule does not mistake for a missed hot spot.)
             front_flags = np.zeros(T, bool)
-            lamp_dir = np.zeros((T, 3, 3))          # per corner: direct light from lights, sky
-            lamp_dir[tri_ok] = e_lamps.reshape(-1, 3, 3)
-            if final_gather and getattr(sol, "irradiance_lights", None) is not None:
-                front_flags[tri_ok] = _hit_light_faces(lamp_dir[tri_ok], sol.irradiance_lights[tri_ok])
-            nee_sources = [sources[k] for k in lamp]
+            if final_gather and sol.irradiance_direct is not None:
+                front_flags[tri_ok] = _hit_light_faces(field_dir[tri_ok], sol.irradiance_direct[tri_ok])
+            nee_sources = [s for s in sources if not isinstance(s, EmitterLight)]
+            if emitters is not None:
+                nee_sources.append(EmitterLight(scene))     # light sampling alone
             use_nee = bool(nee_sources) and (front_flags.any() or
                                              (back_flags is not None and back_flags.any()))
             rho_pi = scene.reflectance[:, None, :] / np.pi
@@ -315,8 +310,8 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                 # corners of such a face miss.
                 hit_light = None
                 if use_nee:
-                    rest = field_dir - lamp_dir + field_ind
-                    rest[front_flags] = (field_dir - lamp_dir)[front_flags] + patch_ind[front_flags]
+                    rest = field_ind.copy()
+                    rest[front_flags] = patch_ind[front_flags]
                     hit_light = HitLight(nee_sources, front_flags, rho_pi * rest, back_flags, back_ind)
                 _, gr = corner_gather(scene, caster, pts, nrm, refl, None,
                                       samples=gather_samples, seed=seed + 49979687 + bounce,

@@ -47,12 +47,10 @@ class Solution:
     irradiance_direct: np.ndarray | None = None
     #: (T,3) irradiance from reflected light (what corner reconstruction interpolates)
     irradiance_indirect: np.ndarray | None = None
-    #: (T,3) the part of irradiance_direct from lights and sky (not emissive patches)
-    irradiance_lights: np.ndarray | None = None
     #: two-sided scenes: (T,3) radiosity of the back sides (0 where a triangle has no back
     #: patch), the irradiance of its reflected-light part, and (K,) the triangles with one
     back_radiosity: np.ndarray | None = None
-    back_irradiance_lights: np.ndarray | None = None
+    back_irradiance_direct: np.ndarray | None = None
     back_irradiance_indirect: np.ndarray | None = None
     backs: np.ndarray | None = None
 
@@ -443,17 +441,14 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
             caster = RayCaster(scene, options.get("threads"))
         # Direct light of lights and sky at patch level: its reflection is unshot radiosity.
         E_lights = np.zeros_like(compact.E)
-        E_only_lights = E_lights                  # without the emitters' backs (for the bake)
-        lamp = np.array([not isinstance(s, EmitterLight) for s in sources], bool)
         if sources:
             per_patch = 4
             samples = max(1, int(options.get("light_samples", 64)) // per_patch)
             pts, owner = patch_points(scene, compact.index, _points_per_patch(compact.area, per_patch),
                                       seed=seed + 7919)
             e = direct_irradiance(scene, caster, pts, scene.normal[compact.index][owner], sources,
-                                  samples=samples, seed=seed + 104729, split=True)
-            E_lights = group_mean(owner, e.sum(axis=0), len(compact.index))
-            E_only_lights = group_mean(owner, e[lamp].sum(axis=0), len(compact.index))
+                                  samples=samples, seed=seed + 104729)
+            E_lights = group_mean(owner, e, len(compact.index))
         reflected = compact.rho * E_lights
         # Two-sided reflection: back patches after the fronts (progressive ray casting).
         n_front = len(compact.index)
@@ -463,7 +458,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         elif scene.two_sided:
             stats["two_sided"] = "ignored: back sides need the progressive ray-cast solve"
         nb = len(backs)
-        E_lights_b = E_only_lights_b = np.zeros((nb, 3))
+        E_lights_b = np.zeros((nb, 3))
         if nb and sources:
             per_patch = 4
             samples = max(1, int(options.get("light_samples", 64)) // per_patch)
@@ -471,9 +466,8 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                                       _points_per_patch(compact.area[backs], per_patch, compact.area),
                                       seed=seed + 7927)
             e = direct_irradiance(scene, caster, pts, -scene.normal[compact.index[backs]][owner],
-                                  sources, samples=samples, seed=seed + 104743, split=True)
-            E_lights_b = group_mean(owner, e.sum(axis=0), nb)
-            E_only_lights_b = group_mean(owner, e[lamp].sum(axis=0), nb)
+                                  sources, samples=samples, seed=seed + 104743)
+            E_lights_b = group_mean(owner, e, nb)
         # Per patch, fronts then backs (no copies without backs: 100 MB at 1M triangles).
         s_area, s_rho, s_E, s_refl = compact.area, compact.rho, compact.E, reflected
         s_row = s_tri = compact.index                   # Shooter rows; scene triangles
@@ -670,7 +664,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                 report=report)
             B, dB = r["B"][:n_front], r["dB"][:n_front]
             B_back, H_back = r["B"][n_front:], r["H_refl"][n_front:]
-            H_back_dir = E_only_lights_b
+            H_back_dir = r["H_emit"][n_front:] + E_lights_b
             H_direct, H_indirect = r["H_emit"][:n_front] + E_lights, r["H_refl"][:n_front]
             residual = r["residual"]
             hit = r["hit_fraction"]
@@ -733,8 +727,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                     reflectance=scene.reflectance,
                     irradiance_direct=compact.expand(H_direct),
                     irradiance_indirect=compact.expand(H_indirect),
-                    irradiance_lights=compact.expand(E_only_lights),
-                    back_radiosity=back_radiosity, back_irradiance_lights=back_direct,
+                    back_radiosity=back_radiosity, back_irradiance_direct=back_direct,
                     back_irradiance_indirect=back_indirect,
                     backs=back_tris)
 
@@ -767,12 +760,10 @@ def _solve_on_elements(scene, method, form_factors, tolerance, max_seconds, seed
                     ambient=el.ambient, reflectance=scene.reflectance,
                     irradiance_direct=_to_parents(emap, el.irradiance_direct, T),
                     irradiance_indirect=_to_parents(emap, el.irradiance_indirect, T),
-                    irradiance_lights=(None if el.irradiance_lights is None else
-                                       _to_parents(emap, el.irradiance_lights, T)),
                     back_radiosity=(None if el.back_radiosity is None else
                                     _to_parents(emap, el.back_radiosity, T)),
-                    back_irradiance_lights=(None if el.back_irradiance_lights is None else
-                                            _to_parents(emap, el.back_irradiance_lights, T)),
+                    back_irradiance_direct=(None if el.back_irradiance_direct is None else
+                                            _to_parents(emap, el.back_irradiance_direct, T)),
                     back_irradiance_indirect=(None if el.back_irradiance_indirect is None else
                                               _to_parents(emap, el.back_irradiance_indirect, T)),
                     backs=None if el.backs is None else np.unique(emap.parent[el.backs]),
