@@ -287,14 +287,25 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                                                                         seed, angle_deg)
             # Faces whose corners miss their direct light (a big face next to a lamp): the
             # gather takes the direct light at its hit points there (next-event estimation).
-            # (Emissive faces' light too: at patch level it comes from noisy shots, which the
-            # factor-of-2 rule does not mistake for a missed hot spot.)
+            # (Emissive faces' light too.)
             front_flags = np.zeros(T, bool)
-            if final_gather and sol.irradiance_direct is not None:
-                front_flags[tri_ok] = _hit_light_faces(field_dir[tri_ok], sol.irradiance_direct[tri_ok])
             nee_sources = [s for s in sources if not isinstance(s, EmitterLight)]
             if emitters is not None:
                 nee_sources.append(EmitterLight(scene))     # light sampling alone
+            if final_gather and sol.irradiance_direct is not None and nee_sources:
+                front_flags[tri_ok] = _hit_light_faces(field_dir[tri_ok], sol.irradiance_direct[tri_ok])
+                cand = np.flatnonzero(front_flags)
+                if len(cand):
+                    # The patch-level value of an emitter-lit face comes from the solve's
+                    # shots, which a loose solve makes few: confirm each candidate with
+                    # light samples on the face itself before trusting it.
+                    from .direct import patch_points
+                    per = np.clip(np.rint(4 * np.sqrt(scene.area[cand] / np.median(scene.area[tri_ok]))),
+                                  4, 64).astype(np.int64)
+                    cp, owner = patch_points(scene, cand, per, seed=seed + 86028157)
+                    ec = direct_irradiance(scene, caster, cp, scene.normal[cand][owner], nee_sources,
+                                           samples=16, seed=seed + 86028161)
+                    front_flags[cand] = _hit_light_faces(field_dir[cand], group_mean(owner, ec, len(cand)))
             use_nee = bool(nee_sources) and (front_flags.any() or
                                              (back_flags is not None and back_flags.any()))
             rho_pi = scene.reflectance[:, None, :] / np.pi
