@@ -397,50 +397,38 @@ def test_display_reflectance_sets_the_baked_color_not_the_transport():
         PatchScene(v, t, np.full((T, 3), RHO), np.zeros((T, 3)), display_reflectance=np.full((T, 3), 1.5))
 
 
+def _floor_under_ceiling(n, panel):
+    """Mean floor color (2 seeds, two gather passes) under a ceiling of n x n quads 0.2
+    above a point light (``panel`` False) or a glowing 0.2 m quad facing up."""
+    fv, ft = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 8, 8)
+    cv, ct = scenes.grid([-1, -1, 1], [0, 2, 0], [2, 0, 0], n, n)                # faces down
+    parts = [(fv, ft), (cv, ct)]
+    if panel:
+        parts.append(scenes.grid([0.2, 0.1, 0.8], [0.2, 0, 0], [0, 0.2, 0], 1, 1))  # faces up
+    V, T, part = scenes.merge(parts)
+    em = np.zeros((len(T), 3))
+    em[part == 2] = 50.0
+    lights = [] if panel else [PointLight([0.3, 0.2, 0.8], [100, 100, 100])]
+    sc = PatchScene(V, T, np.full((len(T), 3), 0.8), em, lights=lights, two_sided_emission=True)
+    vals = []
+    for seed in range(2):
+        sol = solve(sc, tolerance=0.001, seed=seed)
+        vals.append(corner_radiance(sc, sol, samples=64, final_gather=2, seed=seed)[part == 0].mean())
+    return np.mean(vals)
+
+
 def test_one_quad_ceiling_next_to_a_lamp_bounces_like_a_fine_one():
     """The final gather takes the lamp's light at its hit points on a face whose corners
     miss the hot spot the lamp makes on it: a 1-quad ceiling 0.2 above a lamp bounces the
     same light onto the floor as the same ceiling in 32 x 32 quads (corner interpolation
     alone: 43 % less).  Measured over 3 seeds: 2.530 against 2.572."""
-    from radiosity_addon.core.reconstruct import corner_radiance
-    fv, ft = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 8, 8)
-    nf = len(ft)
-
-    def floor_light(n):
-        cv, ct = scenes.grid([-1, -1, 1], [0, 2, 0], [2, 0, 0], n, n)
-        T = nf + len(ct)
-        sc = PatchScene(np.vstack([fv, cv]), np.vstack([ft, ct + len(fv)]), np.full((T, 3), 0.8),
-                        np.zeros((T, 3)), lights=[PointLight([0.3, 0.2, 0.8], [100, 100, 100])])
-        vals = []
-        for seed in range(2):
-            sol = solve(sc, tolerance=0.001, seed=seed)
-            vals.append(corner_radiance(sc, sol, samples=64, final_gather=2, seed=seed)[:nf].mean())
-        return np.mean(vals)
-
-    coarse, fine = floor_light(1), floor_light(32)
+    coarse, fine = _floor_under_ceiling(1, False), _floor_under_ceiling(32, False)
     assert abs(coarse / fine - 1) < 0.04, (coarse, fine)
 
 
 def test_one_quad_ceiling_next_to_a_glowing_panel_bounces_like_a_fine_one():
     """The same with an emissive quad for the lamp (its light at the hit points is
-    sampled like a light's).  Measured over 3 seeds: 0.399 against 0.411 (interpolated
-    corners alone: 0.270)."""
-    fv, ft = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 8, 8)
-    nf = len(ft)
-
-    def floor_light(n):
-        cv, ct = scenes.grid([-1, -1, 1], [0, 2, 0], [2, 0, 0], n, n)           # faces down
-        lv, lt = scenes.grid([0.2, 0.1, 0.8], [0.2, 0, 0], [0, 0.2, 0], 1, 1)   # faces up
-        V = np.vstack([fv, cv, lv])
-        T = np.vstack([ft, ct + len(fv), lt + len(fv) + len(cv)])
-        em = np.zeros((len(T), 3))
-        em[-2:] = 50.0
-        sc = PatchScene(V, T, np.full((len(T), 3), 0.8), em, two_sided_emission=True)
-        vals = []
-        for seed in range(2):
-            sol = solve(sc, tolerance=0.001, seed=seed)
-            vals.append(corner_radiance(sc, sol, samples=64, final_gather=2, seed=seed)[:nf].mean())
-        return np.mean(vals)
-
-    coarse, fine = floor_light(1), floor_light(32)
+    sampled like a light's).  Measured over 3 seeds: 0.425 against 0.437 (interpolated
+    corners alone: 0.270 against 0.411)."""
+    coarse, fine = _floor_under_ceiling(1, True), _floor_under_ceiling(32, True)
     assert abs(coarse / fine - 1) < 0.05, (coarse, fine)
