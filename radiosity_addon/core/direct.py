@@ -8,7 +8,8 @@ import numpy as np
 from .lights import EmitterLight, SkyLight
 from .sampling import R4_STARTS, frames_of, r4_windows, r_sequence
 
-__all__ = ["light_sources", "direct_irradiance", "patch_points", "corner_gather", "HitLight"]
+__all__ = ["light_sources", "direct_irradiance", "patch_points", "points_per_patch", "corner_gather",
+           "HitLight"]
 
 _RAYS_PER_CHUNK = 1 << 17
 
@@ -110,6 +111,15 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     for (a, b), part in zip(chunks, parts):
         E[a:b] = part
     return E
+
+
+def points_per_patch(area, base, reference):
+    """Points per patch for patch-level direct light: ``base``, and more on patches
+    larger than the median of ``reference`` areas (by the square root of the ratio, at
+    most 16x): a big face next to a lamp is otherwise as noisy as its few points."""
+    ref = float(np.median(reference)) if len(reference) else 1.0
+    r = np.sqrt(np.asarray(area) / max(ref, 1e-300))
+    return np.clip(np.rint(base * r), base, 16 * base).astype(np.int64)
 
 
 def patch_points(scene, patches, per_patch, seed=0):

@@ -137,6 +137,13 @@ def corners_to_vertices(scene, corner_vals) -> np.ndarray:
                      np.repeat(scene.valid.astype(np.float64), 3))
     return out.reshape((V,) + xc.shape[2:])
 
+def _corner_points(scene, tris):
+    """(3 len(tris), 3) the corners of ``tris``, nudged a hair into their own triangle so
+    that a corner on a concave edge (floor meets wall) samples its own face's side."""
+    tri = scene.tri_vertices[tris]
+    return (tri + 1e-3 * (tri.mean(axis=1, keepdims=True) - tri)).reshape(-1, 3)
+
+
 def _hit_light_faces(E_corner, E_patch):
     """(T,) faces whose corner-interpolated direct light misses their light: the mean of
     the corner values and the patch-level average differ by a factor of 2 or more (a big
@@ -169,8 +176,7 @@ def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
     emitters = EmitterLight(scene)                  # light sampling alone (no MIS pair)
     if emitters.emits():
         sources.append(emitters)
-    tri = scene.tri_vertices[backs]
-    pts = (tri + 1e-3 * (tri.mean(axis=1, keepdims=True) - tri)).reshape(-1, 3)
+    pts = _corner_points(scene, backs)
     nrm = -np.repeat(scene.normal[backs], 3, axis=0)
     e = np.zeros((len(pts), 3))
     if sources:
@@ -241,11 +247,9 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     # light: Cohen's ambient term, so that a loose tolerance does not darken the colors.
     ind = ind + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1)
     if len(tri_ok) and (sources or final_gather):
-        tri = scene.tri_vertices[tri_ok]                        # (R,3,3)
-        # Corner points, nudged a hair into their own triangle so that a corner on a
-        # concave edge (floor meets wall) samples its own face's side.  Every corner takes
-        # its own samples; the smoothing below averages the corners of a vertex.
-        pts = (tri + 1e-3 * (tri.mean(axis=1, keepdims=True) - tri)).reshape(-1, 3)
+        # Every corner takes its own samples; the smoothing below averages the corners of
+        # a vertex.
+        pts = _corner_points(scene, tri_ok)
         nrm = np.repeat(scene.normal[tri_ok], 3, axis=0)
         own = caster is None
         caster = caster or RayCaster(scene)
@@ -299,9 +303,8 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                     # The patch-level value of an emitter-lit face comes from the solve's
                     # shots, which a loose solve makes few: confirm each candidate with
                     # light samples on the face itself before trusting it.
-                    from .direct import patch_points
-                    per = np.clip(np.rint(4 * np.sqrt(scene.area[cand] / np.median(scene.area[tri_ok]))),
-                                  4, 64).astype(np.int64)
+                    from .direct import patch_points, points_per_patch
+                    per = points_per_patch(scene.area[cand], 4, scene.area[tri_ok])
                     cp, owner = patch_points(scene, cand, per, seed=seed + 86028157)
                     ec = direct_irradiance(scene, caster, cp, scene.normal[cand][owner], nee_sources,
                                            samples=16, seed=seed + 86028161)

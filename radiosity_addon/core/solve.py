@@ -14,7 +14,7 @@ import numpy as np
 
 from .formfactors import (METHODS as FF_METHODS, MATRIX_MEMORY_LIMIT, SceneTooLarge, Shooter,
                           form_factor_matrix)
-from .direct import direct_irradiance, light_sources, patch_points
+from .direct import direct_irradiance, light_sources, patch_points, points_per_patch
 from .lights import EmitterLight
 from .raycast import RayCaster
 from .reconstruct import group_mean
@@ -306,13 +306,16 @@ def matrix_solve(F, rho, E, area, method="gauss-seidel", *, tolerance=1e-3, omeg
     return B, it, history, cancelled
 
 
-def _points_per_patch(area, base, reference=None):
-    """Patch-level direct-light points per patch: ``base``, and more on patches larger than
-    the median (by the square root of the ratio, at most 16x): a big face next to a lamp
-    is otherwise as noisy as its few points."""
-    ref = np.median(area if reference is None else reference) if len(area) else 1.0
-    r = np.sqrt(np.asarray(area) / max(float(ref), 1e-300))
-    return np.clip(np.rint(base * r), base, 16 * base).astype(np.int64)
+def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0):
+    """(len(tris),3) direct irradiance of lights and sky averaged over each patch (its
+    ``side``: 1 front, -1 back): stratified points, more on large patches."""
+    per_patch = 4
+    samples = max(1, int(options.get("light_samples", 64)) // per_patch)
+    counts = points_per_patch(scene.area[tris], per_patch, scene.area[scene.valid])
+    pts, owner = patch_points(scene, tris, counts, seed=seeds[0])
+    e = direct_irradiance(scene, caster, pts, side * scene.normal[tris][owner], sources,
+                          samples=samples, seed=seeds[1])
+    return group_mean(owner, e, len(tris))
 
 
 def _exposed_backs(scene, caster, compact, seed, samples=16):
@@ -442,13 +445,8 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         # Direct light of lights and sky at patch level: its reflection is unshot radiosity.
         E_lights = np.zeros_like(compact.E)
         if sources:
-            per_patch = 4
-            samples = max(1, int(options.get("light_samples", 64)) // per_patch)
-            pts, owner = patch_points(scene, compact.index, _points_per_patch(compact.area, per_patch),
-                                      seed=seed + 7919)
-            e = direct_irradiance(scene, caster, pts, scene.normal[compact.index][owner], sources,
-                                  samples=samples, seed=seed + 104729)
-            E_lights = group_mean(owner, e, len(compact.index))
+            E_lights = _patch_direct(scene, caster, compact.index, sources, options,
+                                     (seed + 7919, seed + 104729))
         reflected = compact.rho * E_lights
         # Two-sided reflection: back patches after the fronts (progressive ray casting).
         n_front = len(compact.index)
@@ -460,14 +458,8 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         nb = len(backs)
         E_lights_b = np.zeros((nb, 3))
         if nb and sources:
-            per_patch = 4
-            samples = max(1, int(options.get("light_samples", 64)) // per_patch)
-            pts, owner = patch_points(scene, compact.index[backs],
-                                      _points_per_patch(compact.area[backs], per_patch, compact.area),
-                                      seed=seed + 7927)
-            e = direct_irradiance(scene, caster, pts, -scene.normal[compact.index[backs]][owner],
-                                  sources, samples=samples, seed=seed + 104743)
-            E_lights_b = group_mean(owner, e, nb)
+            E_lights_b = _patch_direct(scene, caster, compact.index[backs], sources, options,
+                                       (seed + 7927, seed + 104743), side=-1.0)
         # Per patch, fronts then backs (no copies without backs: 100 MB at 1M triangles).
         s_area, s_rho, s_E, s_refl = compact.area, compact.rho, compact.E, reflected
         s_row = s_tri = compact.index                   # Shooter rows; scene triangles
