@@ -219,3 +219,17 @@ def test_bit_identical_for_any_thread_count(ff):
     for _ in range(2):
         two = solve(sc, threads=2, **opts)
         assert np.array_equal(one.radiosity, two.radiosity)
+
+
+def test_embree_time_accounting_is_consistent():
+    # The benchmark's two shares inside Embree: CPU time in Embree calls over cores x
+    # wall, and the wall-clock time covered by at least one running Embree call.
+    from radiosity_addon.core.scenes import room_with_boxes
+    sc = room_with_boxes(1500)
+    for threads in (1, 2):
+        st = solve(sc, tolerance=0.05, seed=3, threads=threads).stats
+        cpu, cover, wall = st["embree_seconds"], st["embree_wall_seconds"], st["seconds"]
+        assert 0 < cover < wall
+        # A call covers at least its own CPU time, and calls on different threads can
+        # overlap: the cover is at least the CPU time over the threads.
+        assert cover >= 0.9 * cpu / threads

@@ -65,7 +65,9 @@ class RayCaster:
     ``seconds`` accumulates the CPU time threads spent inside Embree calls, building the
     scene included (``time.thread_time`` of the calling thread: a thread the OS pauses
     mid-call does not count), so ``seconds / (cores * wall)`` is the share of the
-    machine's time that Embree had.
+    machine's time that Embree had.  ``wall_seconds`` is the wall-clock time during which
+    at least one Embree call was running (on any thread), so ``wall_seconds / wall`` is
+    the share of wall time spent inside Embree calls.
     """
 
     def __init__(self, scene, threads: int | None = None):
@@ -77,18 +79,22 @@ class RayCaster:
         self.threads = max(1, int(threads or os.cpu_count() or 1))
         self.rays = 0
         self._lock = threading.Lock()
+        self._active = 0              # Embree calls running now; since when (wall clock)
+        self._since = 0.0
         # Building the Embree scene counts as time inside Embree (not the NumPy before it).
-        t0 = time.thread_time()
+        w0, t0 = time.perf_counter(), time.thread_time()
         self._embree = rtcore_scene.EmbreeScene()
         self.seconds = time.thread_time() - t0
+        self.wall_seconds = time.perf_counter() - w0
         if len(self.prim_to_tri):
             # Indexed (shared vertices): embreex copies them element by element, so this
             # is twice as fast as three vertices per triangle.
             verts = np.ascontiguousarray(scene.vertices, np.float32)
             idx = np.ascontiguousarray(scene.triangles[self.prim_to_tri], np.int32)
-            t0 = time.thread_time()
+            w0, t0 = time.perf_counter(), time.thread_time()
             self._mesh = TriangleMesh(self._embree, verts, idx)
             self.seconds += time.thread_time() - t0
+            self.wall_seconds += time.perf_counter() - w0
         else:
             self._mesh = None
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
@@ -130,13 +136,22 @@ class RayCaster:
         return np.asarray(out)
 
     def _traced(self, o, d, dd, query, output=0):
-        """One embreex call on this thread, its CPU time and rays counted."""
-        t0 = time.thread_time()
-        res = self._embree.run(o, d, dists=dd, query=query, output=output)
-        dt = time.thread_time() - t0
+        """One embreex call on this thread, its CPU time, wall-clock cover and rays counted."""
         with self._lock:
-            self.seconds += dt
-            self.rays += len(o)
+            if not self._active:
+                self._since = time.perf_counter()
+            self._active += 1
+        t0 = time.thread_time()
+        try:
+            res = self._embree.run(o, d, dists=dd, query=query, output=output)
+        finally:
+            dt = time.thread_time() - t0
+            with self._lock:
+                self._active -= 1
+                if not self._active:
+                    self.wall_seconds += time.perf_counter() - self._since
+                self.seconds += dt
+                self.rays += len(o)
         return res
 
     def submit(self, origins, directions):

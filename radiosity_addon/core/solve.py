@@ -700,6 +700,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                          ("converged" if residual <= tolerance else "iteration limit"))
         stats["rays"] = caster.rays if caster else 0
         stats["embree_seconds"] = caster.seconds if caster else 0.0
+        stats["embree_wall_seconds"] = caster.wall_seconds if caster else 0.0
     finally:
         if caster is not None:
             caster.close()
