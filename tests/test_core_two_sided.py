@@ -89,3 +89,28 @@ def test_matrix_solvers_say_they_ignore_two_sided(method):
     sol = solve(sc, method=method, tolerance=1e-3, seed=0, rays_per_patch=256)
     assert "ignored" in sol.stats["two_sided"]
     assert sol.back_radiosity is None
+
+
+def test_a_parent_back_is_the_mean_of_its_elements_that_have_backs():
+    """Element Size with two sides: a big upward ceiling quad hangs far past the floor;
+    the elements over the void get no back patch, and must not darken their parent's
+    back (the parent's back is what those with a back patch reflect)."""
+    cv, ct = scenes.grid([-6, -6, 1], [12, 0, 0], [0, 12, 0], 1, 1)        # faces up
+    T = NF + len(ct)
+    sc = PatchScene(np.vstack([FLOOR_V, cv]), np.vstack([FLOOR_T, ct + len(FLOOR_V)]),
+                    np.full((T, 3), 0.8), np.zeros((T, 3)),
+                    lights=[PointLight([0, 0, 0.5], [100, 100, 100])], two_sided=True)
+    sol = solve(sc, tolerance=0.01, seed=1, element_size=1.0)
+    emap, el = sol.elements
+    ceil_el = np.flatnonzero(emap.parent >= NF)
+    has_back = np.isin(ceil_el, el.backs)
+    assert 0 < has_back.sum() < 0.5 * len(ceil_el)          # only those over the floor
+    area = emap.scene.area[ceil_el]
+    lit = (area[has_back] @ el.back_radiosity[ceil_el[has_back]]) / area[has_back].sum()
+    parents = sol.back_radiosity[NF:]
+    assert np.all(parents > 0)
+    # The two triangles of the quad each hold half of the backed elements: their mean is
+    # the backed elements' mean (measured 4.14 and 4.43 against 4.28; 0.36 when the
+    # elements over the void counted as black).
+    np.testing.assert_allclose(parents.mean(0), lit, rtol=0.05)
+    assert parents.mean() > 2 * (area @ el.back_radiosity[ceil_el]).mean() / area.sum()

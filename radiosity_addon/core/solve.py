@@ -725,9 +725,15 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                     backs=back_tris)
 
 
-def _to_parents(emap, x, n_parent):
-    """Area-weighted mean of element values per parent patch."""
-    return group_mean(emap.parent, x, n_parent, emap.scene.area * emap.scene.valid)
+def _to_parents(emap, x, n_parent, among=None):
+    """Area-weighted mean of element values per parent patch (``among``: only over these
+    elements, e.g. those with a back patch; None if there are no values)."""
+    if x is None:
+        return None
+    w = emap.scene.area * emap.scene.valid
+    if among is not None:
+        w = w * np.isin(np.arange(len(w)), among)
+    return group_mean(emap.parent, x, n_parent, w)
 
 
 def _solve_on_elements(scene, method, form_factors, tolerance, max_seconds, seed, progress,
@@ -753,11 +759,10 @@ def _solve_on_elements(scene, method, form_factors, tolerance, max_seconds, seed
                     ambient=el.ambient, reflectance=scene.reflectance,
                     irradiance_direct=_to_parents(emap, el.irradiance_direct, T),
                     irradiance_indirect=_to_parents(emap, el.irradiance_indirect, T),
-                    back_radiosity=(None if el.back_radiosity is None else
-                                    _to_parents(emap, el.back_radiosity, T)),
-                    back_irradiance_direct=(None if el.back_irradiance_direct is None else
-                                            _to_parents(emap, el.back_irradiance_direct, T)),
-                    back_irradiance_indirect=(None if el.back_irradiance_indirect is None else
-                                              _to_parents(emap, el.back_irradiance_indirect, T)),
+                    # A parent's back: the mean over its elements that have a back patch.
+                    back_radiosity=_to_parents(emap, el.back_radiosity, T, el.backs),
+                    back_irradiance_direct=_to_parents(emap, el.back_irradiance_direct, T, el.backs),
+                    back_irradiance_indirect=_to_parents(emap, el.back_irradiance_indirect, T,
+                                                         el.backs),
                     backs=None if el.backs is None else np.unique(emap.parent[el.backs]),
                     elements=(emap, el))
