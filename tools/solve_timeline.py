@@ -67,7 +67,8 @@ def main():
     st = sol.stats
     print(f"{sc.n_triangles} triangles, {st['rays']} rays, {len(batches)} batches")
     print(f"wall {t1 - t0:.3f} s; Embree CPU {st['embree_seconds']:.3f} s "
-          f"({st['embree_seconds'] / (t1 - t0) / 2:.0%} of 2 cores)")
+          f"({st['embree_seconds'] / (t1 - t0) / 2:.0%} of 2 cores); an Embree call running "
+          f"{st['embree_wall_seconds']:.3f} s ({st['embree_wall_seconds'] / (t1 - t0):.0%} of the wall time)")
     print(f"tracer busy {busy:.3f} s, waiting {t1 - t0 - busy:.3f} s: "
           f"setup {batches[0][0] - t0:.3f}, between batches {between:.3f}, "
           f"batch starts {start:.3f}, batch ends {end:.3f}, inside batches {middle:.3f}, "
