@@ -285,3 +285,70 @@ def test_geometry_nodes_instances_read_once_per_mesh(bpy_clean, monkeypatch):
     centers = sorted(tuple(np.round(scene.centroid[o.tri_start:o.tri_stop].mean(0), 6))
                      for o in inst_entries)
     assert centers == sorted([(0.0, 0.0, 0.0), (3.0, 0.0, 0.0), (0.0, 3.0, 0.0), (3.0, 3.0, 0.0)])
+
+
+def test_text_and_metaballs_count_once_and_empty_meshes_are_skipped(bpy_clean):
+    """Curves, text and metaballs come back from the depsgraph twice: as themselves and as
+    an instance of their own evaluated mesh.  Their faces must count once; a mesh without
+    vertices (and a metaball that joined another's family) must not stop the bake."""
+    bpy = bpy_clean
+    grid_mesh(bpy, "Floor", (-2, -2, 0), (4, 0, 0), (0, 4, 0), 2, None)
+    txt = bpy.data.objects.new("Text", bpy.data.curves.new("Text", "FONT"))
+    txt.data.body = "Hi"
+    bpy.context.scene.collection.objects.link(txt)
+    for name, x in (("Mball", 5.0), ("Mball.001", 5.5)):      # one family: one mesh
+        mb = bpy.data.metaballs.new(name)
+        mb.elements.new().radius = 1.0
+        ob = bpy.data.objects.new(name, mb)
+        ob.location = (x, 0, 0)
+        bpy.context.scene.collection.objects.link(ob)
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Empty", bpy.data.meshes.new("E")))
+    scene, emap = _export(bpy)
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = txt.evaluated_get(dg).to_mesh()
+    ev.calc_loop_triangles()
+    n_text = len(ev.loop_triangles)
+    txt.evaluated_get(dg).to_mesh_clear()
+    texts = [o for o in emap.objects if o.name == "Text"]
+    assert len(texts) == 1 and texts[0].triangles == n_text and not texts[0].instance
+    assert "font" in texts[0].skip_reason
+    assert [o.name for o in emap.objects if o.name.startswith("Mball")] == ["Mball"]
+    assert "Empty" not in [o.name for o in emap.objects]
+    assert not any("instances" in w for w in emap.warnings)
+
+
+def test_what_renders_do_not_show_is_left_out_like_cycles(bpy_clean):
+    """Cycles bakes by render visibility: an object or collection disabled in renders, and
+    the original child of a vertex instancer, cast no shadow.  One the viewport hides but a
+    render shows is left out (the viewport's depsgraph does not have it), with a warning."""
+    bpy = bpy_clean
+    grid_mesh(bpy, "Floor", (-2, -2, 0), (4, 0, 0), (0, 4, 0), 2, None)
+    norender = grid_mesh(bpy, "Cutter", (0, 0, 1), (1, 0, 0), (0, 1, 0), 1, None)
+    norender.hide_render = True
+    col = bpy.data.collections.new("Helpers")
+    bpy.context.scene.collection.children.link(col)
+    col.hide_render = True
+    grid_mesh(bpy, "InHelpers", (0, 0, 2), (1, 0, 0), (0, 1, 0), 1, None, collection=col)
+    hidden = grid_mesh(bpy, "Hidden", (0, 0, 3), (1, 0, 0), (0, 1, 0), 1, None)
+    hidden.hide_set(True)
+    parent = grid_mesh(bpy, "Instancer", (5, 0, 0), (1, 0, 0), (0, 1, 0), 1, None)
+    parent.instance_type = "VERTS"
+    parent.show_instancer_for_render = False          # renders show only its instances
+    child = grid_mesh(bpy, "Child", (5, 0, 1), (0.2, 0, 0), (0, 0.2, 0), 1, None)
+    child.parent = parent
+    lamp = bpy.data.objects.new("Lamp", bpy.data.lights.new("Lamp", "POINT"))
+    lamp.location = (0, 0, 4)
+    lamp.hide_render = True
+    bpy.context.scene.collection.objects.link(lamp)
+    scene, emap = _export(bpy)
+    names = [o.name for o in emap.objects if not o.instance]
+    assert names == ["Floor"], names
+    inst = [o for o in emap.objects if o.instance]
+    assert len(inst) == 4 and all(o.name == "Instancer" for o in inst)
+    assert emap.lights == 0
+    text = " ".join(emap.warnings)
+    assert "renders do not show them" in text
+    for name in ("Cutter", "InHelpers", "Lamp"):
+        assert name in text
+    assert "hidden in the viewport" in text and "Hidden" in text
+    assert "Child" not in text

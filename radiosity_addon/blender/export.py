@@ -18,6 +18,7 @@ import numpy as np
 from ..core import PatchScene
 from . import lights as _lights
 from . import materials as _materials
+from .visibility import Visibility
 
 #: Object types whose evaluated geometry can be read as a mesh.
 MESHLIKE = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
@@ -69,6 +70,14 @@ class _MeshData:
         self.name = me.name
         nv, nl = len(me.vertices), len(me.loops)
         self.n_verts, self.n_corners = nv, nl
+        self._uv = {}
+        self._colors = {}
+        if nv == 0 or nl == 0:          # no faces (an empty mesh has no position attribute)
+            self.positions = np.zeros((nv, 3))
+            self.loops = self.tris = np.zeros((0, 3), np.int32)
+            self.polys = self.tri_material = np.zeros(0, np.int32)
+            self.corner_vert = np.zeros(nl, np.int32)
+            return
         pos = np.empty(nv * 3, np.float32)
         me.attributes["position"].data.foreach_get("vector", pos)
         self.positions = pos.reshape(nv, 3).astype(np.float64)
@@ -95,8 +104,6 @@ class _MeshData:
             self.tri_material = face_mat[polys]
         else:
             self.tri_material = np.zeros(nt, np.int32)
-        self._uv = {}
-        self._colors = {}
 
     @property
     def n_tris(self):
@@ -248,6 +255,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     """
     view_layer = view_layer or depsgraph.view_layer
     warnings = []
+    vis = Visibility(view_layer)
     mats = _MaterialTable()
     sampler = _Sampler(attribute_name, warnings)
     cache = {}
@@ -256,6 +264,14 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     tri_obj_l, poly_l, loops_l = [], [], []
     n_verts = n_tris = 0
 
+    # Curves, text and metaballs also come back as an instance of their own evaluated mesh
+    # (parent: the object itself): read that one only, or their faces would count twice.
+    own_mesh = set()
+    for inst in depsgraph.object_instances:
+        if inst.is_instance and inst.parent is not None and inst.object.type == "MESH":
+            p = inst.parent.original
+            if p.type != "MESH" and p.type in MESHLIKE and inst.object.original == p:
+                own_mesh.add(p.as_pointer())
     for inst in depsgraph.object_instances:
         ob_eval = inst.object
         if ob_eval.type not in MESHLIKE:
@@ -263,6 +279,10 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
         is_inst = bool(inst.is_instance)
         orig = ob_eval.original
         parent = inst.parent.original if is_inst and inst.parent is not None else None
+        if not is_inst and orig.as_pointer() in own_mesh:
+            continue                                  # its mesh comes as its own instance
+        if is_inst and parent is not None and parent == orig and orig.as_pointer() in own_mesh:
+            is_inst, parent = False, None             # not an instance: the object's own mesh
         mode, st = _object_settings(orig)
         if parent is not None:
             pmode, _ = _object_settings(parent)
@@ -273,6 +293,11 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
             if not inst.show_self or not orig.visible_get(view_layer=view_layer):
                 continue
         if mode == "EXCLUDE":
+            continue
+        if is_inst:
+            if parent is not None and not vis.take(parent, instancer=True) or not vis.renders(orig, instanced=True):
+                continue
+        elif not vis.take(orig):
             continue
 
         # Read the evaluated mesh (once per shared mesh).
@@ -371,9 +396,10 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
             if temp is not None:
                 ob_eval.to_mesh_clear()
 
+    warnings.extend(vis.warnings(MESHLIKE))
     if not objects:
         raise ValueError("no mesh objects to bake: the view layer has no visible, included "
-                         "mesh geometry")
+                         "mesh geometry" + "".join(f" ({w})" for w in vis.warnings(MESHLIKE)))
     _dedupe_shared_meshes(objects, warnings)
     if mats.not_understood:
         warnings.insert(0, "materials not understood, using their viewport color: "
@@ -437,5 +463,6 @@ def _warn_skipped(objects, warnings):
     for reason, names in by_reason.items():
         warnings.append(f"not baked ({reason}): " + ", ".join(names))
     if instancers:
-        warnings.append("instances cast and reflect light but receive no colors "
-                        "(make them real to bake them): " + ", ".join(instancers))
+        warnings.append("instances cast and reflect light but receive no colors (to bake "
+                        "them, select their instancer and use Object > Apply > Make Instances "
+                        "Real): " + ", ".join(instancers))

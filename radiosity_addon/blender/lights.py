@@ -178,7 +178,10 @@ def convert_light(light, M, what, warnings):
 
 def export_lights(depsgraph, view_layer, warnings):
     """Core lights for every visible light object (and light instance) of the depsgraph."""
+    from .visibility import Visibility
+
     lights = []
+    vis = Visibility(view_layer)
     for inst in depsgraph.object_instances:
         ob_eval = inst.object
         if ob_eval.type != "LIGHT":
@@ -188,9 +191,13 @@ def export_lights(depsgraph, view_layer, warnings):
             parent = inst.parent.original if inst.parent is not None else None
             if parent is not None and not parent.visible_get(view_layer=view_layer):
                 continue
+            if not ((parent is None or vis.take(parent, instancer=True)) and vis.renders(orig, instanced=True)):
+                continue
             what = f"light '{orig.name}' (instanced by '{parent.name if parent else '?'}')"
         else:
             if not inst.show_self or not orig.visible_get(view_layer=view_layer):
+                continue
+            if not vis.take(orig):
                 continue
             what = f"light '{orig.name}'"
         st = getattr(orig, "radiosity", None)
@@ -207,6 +214,7 @@ def export_lights(depsgraph, view_layer, warnings):
             continue
         if src is not None and src.emits():
             lights.append(src)
+    warnings.extend(vis.warnings({"LIGHT"}))
     return lights
 
 
