@@ -123,6 +123,22 @@ def test_point_domain_byte_type_exposure_and_seed(bpy_clean, cornell):
     assert attr.domain == "POINT" and attr.data_type == "FLOAT_COLOR"
     assert len(attr.data) == len(floor.vertices) == 49
 
+    # Where differently lit faces meet (the blocks' corners), a vertex is the mean of its
+    # face corners, as Cycles bakes POINT colors: a quad's corner counts once, however
+    # the quad was split into triangles.
+    bpy.ops.mesh.primitive_cube_add(size=0.6, location=(0.2, 0.1, 0.5), rotation=(0.3, 0.2, 0.5))
+    block = bpy.context.object.data                   # 6 quads, 8 vertices on 3 faces each
+    bake(settings=settings(bpy, seed=3))
+    c = color_array(block, "Radiosity")[:, :3].astype(np.float64)
+    bake(settings=settings(bpy, seed=3, domain="POINT"))
+    pv = color_array(block, "Radiosity")[:, :3]
+    lv = np.empty(len(block.loops), np.int64)
+    block.loops.foreach_get("vertex_index", lv)
+    want = np.stack([np.bincount(lv, weights=c[:, k], minlength=8) for k in range(3)], 1) / 3
+    assert np.ptp(c.sum(1)) > 0.5 * c.sum(1).mean()    # its faces are lit differently
+    np.testing.assert_allclose(pv, want, rtol=1e-5)
+    bpy.data.objects.remove(bpy.context.object)
+
     ev = float(np.log2(1.0 / np.median(a[:, :3])))   # half the values end above 1
     bake(settings=settings(bpy, seed=3, data_type="BYTE_COLOR", exposure=ev))
     attr = floor.color_attributes["Radiosity"]

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..core import corner_radiance, corner_values, corners_to_vertices, vertex_values
+from ..core import corner_radiance, corner_values, vertex_values
 
 COLOR_TYPES = ("FLOAT_COLOR", "BYTE_COLOR")
 DOMAINS = ("CORNER", "POINT")
@@ -47,24 +47,30 @@ def object_colors(scene, emap, tri_radiance=None, *, domain="CORNER", exposure=0
     if solution is not None:
         cv = corner_radiance(scene, solution, angle_deg, samples=samples, seed=seed,
                              final_gather=final_gather, gather_samples=gather_samples)   # (T,3,3)
-    if domain == "CORNER":
+    if domain == "CORNER" or solution is not None:
         if solution is None:
             cv = corner_values(scene, tri_radiance, angle_deg)      # (T,3,3)
         for o in receivers:
-            s = slice(o.tri_start, o.tri_stop)
-            idx = emap.tri_loops[s].ravel()
-            vals = cv[s].reshape(-1, 3)
-            cnt = np.bincount(idx, minlength=o.corners)
-            rgba = np.ones((o.corners, 4), np.float64)
-            for c in range(3):  # n-gon corners shared by several triangles: their mean
-                rgba[:, c] = np.bincount(idx, weights=vals[:, c], minlength=o.corners)
-            rgba[:, :3] /= np.maximum(cnt, 1)[:, None]
+            rgb, has = _loop_colors(scene, emap, o, cv)
+            if domain == "CORNER":
+                rgba = np.ones((o.corners, 4), np.float64)
+                rgba[:, :3] = rgb
+            else:
+                # A vertex: the mean of its face corners, as Cycles bakes a POINT attribute
+                # (not of its triangle corners, which count a quad's corner once or twice
+                # depending on how it was split).
+                s = slice(o.tri_start, o.tri_stop)
+                nv = o.vert_stop - o.vert_start
+                loop_vert = np.zeros(o.corners, np.int64)
+                loop_vert[emap.tri_loops[s].ravel()] = scene.triangles[s].ravel() - o.vert_start
+                lv = loop_vert[has]
+                n = np.bincount(lv, minlength=nv)
+                rgba = np.ones((nv, 4), np.float64)
+                for c in range(3):
+                    rgba[:, c] = np.bincount(lv, weights=rgb[has, c], minlength=nv) / np.maximum(n, 1)
             out[o.name] = rgba
     else:
-        if solution is not None:
-            vv = corners_to_vertices(scene, cv)                      # (V,3) mean of corners
-        else:
-            vv = vertex_values(scene, tri_radiance)                  # (V,3)
+        vv = vertex_values(scene, tri_radiance)                      # (V,3) previews
         for o in receivers:
             rgba = np.ones((o.vert_stop - o.vert_start, 4), np.float64)
             rgba[:, :3] = vv[o.vert_start:o.vert_stop]
@@ -75,6 +81,23 @@ def object_colors(scene, emap, tri_radiance=None, *, domain="CORNER", exposure=0
             np.clip(rgba, 0.0, 1.0, out=rgba)   # clipped, never wrapped
         out[name] = rgba.astype(np.float32)
     return out
+
+
+def _loop_colors(scene, emap, o, cv):
+    """Per face corner (loop) of object ``o``: (corners, 3) the mean of the values of the
+    valid triangle corners on it (an n-gon's corner lies in several triangles), and which
+    loops have one (a loop only in zero-area triangles has none: 0)."""
+    s = slice(o.tri_start, o.tri_stop)
+    idx = emap.tri_loops[s].ravel()
+    w = np.repeat(scene.valid[s].astype(np.float64), 3)
+    vals = cv[s].reshape(-1, 3)
+    cnt = np.bincount(idx, weights=w, minlength=o.corners)
+    rgb = np.zeros((o.corners, 3))
+    for c in range(3):
+        rgb[:, c] = np.bincount(idx, weights=w * vals[:, c], minlength=o.corners)
+    has = cnt > 0
+    rgb[has] /= cnt[has, None]
+    return rgb, has
 
 
 def _check_name_free(mesh, name):

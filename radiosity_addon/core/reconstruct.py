@@ -129,8 +129,9 @@ def vertex_values(scene, tri_values) -> np.ndarray:
     return out.reshape((len(scene.vertices),) + tail)
 
 def corners_to_vertices(scene, corner_vals) -> np.ndarray:
-    """(V, C) plain mean of the valid corners of each vertex (what Cycles bakes into a
-    POINT attribute: the mean of the corners)."""
+    """(V, C) plain mean of the valid triangle corners of each vertex.  (Blender's POINT
+    attribute is the mean over face corners instead, which the writeback takes: a quad
+    corner lies in one or two of its triangles.)"""
     xc = np.asarray(corner_vals, np.float64)
     V = len(scene.vertices)
     out = group_mean(scene.triangles.ravel(), xc.reshape(3 * scene.n_triangles, -1), V,
