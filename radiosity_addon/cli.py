@@ -172,6 +172,21 @@ def settings_overrides(args, presets):
     return o
 
 
+def _unwritable(path):
+    """Why a file cannot be written at ``path`` (None if it can, or if no path)."""
+    if not path:
+        return None
+    path = os.path.abspath(path)
+    folder = os.path.dirname(path)
+    if os.path.isdir(path):
+        return "is a folder"
+    if not os.path.isdir(folder):
+        return f"the folder {folder} does not exist"
+    if not os.access(folder, os.W_OK) or (os.path.exists(path) and not os.access(path, os.W_OK)):
+        return "permission denied"
+    return None
+
+
 def _write_report(path, data):
     with open(path, "w") as fh:
         json.dump(data, fh, indent=2, default=float)
@@ -221,6 +236,20 @@ def main(argv=None):
             return EXIT_USAGE
     view_layer = bpy.context.view_layer if scene == bpy.context.scene else scene.view_layers[0]
     settings = pipeline.BakeSettings.from_scene(scene, **settings_overrides(args, QUALITY_PRESETS))
+    # Bad settings and unwritable paths fail now, before the bake, not after it.
+    try:
+        settings.validate()
+    except pipeline.BakeError as exc:
+        _say(f"error: {exc}")
+        return EXIT_USAGE
+    if args.output and os.path.abspath(args.output) == os.path.abspath(src) and not args.in_place:
+        _say("error: --output is the input file; pass --in-place to overwrite it")
+        return EXIT_USAGE
+    for opt, target in (("--output", args.output), ("--report", args.report)):
+        problem = _unwritable(target)
+        if problem:
+            _say(f"error: {opt} {target}: {problem}")
+            return EXIT_USAGE
 
     last = [0.0]
 

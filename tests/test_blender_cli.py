@@ -101,6 +101,35 @@ def test_cli_missing_file_and_unknown_option(tmp_path):
     assert res.returncode == 2 and "no .blend file given" in res.stderr.splitlines()[-1]
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--exposure", "nan"], "exposure must lie in [-30, 30]"),
+    (["--exposure", "1e6"], "exposure must lie in [-30, 30]"),
+    (["--time-limit", "-1"], "time limit must be >= 0"),
+    (["--seed", "-1"], "seed must be >= 0"),
+    (["--max-memory-gb", "-1"], "memory limit must be >= 0"),
+    (["--smoothing-angle", "400"], "smoothing angle must lie in [0, 180]"),
+    (["--attribute", "material_index"], "'material_index' is a name Blender reserves"),
+    (["--attribute", ".select_vert"], "starting with '.' are Blender's internal data"),
+    (["--report", "{tmp}/missing/r.json"], "does not exist"),
+    (["-o", "{tmp}/missing/out.blend"], "does not exist"),
+    (["-o", "{tmp}/in.blend"], "--output is the input file; pass --in-place"),
+])
+def test_cli_bad_settings_fail_before_baking(bpy_clean, tmp_path, args, message):
+    """Bad values and unwritable paths are refused up front (exit 2, nothing baked or
+    saved), not after a whole bake."""
+    bpy = bpy_clean
+    cornell_box(bpy, n=2)
+    src = tmp_path / "in.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src))
+    before = digest(src)
+    res = run_cli(src, *[a.format(tmp=tmp_path) for a in args])
+    assert res.returncode == 2, res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert last.startswith("radiosity: error: ") and message in last, last
+    assert "energy left" not in res.stderr and digest(src) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.blend"]
+
+
 def _no_meshes(bpy):
     bpy.context.scene.collection.objects.link(bpy.data.objects.new("Empty", None))
 

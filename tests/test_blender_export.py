@@ -352,3 +352,15 @@ def test_what_renders_do_not_show_is_left_out_like_cycles(bpy_clean):
         assert name in text
     assert "hidden in the viewport" in text and "Hidden" in text
     assert "Child" not in text
+
+
+def test_nan_vertices_name_their_object(bpy_clean):
+    bpy = bpy_clean
+    grid_mesh(bpy, "Floor", (-2, -2, 0), (4, 0, 0), (0, 4, 0), 2, None)
+    bad = grid_mesh(bpy, "Broken", (0, 0, 1), (1, 0, 0), (0, 1, 0), 1, None)
+    bad.data.vertices[0].co = (float("nan"), 0.0, 0.0)
+    with pytest.raises(ValueError, match="object 'Broken' has 1 vertices at NaN or infinite"):
+        _export(bpy)
+    bad.radiosity.mode = "EXCLUDE"                  # what the message offers works
+    scene, emap = _export(bpy)
+    assert [o.name for o in emap.objects] == ["Floor"]

@@ -321,6 +321,11 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                 continue
             M = np.array(inst.matrix_world, np.float64)
             wpos = md.positions @ M[:3, :3].T + M[:3, 3]
+            if not np.isfinite(wpos).all():
+                bad = int(np.count_nonzero(~np.isfinite(wpos).all(axis=1)))
+                raise ValueError(f"object '{orig.name}' has {bad} vertices at NaN or infinite "
+                                 "coordinates (or an infinite transform): fix them, or set the "
+                                 "object to Exclude in the Radiosity panel")
             tri_v = md.tris
             loops = md.loops
             if np.linalg.det(M[:3, :3]) < 0:  # mirrored: keep normals pointing outward

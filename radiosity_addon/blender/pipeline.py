@@ -31,6 +31,10 @@ class BakeError(Exception):
     """A bake that can not run; the message says why, in one line."""
 
 
+#: |exposure| at most this: colors are scaled by 2^exposure (2^30 is about 1e9).
+EXPOSURE_LIMIT = 30.0
+
+
 @dataclass
 class BakeSettings:
     """Everything a bake needs to know, free of bpy (Scene.radiosity mirrors it)."""
@@ -99,6 +103,21 @@ class BakeSettings:
             raise BakeError("element size must be >= 0 (0: off)")
         if not (0.0 <= self.tolerance <= 1.0):
             raise BakeError("tolerance must lie in [0, 1]")
+        if not self.max_seconds >= 0:
+            raise BakeError("the time limit must be >= 0 seconds (0: no limit)")
+        if self.seed < 0:
+            raise BakeError("the seed must be >= 0")
+        if not (-EXPOSURE_LIMIT <= self.exposure <= EXPOSURE_LIMIT):
+            raise BakeError(f"exposure must lie in [-{EXPOSURE_LIMIT:g}, {EXPOSURE_LIMIT:g}] "
+                            f"(colors are scaled by 2^exposure), got {self.exposure}")
+        if not (0.0 <= self.smoothing_angle <= np.pi):
+            raise BakeError("the smoothing angle must lie in [0, 180] degrees")
+        if not self.max_memory_gb >= 0:
+            raise BakeError("the memory limit must be >= 0 GB (0: the memory available)")
+        try:
+            _writeback.check_name(self.attribute_name, self.data_type, self.domain)
+        except _writeback.WriteError as exc:
+            raise BakeError(str(exc)) from None
         from . import refine as _refine   # refine imports this module
         _refine.validate(self)
 

@@ -150,7 +150,7 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
         name="Domain",
         items=[
             ("CORNER", "Face Corner", "One color per face corner: keeps creases and room corners sharp"),
-            ("POINT", "Vertex", "One color per vertex (area-weighted average)"),
+            ("POINT", "Vertex", "One color per vertex (the mean of its face corners, as Cycles bakes it)"),
         ],
         default="CORNER",
     )
@@ -163,7 +163,7 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
         default="FLOAT_COLOR",
     )
     exposure: FloatProperty(name="Exposure", description="Scale written colors by 2^exposure",
-                            default=0.0, soft_min=-10.0, soft_max=10.0)
+                            default=0.0, min=-30.0, max=30.0, soft_min=-10.0, soft_max=10.0)
     smoothing_angle: FloatProperty(
         name="Smoothing Angle",
         description="Corners of faces whose normals differ by more than this keep separate colors",

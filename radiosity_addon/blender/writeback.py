@@ -107,6 +107,27 @@ def _check_name_free(mesh, name):
                          f"({attr.data_type}, {attr.domain}): choose another attribute name")
 
 
+def check_name(name, data_type="FLOAT_COLOR", domain="CORNER"):
+    """Raise WriteError if no mesh can hold a color attribute called ``name``: empty,
+    Blender's internal ('.'-prefixed) or built-in names (position, material_index, ...).
+    Asked of a throwaway mesh, so that it holds for every Blender version."""
+    if not name:
+        raise WriteError("the attribute name is empty")
+    if name.startswith("."):
+        raise WriteError(f"attribute names starting with '.' are Blender's internal data: "
+                         f"choose another name than '{name}'")
+    probe = bpy.data.meshes.new(".radiosity-name-check")
+    try:
+        ok = probe.color_attributes.new(name, data_type, domain) is not None
+    except RuntimeError:
+        ok = False
+    finally:
+        bpy.data.meshes.remove(probe)
+    if not ok:
+        raise WriteError(f"'{name}' is a name Blender reserves for its own mesh data: choose "
+                         "another attribute name")
+
+
 def check_targets(objects, name):
     """Raise WriteError if an attribute named ``name`` can not be written on ``objects``."""
     if not name:
@@ -128,6 +149,8 @@ def ensure_attribute(mesh, name, data_type="FLOAT_COLOR", domain="CORNER"):
         attr = None
     if attr is None:
         attr = ca.new(name, data_type, domain)
+        if attr is None:
+            raise WriteError(f"mesh '{mesh.name}' cannot hold a color attribute named '{name}'")
     return attr
 
 
