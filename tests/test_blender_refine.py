@@ -242,7 +242,11 @@ def test_refined_copy_leaves_originals_bit_for_bit_and_rebake_replaces_copies(bp
     assert st.last_vertices_after - st.last_vertices_before == 40
     for n in names:
         assert mesh_state(bpy.data.objects[n].data) == before[n]
-        assert bpy.data.objects.get(n + ".refined") is not None
+        cp = bpy.data.objects.get(n + ".refined")
+        assert cp is not None
+        # Renders show the new copies (not their hidden originals), as after the first bake.
+        assert not cp.hide_render and not cp.hide_get(view_layer=vl)
+        assert bpy.data.objects[n].hide_render
 
 
 def test_in_place_topology_valid_and_attributes_interpolated(bpy_clean):

@@ -420,6 +420,10 @@ class _Session:
             cp.data = me
             cp.name = src.name + COPY_SUFFIX
             cp[SOURCE_PROP] = src.name
+            # Renders show the copy as they showed what it replaces: the earlier copy (its
+            # source was hidden from renders by that bake), else the source itself.
+            prev = [s for s in self.stale if s.get(SOURCE_PROP) == src.name]
+            cp.hide_render = prev[0].hide_render if prev else src.hide_render
             cols = list(src.users_collection) or [self.scene.collection]
             for col in cols:
                 col.objects.link(cp)
