@@ -241,6 +241,8 @@ def main(argv=None):
         settings.validate()
     except pipeline.BakeError as exc:
         _say(f"error: {exc}")
+        if args.report and not _unwritable(args.report):
+            _write_report(args.report, {"ok": False, "error": str(exc), "input": src})
         return EXIT_USAGE
     if args.output and os.path.abspath(args.output) == os.path.abspath(src) and not args.in_place:
         _say("error: --output is the input file; pass --in-place to overwrite it")

@@ -373,7 +373,7 @@ def test_cli_refine_options(bpy_clean, tmp_path):
                       (["--max-vertices", "-1"], "vertex budget must be >= 0"),
                       (["--refine-threshold", "-0.5"], "refine threshold must be >= 0")):
         code = cli.main([str(src), "--refine", "copy", *args, "-q", "--report", str(rep)])
-        assert code == 1
+        assert code == 2                                # bad arguments: refused before baking
         assert msg in json.loads(rep.read_text())["error"]
 
 
