@@ -157,6 +157,31 @@ def _hit_light_faces(E_corner, E_patch):
     return np.abs(c - p) > 0.5 * big + 1e-12 * max(float(big.max(initial=0.0)), 1e-300)
 
 
+def _cut_faces(scene, caster, tris):
+    """(len(tris),) bool: faces that other geometry stands on or passes through, so that
+    a corner lies on the far side of it -- a floor triangle running under a wall that has
+    no vertex on the wall's line.  Its interpolated corner values blend the far corner
+    (behind the wall, in its shadow) into the floor in front of the wall: the wall's foot,
+    which sees that floor, came out 15 % too dark.  Found by 3 rays per face, along its
+    edges just above its surface."""
+    if len(tris) == 0:
+        return np.zeros(0, bool)
+    eps = scene.ray_epsilon()
+    tv = scene.tri_vertices[tris]                                   # (n,3,3)
+    lift = 2 * eps * scene.normal[tris][:, None, :]
+    a = tv + 1e-3 * (tv.mean(axis=1, keepdims=True) - tv) + lift    # the corner points
+    b = np.roll(a, -1, axis=1)
+    d = (b - a).reshape(-1, 3)
+    L = np.linalg.norm(d, axis=1)
+    ok = L > 4 * eps
+    blocked = np.zeros(len(d), bool)
+    if ok.any():
+        blocked[ok] = caster.occluded(a.reshape(-1, 3)[ok].astype(np.float32),
+                                      (d[ok] / L[ok, None]).astype(np.float32),
+                                      L[ok] - 2 * eps)
+    return blocked.reshape(-1, 3).any(axis=1)
+
+
 def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
     """Two-sided scenes: what a gather ray that hits a back reads, for the triangles with
     a back patch (0 elsewhere): (reflected radiance (T,3,3), its indirect part (T,3,3),
@@ -310,6 +335,11 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                     ec = direct_irradiance(scene, caster, cp, scene.normal[cand][owner], nee_sources,
                                            samples=16, seed=seed + 86028161)
                     front_flags[cand] = _hit_light_faces(field_dir[cand], group_mean(owner, ec, len(cand)))
+                # Faces that geometry standing on them cuts in two: their far corner's value
+                # does not hold on the near side.  (A corner buried inside a closed object,
+                # under a box, is already left out of the blend: no light samples there.)
+                open_faces = tri_ok if valid is None else tri_ok[valid[tri_ok].all(axis=1)]
+                front_flags[open_faces] |= _cut_faces(scene, caster, open_faces)
             use_nee = bool(nee_sources) and (front_flags.any() or
                                              (back_flags is not None and back_flags.any()))
             rho_pi = scene.reflectance[:, None, :] / np.pi
