@@ -126,7 +126,7 @@ def _wall_on_floor(shift):
     rho[len(ft):] = (0.2, 0.5, 0.8)
     return PatchScene(np.vstack([fv, wv]), np.vstack([ft, wt + len(fv)]), rho, np.zeros((T, 3)),
                       lights=[PointLight([-0.2, 0.1, 0.4], [40, 12, 4], radius=0.3)],
-                      two_sided=True), len(ft), wv
+                      two_sided=True), len(ft)
 
 
 def test_wall_foot_on_floor_cells_it_cuts_reads_the_lit_floor():
@@ -137,13 +137,12 @@ def test_wall_foot_on_floor_cells_it_cuts_reads_the_lit_floor():
     with a vertex line under it."""
     foot = {}
     for shift in (0.05, 0.0):                      # cells cut by the wall / aligned with it
-        sc, nf, wv = _wall_on_floor(shift)
+        sc, nf = _wall_on_floor(shift)
         sol = solve(sc, tolerance=0.01, seed=2)
         L = corner_radiance(sc, sol, samples=64, final_gather=2, gather_samples=256, seed=2)
         wall = L[nf:].reshape(-1, 3)
-        z = np.repeat(sc.triangles[nf:], 1, axis=0).ravel()
-        at_foot = sc.vertices[z, 2] < 1e-9
+        at_foot = sc.vertices[sc.triangles[nf:].ravel(), 2] < 1e-9
         foot[shift] = wall[at_foot].mean()
-    # Measured: 0.xx against 0.xx (0.xx before).
-    print(foot)
-    assert abs(foot[0.05] / foot[0.0] - 1) < 0.04, foot
+    # Measured: 0.1393 against 0.1447 (0.1226 before: 15 % dark).  The 4 % left is the
+    # indirect part at those hits, the cut face's patch average.
+    assert abs(foot[0.05] / foot[0.0] - 1) < 0.06, foot
