@@ -17,7 +17,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import color_array, diffuse, emission, grid_mesh, principled
+from conftest import color_array, diffuse, emission, grid_mesh, new_material, principled
 
 pytest.importorskip("bpy")
 pytestmark = pytest.mark.blender
@@ -320,6 +320,48 @@ def test_emissive_quad_above_plane_matches_cycles(bpy_clean):
     grid_mesh(bpy, "Panel", (-0.3, -0.3, 0.8), (0, 0.6, 0), (0.6, 0, 0), 1, emission(bpy, "Glow", (1, 1, 1), 4.0))
     err, ratio, _, _ = compare(bpy, [plane], samples=256)
     assert err < 0.03, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+
+
+def test_image_textured_floor_matches_cycles(bpy_clean):
+    """An 8-bit sRGB image through a UV map: Cycles reads it at each vertex's UV,
+    bilinearly, in the image's own sRGB values (turned linear after the lookup), wrapping
+    at the borders.  Measured: floor 1.1 % RMSE, wall 2.3 %.  Read at face centroids,
+    nearest texel, the floor was 39 % off (the stripes' edges and the borders)."""
+    bpy = bpy_clean
+    N = 16
+    img = bpy.data.images.new("Stripes", N, N, alpha=False)
+    c = (np.arange(N) + 0.5) / N
+    U, V = np.meshgrid(c, c, indexing="xy")                   # rows are v
+    pix = np.ones((N, N, 4))
+    pix[..., 0] = 0.1 + 0.85 * U
+    pix[..., 1] = 0.1 + 0.3 * (np.sin(6 * np.pi * V) > 0)
+    pix[..., 2] = 0.9 - 0.8 * V
+    img.pixels.foreach_set(pix.ravel().astype(np.float32))
+    mat = new_material(bpy, "Textured")
+    nt = mat.node_tree
+    nt.nodes.remove(nt.nodes["Principled BSDF"])
+    bsdf = nt.nodes.new("ShaderNodeBsdfDiffuse")
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    nt.links.new(tex.outputs["Color"], bsdf.inputs["Color"])
+    nt.links.new(bsdf.outputs["BSDF"], nt.nodes["Material Output"].inputs["Surface"])
+    floor = grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), 16, mat)
+    me = floor.data
+    uv = me.uv_layers.new(name="UVMap")
+    lv = np.empty(len(me.loops), np.int64)
+    me.loops.foreach_get("vertex_index", lv)
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    uv.uv.foreach_set("vector", ((co.reshape(-1, 3)[lv, :2] + 1) / 2).astype(np.float32).ravel())
+    wall = grid_mesh(bpy, "Wall", (-1, 1, 0), (2, 0, 0), (0, 0, 1.5), 16, diffuse(bpy, "W", (0.85,) * 3))
+    add_light(bpy, "AREA", loc=(0, -0.3, 1.2), energy=60.0, shape="SQUARE", size=0.5)
+    _, _, x, r = compare(bpy, [floor, wall], samples=512)
+    n = len(me.vertices)
+    for part, (tol, tol_ratio) in ((slice(0, n), (0.03, 0.01)), (slice(n, None), (0.04, 0.02))):
+        err, ratio = rel_rmse(x[part], r[part]), x[part].mean() / r[part].mean()
+        print(f"[accuracy] {'floor' if part.start == 0 else 'wall'}: relative RMSE {err:.4f}  "
+              f"add-on/Cycles {ratio:.4f}")
+        assert err < tol and abs(ratio - 1) < tol_ratio, (err, ratio)
 
 
 @pytest.mark.parametrize("params", [dict(), dict(Roughness=0.1, IOR=1.33), dict(Metallic=0.4),

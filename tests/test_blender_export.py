@@ -114,18 +114,51 @@ def _textured_plane(bpy, with_uv=True):
     return ob
 
 
-def test_image_texture_sampled_at_uv_centroid(bpy_clean):
+def test_image_texture_read_like_cycles(bpy_clean):
+    """Cycles reads an Image Texture bilinearly between texel centers, wrapping (Repeat):
+    the baked colors take it at each corner's UV; the light a face reflects takes its
+    mean over the face."""
     from radiosity_addon.blender.materials import srgb_to_linear
 
     bpy = bpy_clean
     ob = _textured_plane(bpy)
     scene, emap = _export(bpy)
     assert emap.warnings == []
+    stored = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0.5]])
+    # Every corner's UV is a multiple of 1/2 -- a texel corner of the 2 x 2 image: the
+    # bilinear read blends its 4 texels (across the border too) equally, as stored (8-bit
+    # sRGB), and turns the result linear, as Cycles does.
+    texels = srgb_to_linear(stored.mean(0, keepdims=True))
+    # (What the baked colors show of a Principled BSDF is its diffuse part: the base
+    # color less its specular layer's share, one factor for all channels.)
+    dr = scene.display_reflectance
+    assert dr.shape == (8, 3, 3)
+    k = dr / texels.mean(0)
+    assert 0.9 < k.min() <= k.max() < 1.0 and np.ptp(k) < 1e-6, (k.min(), np.ptp(k))
+    # Over a face, its own quadrant's texel weighs most.
     c = scene.centroid
     quadrant = (c[:, 0] > 0.5).astype(int) + 2 * (c[:, 1] > 0.5).astype(int)
-    expect = srgb_to_linear(np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0.5]]))
-    np.testing.assert_allclose(scene.reflectance, expect[quadrant], atol=2e-3)
+    for q in range(3):
+        sel = quadrant == q
+        assert np.all(np.argmax(scene.reflectance[sel], axis=1) == q)
     assert ob.data.color_attributes.get("Radiosity") is None   # export changes nothing
+
+
+def test_image_sampling_modes():
+    from radiosity_addon.blender.materials import sample_image
+
+    pix = np.arange(12, dtype=np.float64).reshape(1, 4, 3)      # one row of 4 texels
+    uv = np.array([[0.125, 0.5], [0.25, 0.5], [0.0, 0.5], [1.1, 0.5], [-0.1, 0.5]])
+    lin = sample_image(pix, uv)[:, 0]
+    np.testing.assert_allclose(lin[:2], [0.0, 1.5])              # a texel center; halfway
+    np.testing.assert_allclose(lin[2], 4.5)                      # wraps: texels 3 and 0
+    np.testing.assert_allclose(sample_image(pix, uv, "Closest")[:, 0], [0, 3, 0, 0, 9])
+    ext = sample_image(pix, uv, "Linear", "EXTEND")[:, 0]
+    np.testing.assert_allclose(ext[2:], [0.0, 9.0, 0.0])
+    clip = sample_image(pix, uv, "Linear", "CLIP")[:, 0]
+    np.testing.assert_allclose(clip[2:], [0.0, 0.9, 0.0])          # black beyond the edge
+    mir = sample_image(pix, uv, "Linear", "MIRROR")[:, 0]
+    np.testing.assert_allclose(mir[2], 0.0)
 
 
 def test_image_texture_average_without_uv(bpy_clean):

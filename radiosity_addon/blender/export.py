@@ -62,6 +62,10 @@ class ExportMap:
         return [o for o in self.objects if o.write]
 
 
+#: Barycentric weights of the 3 points at which a triangle's mean texture color is read.
+_INNER_POINTS = np.array([[2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3]])
+
+
 class _MeshData:
     """Arrays of one evaluated mesh, read with foreach_get; UVs/colors read lazily."""
 
@@ -109,8 +113,8 @@ class _MeshData:
     def n_tris(self):
         return len(self.tris)
 
-    def uv_centroids(self, name):
-        """(T, 2) UV centroid per triangle, or None when the mesh has no such UV map."""
+    def uv_corners(self, name):
+        """(T, 3, 2) UV per triangle corner, or None when the mesh has no such UV map."""
         if name not in self._uv:
             layers = self.me.uv_layers
             if not name:
@@ -123,15 +127,30 @@ class _MeshData:
                 buf = np.empty(self.n_corners * 2, np.float32)
                 layer.uv.foreach_get("vector", buf)
                 uv = buf.reshape(-1, 2).astype(np.float64)
-                self._uv[name] = uv[self.loops].mean(axis=1)
+                self._uv[name] = uv[self.loops]
         return self._uv[name]
 
-    def attribute_colors(self, name, exclude=""):
-        """(T, 3) mean linear color of a color attribute over each triangle's corners.
+    def uv_points(self, name):
+        """(T, 3, 2) UVs of 3 points inside each triangle (barycentric (2/3, 1/6, 1/6) and
+        its turns: with equal weights, the mean of a texture over the triangle is exact
+        where the texture is quadratic), or None when the mesh has no such UV map."""
+        uv = self.uv_corners(name)
+        if uv is None:
+            return None
+        return np.einsum("pk,tkc->tpc", _INNER_POINTS, uv)
+
+    def attribute_colors(self, name, exclude="", corners=False):
+        """(T, 3) mean linear color of a color attribute over each triangle's corners
+        (``corners``: (T, 3, 3), the color at each corner).
 
         ``name`` "" means the render color attribute (never ``exclude``, the bake target:
         the bake must not read its own output back as albedo). None when absent.
         """
+        if corners:
+            key = (name, exclude, "corners")
+            if key not in self._colors:
+                self.attribute_colors(name, exclude)
+            return self._colors[key]
         key = (name, exclude)
         if key not in self._colors:
             ca = self.me.color_attributes
@@ -152,7 +171,10 @@ class _MeshData:
                 attr.data.foreach_get("color", buf)
                 col = buf.reshape(n, 4)[:, :3].astype(np.float64)
                 idx = self.tris if attr.domain == "POINT" else self.loops
+                self._colors[key + ("corners",)] = col[idx]
                 self._colors[key] = col[idx].mean(axis=1)
+        if key + ("corners",) not in self._colors:
+            self._colors[key + ("corners",)] = None
         return self._colors[key]
 
 
@@ -202,38 +224,48 @@ class _Sampler:
         self._means = {}
 
     def pixels(self, image):
+        """(pixels as stored, whether they are 8-bit sRGB), and the linear mean color."""
         key = (image.original or image).as_pointer()
         if key not in self._pixels:
-            pix = _materials.image_pixels(image)
-            if pix is None:
+            got = _materials.image_pixels(image, as_stored=True)
+            if got is None:
                 self.warnings.append(f"image '{image.name}' has no pixels (missing file?): "
                                      "textured faces use white")
-            self._pixels[key] = pix
-            self._means[key] = None if pix is None else pix.reshape(-1, 3).mean(axis=0)
+                self._pixels[key], self._means[key] = None, None
+            else:
+                pix, srgb = got
+                lin = _materials.srgb_to_linear(pix) if srgb else pix
+                self._pixels[key] = got
+                self._means[key] = lin.reshape(-1, 3).mean(axis=0)
         return self._pixels[key], self._means[key]
 
-    def bind(self, mesh: _MeshData, tri_sel):
-        n = len(tri_sel)
+    def bind(self, mesh: _MeshData, tri_sel, corners=False):
+        """``sample(source)``: (n, 3) values per selected triangle, or with ``corners``
+        (3n, 3) per corner (corner k of triangle i at row 3i + k)."""
+        n = len(tri_sel) * (3 if corners else 1)
 
         def sample(src):
             if src[0] == "IMAGE":
-                _, image, uvname = src
+                _, image, uvname, interp, ext = src
                 pix, mean = self.pixels(image)
                 if pix is None:
                     return np.ones((n, 3))
-                uv = mesh.uv_centroids(uvname)
+                uv = mesh.uv_corners(uvname) if corners else mesh.uv_points(uvname)
                 if uv is None:
                     return np.broadcast_to(mean, (n, 3))
-                return _materials.sample_image(pix, uv[tri_sel])
+                val = _materials.sample_image(pix[0], uv[tri_sel].reshape(-1, 2), interp, ext,
+                                              srgb=pix[1])
+                # Per corner, or the mean over each triangle (for the light it reflects).
+                return val if corners else val.reshape(-1, 3, 3).mean(axis=1)
             _, name = src
-            col = mesh.attribute_colors(name, self.exclude)
+            col = mesh.attribute_colors(name, self.exclude, corners=corners)
             if col is None:
                 msg = (f"mesh '{mesh.name}' has no color attribute "
                        f"{repr(name) if name else '(render color)'}: using white")
                 if msg not in self.warnings:
                     self.warnings.append(msg)
                 return np.ones((n, 3))
-            return col[tri_sel]
+            return col[tri_sel].reshape(n, 3)
         return sample
 
 
@@ -341,6 +373,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
             rho_d = np.empty((nt, 3))
             le = np.empty((nt, 3))
             mid = np.zeros(nt, np.int64)
+            textured = []            # (triangles, their colors per corner) of textured slots
             if not slots:
                 slot_of_tri = np.zeros(nt, np.int64)
                 slots = [None]
@@ -355,11 +388,18 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                 rho[sel] = _materials.evaluate(info.reflectance, len(sel), sample)
                 rho_d[sel] = (rho[sel] if info.display is None
                               else _materials.evaluate(info.display, len(sel), sample))
+                shown = info.reflectance if info.display is None else info.display
+                if any(srcs for _, srcs in shown):
+                    # Textures and color attributes: the baked colors read them at each
+                    # corner, as Cycles' bake reads them at each vertex.
+                    textured.append((sel, _materials.evaluate(
+                        shown, 3 * len(sel), sampler.bind(md, sel, corners=True)).reshape(-1, 3, 3)))
                 le[sel] = _materials.evaluate(info.emission, len(sel), sample)
                 mid[sel] = gid
             if st is not None and st.override_reflectance:
                 rho[:] = np.asarray(st.reflectance, np.float64)
                 rho_d[:] = rho
+                textured = []
             if st is not None and st.override_emission:
                 le[:] = np.asarray(st.emission, np.float64) * st.emission_strength
             np.clip(rho, 0.0, 1.0, out=rho)
@@ -370,6 +410,14 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                 rho[:] = 0.0
                 rho_d[:] = 0.0
                 le[:] = 0.0
+                textured = []
+            rho_dc = None
+            if textured:
+                rho_dc = np.repeat(rho_d[:, None, :], 3, axis=1)
+                for sel, vals in textured:
+                    rho_dc[sel] = np.clip(vals, 0.0, 1.0)
+                if np.linalg.det(M[:3, :3]) < 0:                # corners as in tri_v
+                    rho_dc = rho_dc[:, [0, 2, 1]]
 
             if is_inst:
                 name = parent.name if parent is not None else orig.name
@@ -388,7 +436,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
             verts.append(wpos)
             tris.append(tri_v.astype(np.int64) + n_verts)
             rho_l.append(rho)
-            rhod_l.append(rho_d)
+            rhod_l.append(rho_d if rho_dc is None else rho_dc)
             le_l.append(le)
             mid_l.append(mid)
             rec_l.append(np.full(nt, receives))
@@ -419,13 +467,20 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                        material_index=np.concatenate(mid_l), receives=np.concatenate(rec_l),
                        lights=lights, sky=sky, two_sided_emission=two_sided_emission,
                        two_sided=two_sided,
-                       display_reflectance=np.concatenate(rhod_l))
+                       display_reflectance=_display_reflectance(rhod_l))
     emap = ExportMap(objects=objects, tri_object=np.concatenate(tri_obj_l),
                      tri_polygon=np.concatenate(poly_l), tri_loops=np.concatenate(loops_l),
                      materials=mats.names, warnings=warnings,
                      emissive_triangles=int(np.count_nonzero(le.max(axis=1) > 0)),
                      lights=len(lights), sky=sky)
     return scene, emap
+
+
+def _display_reflectance(parts):
+    """One (T,3) array, or (T,3,3) per corner if any object's colors show a texture."""
+    if all(p.ndim == 2 for p in parts):
+        return np.concatenate(parts)
+    return np.concatenate([p if p.ndim == 3 else np.repeat(p[:, None, :], 3, axis=1) for p in parts])
 
 
 def _decide_write(entry, ob, selected_only, view_layer):

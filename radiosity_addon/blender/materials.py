@@ -25,7 +25,8 @@ DEFAULT_REFLECTANCE = (0.8, 0.8, 0.8)
 PREVIEW_TAG = "Radiosity Preview"
 PREVIEW_KEY = "radiosity_preview_output"
 
-# A source is ("IMAGE", image, uv_map_name) or ("ATTR", attribute_name); "" = default.
+# A source is ("IMAGE", image, uv_map_name, interpolation, extension) or
+# ("ATTR", attribute_name); "" = default.
 # A term is (coef (3,) ndarray, tuple of sources).
 
 
@@ -120,7 +121,8 @@ def _color(socket) -> list:
             if vec[0].bl_idname != "ShaderNodeUVMap":
                 raise _NotUnderstood
             uv = vec[0].uv_map
-        return [(np.ones(3), (("IMAGE", node.image, uv),))]
+        return [(np.ones(3), (("IMAGE", node.image, uv, getattr(node, "interpolation", "Linear"),
+                                getattr(node, "extension", "REPEAT")),))]
     if kind == "ShaderNodeVertexColor":
         if out.name != "Color":
             raise _NotUnderstood
@@ -292,8 +294,12 @@ def srgb_to_linear(c):
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
-def image_pixels(image) -> np.ndarray | None:
-    """(h, w, 3) linear RGB of a bpy Image, or None if it has no pixels."""
+def image_pixels(image, as_stored=False):
+    """(h, w, 3) linear RGB of a bpy Image, or None if it has no pixels.
+
+    ``as_stored``: ``(pixels, srgb)`` instead, the values as the image stores them and
+    whether they are 8-bit sRGB -- which Cycles interpolates as stored and turns linear
+    after the lookup (float images are linear before it)."""
     w, h = image.size
     if w == 0 or h == 0:
         return None
@@ -305,16 +311,58 @@ def image_pixels(image) -> np.ndarray | None:
     else:
         rgb = np.repeat(pix[..., :1], 3, axis=2).astype(np.float64)
     cs = image.colorspace_settings.name
-    if not image.is_float and cs in ("sRGB", "sRGB OETF"):
-        rgb = srgb_to_linear(rgb)
-    return rgb
+    srgb = not image.is_float and cs in ("sRGB", "sRGB OETF")
+    if as_stored:
+        return rgb, srgb
+    return srgb_to_linear(rgb) if srgb else rgb
 
 
-def sample_image(pix, uv) -> np.ndarray:
-    """Nearest texel (repeat wrapping) at each UV (n, 2); (n, 3)."""
+def _texel_index(i, n, extension):
+    """Texel indices wrapped by an Image Texture's extension; and which are inside (CLIP)."""
+    if extension == "EXTEND":
+        return np.clip(i, 0, n - 1), None
+    if extension == "CLIP":
+        inside = (i >= 0) & (i < n)
+        return np.clip(i, 0, n - 1), inside
+    if extension == "MIRROR":
+        m = np.mod(i, 2 * n)
+        return np.where(m < n, m, 2 * n - 1 - m), None
+    return np.mod(i, n), None                                     # REPEAT
+
+
+def sample_image(pix, uv, interpolation="Linear", extension="REPEAT", srgb=False) -> np.ndarray:
+    """(n, 3) image values at UVs (n, 2), as Cycles reads an Image Texture node: bilinear
+    between texel centers (nearest texel for *Closest*; Cubic and Smart read as Linear),
+    wrapped by the node's extension (Repeat, Extend, Clip: black outside, Mirror).
+    ``srgb``: ``pix`` holds 8-bit sRGB values, made linear after the lookup (Cycles: a
+    step between two stripes blends to 0.25, not 0.5, of the way in linear light)."""
+    val = _lookup(pix, uv, interpolation, extension)
+    return srgb_to_linear(np.clip(val, 0.0, 1.0)) if srgb else val
+
+
+def _lookup(pix, uv, interpolation, extension):
     h, w = pix.shape[:2]
-    u = np.mod(uv[:, 0], 1.0)
-    v = np.mod(uv[:, 1], 1.0)
-    x = np.minimum((u * w).astype(np.int64), w - 1)
-    y = np.minimum((v * h).astype(np.int64), h - 1)
-    return pix[y, x]
+    uv = np.asarray(uv, np.float64)
+    if interpolation == "Closest":
+        x, ix = _texel_index(np.floor(uv[:, 0] * w).astype(np.int64), w, extension)
+        y, iy = _texel_index(np.floor(uv[:, 1] * h).astype(np.int64), h, extension)
+        out = pix[y, x]
+        if ix is not None:
+            out = out * (ix & iy)[:, None]
+        return out
+    fx = uv[:, 0] * w - 0.5
+    fy = uv[:, 1] * h - 0.5
+    x0 = np.floor(fx)
+    y0 = np.floor(fy)
+    ax, ay = fx - x0, fy - y0
+    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
+    out = np.zeros((len(uv), pix.shape[2]))
+    for dx, wx in ((0, 1 - ax), (1, ax)):
+        x, ix = _texel_index(x0 + dx, w, extension)
+        for dy, wy in ((0, 1 - ay), (1, ay)):
+            y, iy = _texel_index(y0 + dy, h, extension)
+            wgt = wx * wy
+            if ix is not None:
+                wgt = wgt * (ix & iy)
+            out += wgt[:, None] * pix[y, x]
+    return out

@@ -568,7 +568,8 @@ class _Session:
             nrm = np.zeros((len(t.face_size), 3))
             rho = np.zeros((len(t.face_size), 3))
             nrm[polys] = ps.normal[s]
-            rho[polys] = ps.display_reflectance[s]
+            rd = ps.display_reflectance[s]
+            rho[polys] = rd.mean(axis=1) if rd.ndim == 3 else rd
             entries.append((ob, t, ps.vertices[o.vert_start:o.vert_stop], colors, nrm, rho))
         probes = _probe_all(ps, entries, samples, seed)
         out, short = [], 0

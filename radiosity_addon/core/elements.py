@@ -43,6 +43,11 @@ def _template(n):
     return bary, tris, corner_pts, corner_tri
 
 
+def _per_triangle(x):
+    """(T,3) from per-triangle (T,3) or per-corner (T,3,3) values (their mean)."""
+    return x.mean(axis=1) if x.ndim == 3 else x
+
+
 def subdivide(scene: PatchScene, element_size: float, max_elements: int = 4_000_000) -> ElementMap:
     """Split every valid triangle longer than ``element_size`` into elements."""
     if not element_size > 0:
@@ -90,7 +95,7 @@ def subdivide(scene: PatchScene, element_size: float, max_elements: int = 4_000_
                     material_index=scene.material_index[parent], receives=scene.receives[parent],
                     lights=scene.lights, sky=scene.sky,
                     two_sided_emission=scene.two_sided_emission, two_sided=scene.two_sided,
-                    display_reflectance=scene.display_reflectance[parent])
+                    display_reflectance=_per_triangle(scene.display_reflectance)[parent])
     # Sub-triangles of a valid parent are valid; degenerate parents stay degenerate.
     el.valid &= scene.valid[parent]
     return ElementMap(el, parent, corner_el)

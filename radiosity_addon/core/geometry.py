@@ -32,6 +32,8 @@ class PatchScene:
         materials apart.
     receives : optional (T,) bool; False marks occluder-only patches (they block and
         reflect nothing, and their radiosity is not needed).
+    display_reflectance : optional (T, 3), or (T, 3, 3) per corner, what the baked
+        colors show (default: ``reflectance``).
 
     Patches are one-sided: they emit, receive and reflect on the side their normal
     points to; light reaching a back face is absorbed.  Triangles of (numerically)
@@ -77,7 +79,9 @@ class PatchScene:
         if display_reflectance is None:
             rho_d = rho
         else:
-            rho_d = _as_array("display_reflectance", display_reflectance, (3,), np.float64)
+            # (T,3) per triangle, or (T,3,3) per corner (textures)
+            tail = (3, 3) if np.ndim(display_reflectance) == 3 else (3,)
+            rho_d = _as_array("display_reflectance", display_reflectance, tail, np.float64)
             if len(rho_d) != T:
                 raise ValueError(f"display_reflectance: has {len(rho_d)} rows but there are {T} triangles")
             if not np.all(np.isfinite(rho_d)) or np.any(rho_d < 0.0) or np.any(rho_d > 1.0):
@@ -105,6 +109,8 @@ class PatchScene:
         #: what the baked color shows of the irradiance (L = Le + rho_d E / pi); the solve
         #: and what other surfaces receive use ``reflectance``.  They differ for a glossy
         #: layer: Cycles bakes only the diffuse lobe, but the gloss still lights the room.
+        #: (T,3), or (T,3,3) per corner: a texture read at each corner's UV, as Cycles'
+        #: bake reads it at each vertex.
         self.display_reflectance = rho_d
         self.emission = le
         self.material_index = mat

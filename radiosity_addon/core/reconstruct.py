@@ -240,7 +240,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     patch averages leave at concave edges.  ``mis_rays``: see above.  The result is
     smoothed over the compatible corners of each vertex.
     L = Le + rho_d / pi * (E_direct + E_indirect) with rho_d the scene's
-    display_reflectance; degenerate triangles get 0.
+    display_reflectance (per triangle or per corner); degenerate triangles get 0.
     """
     from .direct import HitLight, corner_gather, direct_irradiance, light_sources
     from .lights import EmitterLight
@@ -368,7 +368,9 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
         finally:
             if own:
                 caster.close()
-    L = scene.emission[:, None, :] + scene.display_reflectance[:, None, :] / np.pi * (E_dir + ind)
+    rho_d = scene.display_reflectance
+    rho_d = rho_d if rho_d.ndim == 3 else rho_d[:, None, :]          # per corner or triangle
+    L = scene.emission[:, None, :] + rho_d / np.pi * (E_dir + ind)
     L[~scene.valid] = 0.0
     return L
 
