@@ -432,3 +432,19 @@ def test_one_quad_ceiling_next_to_a_glowing_panel_bounces_like_a_fine_one():
     corners alone: 0.270 against 0.411)."""
     coarse, fine = _floor_under_ceiling(1, True), _floor_under_ceiling(32, True)
     assert abs(coarse / fine - 1) < 0.05, (coarse, fine)
+
+
+@pytest.mark.parametrize("size", [4.0, 4e4])
+def test_lamp_over_huge_faces_lights_their_corner(size):
+    """A lamp 2 m above the shared corner of an 8 x 8 quad floor: the corner's light is the
+    inverse-square law's, however large the floor.  (At 40 km the ray offset was 1e-5 of
+    the scene's size, 0.56 m, and the corner point moved 3 m into its faces: 0.16 of the
+    light.)"""
+    v, t = scenes.grid([-size / 2, -size / 2, 0], [size, 0, 0], [0, size, 0], 8, 8)
+    sc = PatchScene(v, t, np.full((len(t), 3), 0.8), np.zeros((len(t), 3)),
+                    lights=[PointLight([0, 0, 2], [1000, 1000, 1000])])
+    sol = solve(sc, tolerance=0.01, seed=1)
+    L = corner_radiance(sc, sol, samples=16, final_gather=1, gather_samples=64, seed=1)
+    at = np.abs(sc.vertices[sc.triangles]).sum(axis=2) < 1e-9
+    want = 0.8 / np.pi * 1000 / (4 * np.pi) / 4
+    np.testing.assert_allclose(L[at][:, 0], want, rtol=0.02)

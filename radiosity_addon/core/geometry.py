@@ -169,7 +169,11 @@ class PatchScene:
 
     def ray_epsilon(self) -> float:
         """Offset along the normal that keeps ray origins off their own surface."""
-        return max(1e-5 * self.diagonal, 4e-7 * self.extent, 1e-9)
+        # What float32 coordinates (Embree's) resolve at the scene's largest coordinate,
+        # about 17 float32 steps, as Cycles offsets by the position's magnitude.  (1e-5 of
+        # the scene's diagonal, the rule before, lifted rays 0.56 m off a 40 km terrain,
+        # and a lamp 2 m above it lost most of its light.)
+        return max(2e-6 * self.extent, 1e-9)
 
     def __repr__(self):
         return (f"PatchScene({self.n_triangles} triangles, {self.n_degenerate} degenerate, "

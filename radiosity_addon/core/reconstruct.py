@@ -138,11 +138,21 @@ def corners_to_vertices(scene, corner_vals) -> np.ndarray:
                      np.repeat(scene.valid.astype(np.float64), 3))
     return out.reshape((V,) + xc.shape[2:])
 
-def _corner_points(scene, tris):
-    """(3 len(tris), 3) the corners of ``tris``, nudged a hair into their own triangle so
-    that a corner on a concave edge (floor meets wall) samples its own face's side."""
+def _nudged_corners(scene, tris):
+    """(len(tris), 3, 3) the corners of ``tris``, nudged a hair into their own triangle so
+    that a corner on a concave edge (floor meets wall) samples its own face's side: 1e-3
+    of the way to the centroid, at most 4 ray epsilons (a 5 km face's corner moved 3 m,
+    and a lamp 2 m above it lost 84 % of its light)."""
     tri = scene.tri_vertices[tris]
-    return (tri + 1e-3 * (tri.mean(axis=1, keepdims=True) - tri)).reshape(-1, 3)
+    to_c = tri.mean(axis=1, keepdims=True) - tri
+    d = np.linalg.norm(to_c, axis=2, keepdims=True)
+    step = np.minimum(1e-3 * d, 4 * scene.ray_epsilon())
+    return tri + to_c * (step / np.maximum(d, 1e-300))
+
+
+def _corner_points(scene, tris):
+    """(3 len(tris), 3) the nudged corners of ``tris`` (:func:`_nudged_corners`)."""
+    return _nudged_corners(scene, tris).reshape(-1, 3)
 
 
 def _hit_light_faces(E_corner, E_patch):
@@ -167,9 +177,8 @@ def _cut_faces(scene, caster, tris):
     if len(tris) == 0:
         return np.zeros(0, bool)
     eps = scene.ray_epsilon()
-    tv = scene.tri_vertices[tris]                                   # (n,3,3)
     lift = 2 * eps * scene.normal[tris][:, None, :]
-    a = tv + 1e-3 * (tv.mean(axis=1, keepdims=True) - tv) + lift    # the corner points
+    a = _nudged_corners(scene, tris) + lift                          # the corner points
     b = np.roll(a, -1, axis=1)
     d = (b - a).reshape(-1, 3)
     L = np.linalg.norm(d, axis=1)
