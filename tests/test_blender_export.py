@@ -348,6 +348,7 @@ def test_text_and_metaballs_count_once_and_empty_meshes_are_skipped(bpy_clean):
     assert [o.name for o in emap.objects if o.name.startswith("Mball")] == ["Mball"]
     assert "Empty" not in [o.name for o in emap.objects]
     assert not any("instances" in w for w in emap.warnings)
+    assert any(w.startswith("left out, no faces") and "Empty" in w for w in emap.warnings)
 
 
 def test_what_renders_do_not_show_is_left_out_like_cycles(bpy_clean):

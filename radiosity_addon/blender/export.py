@@ -299,6 +299,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     # Curves, text and metaballs also come back as an instance of their own evaluated mesh
     # (parent: the object itself): read that one only, or their faces would count twice.
     own_mesh = set()
+    faceless = []               # mesh objects without faces (only vertices or edges)
     for inst in depsgraph.object_instances:
         if inst.is_instance and inst.parent is not None and inst.object.type == "MESH":
             p = inst.parent.original
@@ -350,6 +351,8 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
             md = _MeshData(temp)
         try:
             if md.n_tris == 0:
+                if not is_inst and ob_eval.type == "MESH" and orig.name not in faceless:
+                    faceless.append(orig.name)
                 continue
             M = np.array(inst.matrix_world, np.float64)
             wpos = md.positions @ M[:3, :3].T + M[:3, 3]
@@ -450,6 +453,9 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                 ob_eval.to_mesh_clear()
 
     warnings.extend(vis.warnings(MESHLIKE))
+    if faceless:
+        warnings.append("left out, no faces (only vertices or edges, or empty): "
+                        + ", ".join(faceless))
     if not objects:
         raise ValueError("no mesh objects to bake: the view layer has no visible, included "
                          "mesh geometry" + "".join(f" ({w})" for w in vis.warnings(MESHLIKE)))
