@@ -448,3 +448,23 @@ def test_lamp_over_huge_faces_lights_their_corner(size):
     at = np.abs(sc.vertices[sc.triangles]).sum(axis=2) < 1e-9
     want = 0.8 / np.pi * 1000 / (4 * np.pi) / 4
     np.testing.assert_allclose(L[at][:, 0], want, rtol=0.02)
+
+
+def test_square_light_close_to_a_surface_is_sampled_quietly():
+    """Samples uniform in the solid angle of a rectangle light (as Cycles takes them): a
+    point 0.12 m under a 0.5 m light gets its closed-form light with little noise at 16
+    samples (uniform on the light's area: 15 % noise)."""
+    from radiosity_addon.core.direct import direct_irradiance
+    from radiosity_addon.core.raycast import RayCaster
+
+    size, h, P = 0.5, 0.12, 10.0
+    M = np.eye(4)
+    M[:3, 3] = [0, 0, h]
+    sc = scene_with([AreaLight(M, "SQUARE", size, size, [P, P, P])])
+    X, N = np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]])
+    want = np.pi * P / (np.pi * size * size) * 4 * _f_corner(size / 2, size / 2, h)
+    with RayCaster(sc) as c:
+        est = np.array([direct_irradiance(sc, c, X, N, sc.lights, samples=16, seed=s)[0, 0]
+                        for s in range(40)])
+    assert abs(est.mean() / want - 1) < 0.01, (est.mean(), want)
+    assert est.std() / want < 0.05, est.std() / want            # measured 0.025

@@ -265,6 +265,8 @@ class AreaLight:
         return d, dist, g[:, None] * color[None, :]
 
     def sample_g(self, X, N, u):
+        if self.shape in ("SQUARE", "RECTANGLE") and self._orthogonal():
+            return self._sample_solid_angle(X, N, u)
         if self.shape in ("SQUARE", "RECTANGLE"):
             sx, sy = u[:, 0] - 0.5, u[:, 1] - 0.5
         else:
@@ -277,6 +279,56 @@ class AreaLight:
         cos_x = np.maximum(np.einsum("ij,ij->i", d, N), 0.0)
         cos_y = np.maximum(-np.einsum("ij,j->i", d, self.normal), 0.0)
         return d, dist, cos_x * cos_y * self.area / dist ** 2, self.radiance
+
+
+    def _orthogonal(self):
+        ax, ay = self.axis_x, self.axis_y
+        return abs(ax @ ay) <= 1e-9 * np.linalg.norm(ax) * np.linalg.norm(ay)
+
+    def _sample_solid_angle(self, X, N, u):
+        """Uniform in the solid angle the rectangle subtends at each point (Urena, Fajardo
+        and King 2013, "An area-preserving parametrization for spherical rectangles"), as
+        Cycles samples rectangle lights: a point close to the light is then as quiet as a
+        far one (uniform on the area, a wall 0.12 m from a 0.5 m light was 6 % noisy at
+        64 samples).  g = (solid angle) x cos at the point; 0 behind the light."""
+        ex, ey = self.axis_x, self.axis_y
+        lx, ly = np.linalg.norm(ex), np.linalg.norm(ey)
+        xh, yh = ex / lx, ey / ly
+        zh = np.cross(xh, yh)
+        dv = (self.center - 0.5 * ex - 0.5 * ey) - X             # to the corner
+        x0, y0, z0 = dv @ xh, dv @ yh, dv @ zh
+        flip = np.where(z0 > 0, -1.0, 1.0)                       # z toward the point's side
+        z0 = z0 * flip
+        x1, y1 = x0 + lx, y0 + ly
+        z0 = np.minimum(z0, -1e-300)
+        zz = z0 * z0
+        l0, l1 = np.sqrt(zz + y0 * y0), np.sqrt(zz + x1 * x1)
+        l2, l3 = np.sqrt(zz + y1 * y1), np.sqrt(zz + x0 * x0)
+        g0 = np.arccos(np.clip(y0 * x1 / (l0 * l1), -1, 1))     # -n0.n1, ... (the corners)
+        g1 = np.arccos(np.clip(-x1 * y1 / (l1 * l2), -1, 1))
+        g2 = np.arccos(np.clip(x0 * y1 / (l2 * l3), -1, 1))
+        g3 = np.arccos(np.clip(-x0 * y0 / (l3 * l0), -1, 1))
+        b0, b1 = -y0 / l0, y1 / l2
+        k = 2 * np.pi - g2 - g3
+        S = np.maximum(g0 + g1 - k, 0.0)                         # the solid angle
+        au = u[:, 0] * S + k
+        sa = np.sin(au)
+        sa = np.where(np.abs(sa) < 1e-12, 1e-12, sa)
+        fu = (np.cos(au) * b0 - b1) / sa
+        cu = np.clip(np.where(fu > 0, 1.0, -1.0) / np.sqrt(fu * fu + b0 * b0), -1, 1)
+        xu = np.clip(-(cu * z0) / np.sqrt(np.maximum(1 - cu * cu, 1e-300)), x0, x1)
+        dd = np.sqrt(xu * xu + zz)
+        h0 = y0 / np.sqrt(dd * dd + y0 * y0)
+        h1 = y1 / np.sqrt(dd * dd + y1 * y1)
+        hv = h0 + u[:, 1] * (h1 - h0)
+        hv2 = hv * hv
+        yv = np.where(hv2 < 1 - 1e-9, hv * dd / np.sqrt(np.maximum(1 - hv2, 1e-300)), y1)
+        d = xu[:, None] * xh + yv[:, None] * yh + (z0 * flip)[:, None] * zh
+        dist = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
+        d /= dist[:, None]
+        cos_x = np.maximum(np.einsum("ij,ij->i", d, N), 0.0)
+        front = (X - self.center) @ self.normal > 0                # the lit side
+        return d, dist, np.where(front, cos_x * S, 0.0), self.radiance
 
 
 class EmitterLight:
