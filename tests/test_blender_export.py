@@ -398,3 +398,25 @@ def test_nan_vertices_name_their_object(bpy_clean):
     bad.radiosity.mode = "EXCLUDE"                  # what the message offers works
     scene, emap = _export(bpy)
     assert [o.name for o in emap.objects] == ["Floor"]
+
+
+def test_texture_corners_follow_a_mirrored_object(bpy_clean):
+    """A mirrored object's triangles are re-wound (normals outward); the texture read at
+    each corner must move with its corner."""
+    bpy = bpy_clean
+    ob = _textured_plane(bpy)
+    uv = ob.data.uv_layers["UVMap"].uv
+    buf = np.empty(2 * len(uv), np.float32)
+    uv.foreach_get("vector", buf)
+    uv.foreach_set("vector", 0.8 * buf + 0.05)            # corners between texel centers
+    scene, _ = _export(bpy)
+    assert np.ptp(scene.display_reflectance[:, :, 0]) > 0.05  # the corners differ
+    plain = {tuple(np.round(p, 6)): c for p, c in zip(scene.vertices[scene.triangles].reshape(-1, 3),
+                                                      scene.display_reflectance.reshape(-1, 3))}
+    ob.scale = (-1, 1, 1)
+    bpy.context.view_layer.update()
+    scene, _ = _export(bpy)
+    assert np.all(scene.normal[:, 2] > 0)
+    for p, c in zip(scene.vertices[scene.triangles].reshape(-1, 3), scene.display_reflectance.reshape(-1, 3)):
+        q = (round(-p[0], 6) + 0.0, round(p[1], 6), round(p[2], 6))
+        np.testing.assert_allclose(c, plain[q], atol=1e-9)

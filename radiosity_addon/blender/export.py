@@ -140,17 +140,12 @@ class _MeshData:
         return np.einsum("pk,tkc->tpc", _INNER_POINTS, uv)
 
     def attribute_colors(self, name, exclude="", corners=False):
-        """(T, 3) mean linear color of a color attribute over each triangle's corners
-        (``corners``: (T, 3, 3), the color at each corner).
+        """(T, 3) mean linear color of a color attribute over each triangle's corners, or
+        with ``corners`` (T, 3, 3), the color at each corner.
 
         ``name`` "" means the render color attribute (never ``exclude``, the bake target:
         the bake must not read its own output back as albedo). None when absent.
         """
-        if corners:
-            key = (name, exclude, "corners")
-            if key not in self._colors:
-                self.attribute_colors(name, exclude)
-            return self._colors[key]
         key = (name, exclude)
         if key not in self._colors:
             ca = self.me.color_attributes
@@ -170,12 +165,11 @@ class _MeshData:
                 buf = np.empty(n * 4, np.float32)
                 attr.data.foreach_get("color", buf)
                 col = buf.reshape(n, 4)[:, :3].astype(np.float64)
-                idx = self.tris if attr.domain == "POINT" else self.loops
-                self._colors[key + ("corners",)] = col[idx]
-                self._colors[key] = col[idx].mean(axis=1)
-        if key + ("corners",) not in self._colors:
-            self._colors[key + ("corners",)] = None
-        return self._colors[key]
+                self._colors[key] = col[self.tris if attr.domain == "POINT" else self.loops]
+        per_corner = self._colors[key]
+        if per_corner is None or corners:
+            return per_corner
+        return per_corner.mean(axis=1)
 
 
 def _object_settings(ob):
@@ -327,8 +321,10 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                 continue
         if mode == "EXCLUDE":
             continue
+        # As a render would show it (its instancer too, for an instance).
         if is_inst:
-            if parent is not None and not vis.take(parent, instancer=True) or not vis.renders(orig, instanced=True):
+            if (parent is not None and not vis.take(parent, instancer=True)) \
+                    or not vis.renders(orig, instanced=True):
                 continue
         elif not vis.take(orig):
             continue
@@ -363,7 +359,8 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                                  "object to Exclude in the Radiosity panel")
             tri_v = md.tris
             loops = md.loops
-            if np.linalg.det(M[:3, :3]) < 0:  # mirrored: keep normals pointing outward
+            mirrored = np.linalg.det(M[:3, :3]) < 0
+            if mirrored:                      # keep normals pointing outward
                 tri_v = tri_v[:, [0, 2, 1]]
                 loops = loops[:, [0, 2, 1]]
             nt = md.n_tris
@@ -419,7 +416,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                 rho_dc = np.repeat(rho_d[:, None, :], 3, axis=1)
                 for sel, vals in textured:
                     rho_dc[sel] = np.clip(vals, 0.0, 1.0)
-                if np.linalg.det(M[:3, :3]) < 0:                # corners as in tri_v
+                if mirrored:                                     # corners as in tri_v
                     rho_dc = rho_dc[:, [0, 2, 1]]
 
             if is_inst:
