@@ -110,6 +110,7 @@ def test_cli_missing_file_and_unknown_option(tmp_path):
     (["--smoothing-angle", "400"], "smoothing angle must lie in [0, 180]"),
     (["--attribute", "material_index"], "'material_index' is a name Blender reserves"),
     (["--attribute", ".select_vert"], "starting with '.' are Blender's internal data"),
+    (["--attribute", "uv_seam"], "'uv_seam' is a name Blender reserves"),
     (["--report", "{tmp}/missing/r.json"], "does not exist"),
     (["-o", "{tmp}/missing/out.blend"], "does not exist"),
     (["-o", "{tmp}/in.blend"], "--output is the input file; pass --in-place"),

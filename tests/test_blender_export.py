@@ -365,6 +365,7 @@ def test_what_renders_do_not_show_is_left_out_like_cycles(bpy_clean):
     grid_mesh(bpy, "InHelpers", (0, 0, 2), (1, 0, 0), (0, 1, 0), 1, None, collection=col)
     hidden = grid_mesh(bpy, "Hidden", (0, 0, 3), (1, 0, 0), (0, 1, 0), 1, None)
     hidden.hide_set(True)
+    bpy.data.objects["Floor"].visible_shadow = False      # not followed: said so
     parent = grid_mesh(bpy, "Instancer", (5, 0, 0), (1, 0, 0), (0, 1, 0), 1, None)
     parent.instance_type = "VERTS"
     parent.show_instancer_for_render = False          # renders show only its instances
@@ -385,6 +386,8 @@ def test_what_renders_do_not_show_is_left_out_like_cycles(bpy_clean):
     for name in ("Cutter", "InHelpers", "Lamp"):
         assert name in text
     assert "hidden in the viewport" in text and "Hidden" in text
+    assert any(w.startswith("Shadow or Diffuse ray visibility") and w.endswith(": Floor")
+               for w in emap.warnings)
     assert "Child" not in text
 
 

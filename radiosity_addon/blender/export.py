@@ -294,6 +294,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     # (parent: the object itself): read that one only, or their faces would count twice.
     own_mesh = set()
     faceless = []               # mesh objects without faces (only vertices or edges)
+    ray_vis_off = []            # objects with Cycles' Shadow or Diffuse ray visibility off
     for inst in depsgraph.object_instances:
         if inst.is_instance and inst.parent is not None and inst.object.type == "MESH":
             p = inst.parent.original
@@ -328,6 +329,9 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                 continue
         elif not vis.take(orig):
             continue
+        if not (getattr(orig, "visible_shadow", True) and getattr(orig, "visible_diffuse", True)) \
+                and orig.name not in ray_vis_off:
+            ray_vis_off.append(orig.name)
 
         # Read the evaluated mesh (once per shared mesh).
         temp = None
@@ -453,6 +457,10 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     if faceless:
         warnings.append("left out, no faces (only vertices or edges, or empty): "
                         + ", ".join(faceless))
+    if ray_vis_off:
+        warnings.append("Shadow or Diffuse ray visibility (Object > Visibility) is not "
+                        "followed: these still cast shadows and reflect light: "
+                        + ", ".join(ray_vis_off))
     if not objects:
         raise ValueError("no mesh objects to bake: the view layer has no visible, included "
                          "mesh geometry" + "".join(f" ({w})" for w in vis.warnings(MESHLIKE)))
@@ -509,7 +517,8 @@ def _dedupe_shared_meshes(objects, warnings):
             continue
         if o.mesh in first:
             o.write = False
-            o.skip_reason = f"shares mesh '{o.mesh}' with '{first[o.mesh]}', which is baked"
+            o.skip_reason = (f"its mesh '{o.mesh}' is also object '{first[o.mesh]}''s, which is "
+                             "baked; make the mesh single-user to bake both")
         else:
             first[o.mesh] = o.name
 

@@ -107,6 +107,16 @@ def _check_name_free(mesh, name):
                          f"({attr.data_type}, {attr.domain}): choose another attribute name")
 
 
+#: Mesh attribute names Blender gives meaning to.  Some it lets a color take (uv_seam,
+#: crease_edge: then marking a seam crashes Blender 5.0, and creases go to
+#: 'crease_edge.001'), so they are refused by name, not only when Blender refuses them.
+BUILTIN_NAMES = {
+    "position", "normal", "custom_normal", "material_index", "sharp_face", "sharp_edge",
+    "uv_seam", "crease_edge", "crease_vert", "bevel_weight_edge", "bevel_weight_vert",
+    "id", "radius", "velocity", "shade_smooth", "freestyle_edge", "freestyle_face",
+}
+
+
 def check_name(name, data_type="FLOAT_COLOR", domain="CORNER"):
     """Raise WriteError if no mesh can hold a color attribute called ``name``: empty,
     Blender's internal ('.'-prefixed) or built-in names (position, material_index, ...).
@@ -116,6 +126,9 @@ def check_name(name, data_type="FLOAT_COLOR", domain="CORNER"):
     if name.startswith("."):
         raise WriteError(f"attribute names starting with '.' are Blender's internal data: "
                          f"choose another name than '{name}'")
+    if name in BUILTIN_NAMES:
+        raise WriteError(f"'{name}' is a name Blender reserves for its own mesh data: choose "
+                         "another attribute name")
     probe = bpy.data.meshes.new(".radiosity-name-check")
     try:
         ok = probe.color_attributes.new(name, data_type, domain) is not None
