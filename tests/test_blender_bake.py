@@ -535,3 +535,23 @@ def test_matrix_solvers_agree_with_progressive(bpy_clean, method):
     assert report.method == {"JACOBI": "jacobi", "GAUSS_SEIDEL": "gauss-seidel", "SOR": "sor"}[method]
     assert color_array(floor, "Radiosity")[:, :3].mean() == pytest.approx(ref, rel=0.1)
     assert any("Two-Sided Surfaces needs the Progressive solver" in w for w in report.warnings)
+
+
+def test_faces_too_large_for_their_light_are_named(bpy_clean):
+    """A lamp just above a one-quad floor: its corners cannot hold the light, and the bake
+    says so (and which object); the same floor in 32 x 32 quads bakes without it."""
+    from radiosity_addon.blender.pipeline import bake
+
+    bpy = bpy_clean
+    lamp = bpy.data.objects.new("Lamp", bpy.data.lights.new("Lamp", "POINT"))
+    lamp.data.energy = 100.0
+    lamp.location = (0, 0, 0.3)
+    bpy.context.scene.collection.objects.link(lamp)
+    floor = grid_mesh(bpy, "Floor", (-2, -2, 0), (4, 0, 0), (0, 4, 0), 1, None)
+    report = bake(settings=settings(bpy, show_in_viewport=False))
+    coarse = [w for w in report.warnings if "large for the light on them" in w]
+    assert len(coarse) == 1 and coarse[0].endswith(": Floor"), report.warnings
+    bpy.data.objects.remove(floor)
+    grid_mesh(bpy, "Floor", (-2, -2, 0), (4, 0, 0), (0, 4, 0), 32, None)
+    report = bake(settings=settings(bpy, show_in_viewport=False))
+    assert not [w for w in report.warnings if "large for the light on them" in w], report.warnings

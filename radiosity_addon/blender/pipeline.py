@@ -348,11 +348,14 @@ class BakeJob:
         if "two_sided" in stats and self.settings.two_sided:
             self.warnings.append("Two-Sided Surfaces needs the Progressive solver: this bake "
                                  "absorbs the light that reaches the back of a face")
+        if not stats.get("cancelled") and colors is None:
+            colors = self.colors(solution=solution)
+        self._warn_coarse(solution)
         report = self._report(stats)
         if report.cancelled:
             self.restore()
         else:
-            self.write(colors if colors is not None else self.colors(solution=solution))
+            self.write(colors)
             if self.settings.show_in_viewport:
                 _viewport.show_in_viewport()
         report.seconds = time.perf_counter() - self.t0
@@ -385,6 +388,19 @@ class BakeJob:
                                         gather_samples=st.gather_samples)
 
     # -- helpers -------------------------------------------------------------
+    def _warn_coarse(self, solution):
+        """Name the receiving objects with faces too large for the light on them."""
+        tris = getattr(solution, "coarse_faces", None)
+        if tris is None or len(tris) == 0 or self.settings.refine != "OFF":
+            return
+        objs = self.emap.objects
+        names = sorted({objs[i].name for i in np.unique(self.emap.tri_object[tris]) if objs[i].write})
+        if names:
+            self.warnings.append(
+                f"{len(tris)} faces are large for the light on them (a lamp close to a big face): "
+                "vertex colors cannot hold their light, and the colors around them are approximate; "
+                "turn on Refine Mesh or subdivide them: " + ", ".join(names))
+
     def _report(self, stats):
         ps, emap = self.patch_scene, self.emap
         objs = []

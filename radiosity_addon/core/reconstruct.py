@@ -344,6 +344,13 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                     ec = direct_irradiance(scene, caster, cp, scene.normal[cand][owner], nee_sources,
                                            samples=16, seed=seed + 86028161)
                     front_flags[cand] = _hit_light_faces(field_dir[cand], group_mean(owner, ec, len(cand)))
+                # Too coarse: those among the scene's brighter faces (not a deep shadow a
+                # corner peeks out of), with no corner buried under an object standing on
+                # them (that corner is left out of the blend).
+                coarse = front_flags if valid is None else front_flags & valid.all(axis=1)
+                lit = np.maximum(field_dir.sum(axis=2).mean(axis=1), sol.irradiance_direct.sum(axis=1))
+                level = np.median(lit[tri_ok][lit[tri_ok] > 0]) if np.any(lit[tri_ok] > 0) else 0.0
+                sol.coarse_faces = np.flatnonzero(coarse & (lit > 0.5 * level))
                 # Faces that geometry standing on them cuts in two: their far corner's value
                 # does not hold on the near side.  (A corner buried inside a closed object,
                 # under a box, is already left out of the blend: no light samples there.)

@@ -53,6 +53,10 @@ class Solution:
     back_irradiance_direct: np.ndarray | None = None
     back_irradiance_indirect: np.ndarray | None = None
     backs: np.ndarray | None = None
+    #: set by ``corner_radiance`` with a final gather: the triangles whose corners miss
+    #: their direct light by a factor of 2 or more (a lamp close to a big face), whose
+    #: colors vertex interpolation cannot hold (Refine Mesh / subdividing helps)
+    coarse_faces: np.ndarray | None = None
 
     @property
     def radiance(self) -> np.ndarray:
