@@ -146,3 +146,45 @@ def test_wall_foot_on_floor_cells_it_cuts_reads_the_lit_floor():
     # Measured: 0.1393 against 0.1447 (0.1226 before: 15 % dark).  The 4 % left is the
     # indirect part at those hits, the cut face's patch average.
     assert abs(foot[0.05] / foot[0.0] - 1) < 0.06, foot
+
+
+def _box_on_ground(emission=0.0, a=0.3):
+    """A 1 m box (2 x 2 quads a side, turned by ``a``) standing on a 40 x 40 ground."""
+    gv, gt = scenes.grid([-3, -3, 0], [6, 0, 0], [0, 6, 0], 40, 40)
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    sides = [([0, 0, 0], [0, 1, 0], [1, 0, 0]), ([0, 0, 1], [1, 0, 0], [0, 1, 0]),
+             ([0, 0, 0], [1, 0, 0], [0, 0, 1]), ([0, 1, 0], [0, 0, 1], [1, 0, 0]),
+             ([0, 0, 0], [0, 0, 1], [0, 1, 0]), ([1, 0, 0], [0, 1, 0], [0, 0, 1])]
+    V, Tr = [gv], [gt]
+    for o, u, v in sides:
+        vv, tt = scenes.grid(np.array(o) - [0.5, 0.5, 0], u, v, 2, 2)
+        Tr.append(tt + sum(len(x) for x in V))
+        V.append(vv @ R.T + [0.3, 0.2, 0])
+    V, Tr = np.vstack(V), np.vstack(Tr)
+    le = np.zeros((len(Tr), 3))
+    le[len(gt):] = emission
+    return PatchScene(V, Tr, np.full((len(Tr), 3), 0.6), le, lights=[],
+                      sky=np.array([0.35, 0.5, 0.8]), two_sided=True), len(gt)
+
+
+@pytest.mark.parametrize("glow", [0.0, 2.0])
+def test_faces_pressed_together_get_only_each_others_glow(glow):
+    """A box's bottom on the ground and the ground under it: light cannot get between
+    them (Cycles bakes the bottom black; under a glowing box the ground shows what it
+    reflects of the glow).  Their corner points, lifted off the surface, lay under the
+    ground and saw the sky: the bottom came out rho x sky instead of 0."""
+    sc, ng = _box_on_ground(glow)
+    sol = solve(sc, tolerance=0.01, seed=0)
+    L = corner_radiance(sc, sol, samples=16, final_gather=2, gather_samples=64, seed=0)
+    bottom = np.flatnonzero(sc.normal[:, 2] < -0.99)
+    assert len(bottom) == 8
+    np.testing.assert_allclose(L[bottom], glow, atol=1e-12)
+    # Ground vertices strictly inside the footprint (every corner pressed on the bottom).
+    c = sc.vertices[sc.triangles[:ng]] - [0.3, 0.2, 0]
+    a = 0.3
+    loc = c[..., :2] @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    under = (np.abs(loc) < 0.45).all(axis=-1)
+    assert under.sum() > 50
+    np.testing.assert_allclose(L[:ng][under], 0.6 * glow, atol=1e-12)
+    outside = (np.abs(loc) > 0.55).any(axis=-1)
+    assert L[:ng][outside].min() > 0.1                     # the sky lights the ground

@@ -191,6 +191,70 @@ def _cut_faces(scene, caster, tris):
     return blocked.reshape(-1, 3).any(axis=1)
 
 
+def _contact_corners(scene, tris, max_pairs=5_000_000):
+    """Corners pressed against another surface that faces them in the same plane -- the
+    bottom of a box standing on the ground, and the ground under it: ((len(tris), 3) bool,
+    (len(tris), 3, 3) the emitted radiance of the surface each one touches).  Nothing but
+    that surface's own glow reaches them (Cycles bakes a box's bottom black), but their
+    corner points, lifted off the surface, lay under the ground and saw the sky.  Found by
+    matching planes (opposite normals, the same offset), then testing the corners against
+    the matched faces; a scene with more than ``max_pairs`` such pairs is not searched."""
+    out = np.zeros((len(tris), 3), bool)
+    glow = np.zeros((len(tris), 3, 3))
+    valid = np.flatnonzero(scene.valid)
+    if len(tris) == 0 or len(valid) == 0:
+        return out, glow
+    tol = 8 * scene.ray_epsilon()
+    n = scene.normal
+    d = np.einsum("ij,ij->i", n, scene.tri_vertices[:, 0])
+
+    def key(idx, sign, shift=0):
+        """One int64 per plane: the normal to 1e-3 (11 bits a component) and the offset
+        in bins of ``tol`` (18 bits)."""
+        q = np.clip(np.round(sign * n[idx] * 1e3).astype(np.int64) + 1024, 0, 2047)
+        o = np.clip(np.floor(sign * d[idx] / tol).astype(np.int64) + shift + (1 << 17), 0, (1 << 18) - 1)
+        return (q[:, 0] << 40) | (q[:, 1] << 29) | (q[:, 2] << 18) | o
+
+    kg = key(valid, 1.0)
+    order = np.argsort(kg, kind="stable")
+    kg = kg[order]
+    # Join each face with the faces of the facing plane (opposite normal, the same offset),
+    # looking in the offset bins either side too (an offset near a bin's edge).
+    fs, gs = [], []
+    total = 0
+    for shift in (-1, 0, 1):
+        kf = key(tris, -1.0, shift)
+        lo, hi = np.searchsorted(kg, kf, "left"), np.searchsorted(kg, kf, "right")
+        cnt = hi - lo
+        total += int(cnt.sum())
+        if total > max_pairs:
+            return out, glow
+        f = np.repeat(np.arange(len(tris)), cnt)
+        start = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
+        fs.append(f)
+        gs.append(order[start + np.arange(len(f))])
+    fs, gs = np.concatenate(fs), valid[np.concatenate(gs)]
+    if len(fs) == 0:
+        return out, glow
+    ok = np.abs(d[tris[fs]] + d[gs]) <= tol        # the same plane, to within tol
+    fs, gs = fs[ok], gs[ok]
+    pts = _nudged_corners(scene, tris[fs])           # (P, 3, 3)
+    tv = scene.tri_vertices[gs]
+    e1, e2 = tv[:, 1] - tv[:, 0], tv[:, 2] - tv[:, 0]
+    w = pts - tv[:, None, 0]
+    d11, d12, d22 = (np.einsum("ij,ij->i", e1, e1), np.einsum("ij,ij->i", e1, e2),
+                     np.einsum("ij,ij->i", e2, e2))
+    w1, w2 = np.einsum("ikj,ij->ik", w, e1), np.einsum("ikj,ij->ik", w, e2)
+    det = np.maximum(d11 * d22 - d12 * d12, 1e-300)[:, None]
+    u = (d22[:, None] * w1 - d12[:, None] * w2) / det
+    v = (d11[:, None] * w2 - d12[:, None] * w1) / det
+    inside = (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)     # (P, 3)
+    np.logical_or.at(out, fs, inside)
+    le = np.where(inside[:, :, None], scene.emission[gs][:, None, :], 0.0)
+    np.maximum.at(glow, fs, le)
+    return out, glow
+
+
 def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
     """Two-sided scenes: what a gather ray that hits a back reads, for the triangles with
     a back patch (0 elsewhere): (reflected radiance (T,3,3), its indirect part (T,3,3),
@@ -387,6 +451,23 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     rho_d = scene.display_reflectance
     rho_d = rho_d if rho_d.ndim == 3 else rho_d[:, None, :]          # per corner or triangle
     L = scene.emission[:, None, :] + rho_d / np.pi * (E_dir + ind)
+    if len(tri_ok):
+        # Corners pressed against a surface facing them (a box's bottom on the ground):
+        # their own glow, and what they reflect of the glow of the surface they touch.
+        # Only where every corner of the vertex in that plane touches: a floor vertex on
+        # the box's outline is half covered, and the smoothing over its corners holds that.
+        contact = np.zeros((T, 3), bool)
+        glow = np.zeros((T, 3, 3))
+        contact[tri_ok], glow[tri_ok] = _contact_corners(scene, tri_ok)
+        if contact.any():
+            q = np.round(np.repeat(scene.normal, 3, axis=0) * 1e3).astype(np.int64)
+            groups = np.unique(np.column_stack([scene.triangles.ravel(), q]), axis=0,
+                               return_inverse=True)[1].ravel()
+            c = contact.ravel()
+            whole = np.bincount(groups, weights=c) == np.bincount(groups)
+            contact = (c & whole[groups]).reshape(T, 3)
+            touched = scene.emission[:, None, :] + rho_d * glow
+            L[contact] = touched[contact]
     L[~scene.valid] = 0.0
     return L
 
