@@ -196,13 +196,17 @@ def _contact_corners(scene, tris, max_pairs=5_000_000):
     bottom of a box standing on the ground, and the ground under it: ((len(tris), 3) bool,
     (len(tris), 3, 3) the emitted radiance of the surface each one touches).  Nothing but
     that surface's own glow reaches them (Cycles bakes a box's bottom black), but their
-    corner points, lifted off the surface, lay under the ground and saw the sky.  Found by
-    matching planes (opposite normals, the same offset), then testing the corners against
-    the matched faces; a scene with more than ``max_pairs`` such pairs is not searched."""
-    out = np.zeros((len(tris), 3), bool)
-    glow = np.zeros((len(tris), 3, 3))
+    corner points, lifted off the surface, lay under the ground and saw the sky.
+
+    Found by matching planes (opposite normals, the same offset), then, within a plane,
+    by a grid of cells about a face's size: each corner is tested against the faces whose
+    bounds cover its cell (not against every face of a large ground).  A search that
+    would test more than ``max_pairs`` is not made."""
+    F = len(tris)
+    out = np.zeros((F, 3), bool)
+    glow = np.zeros((F, 3, 3))
     valid = np.flatnonzero(scene.valid)
-    if len(tris) == 0 or len(valid) == 0:
+    if F == 0 or len(valid) == 0:
         return out, glow
     tol = 8 * scene.ray_epsilon()
     n = scene.normal
@@ -215,43 +219,89 @@ def _contact_corners(scene, tris, max_pairs=5_000_000):
         o = np.clip(np.floor(sign * d[idx] / tol).astype(np.int64) + shift + (1 << 17), 0, (1 << 18) - 1)
         return (q[:, 0] << 40) | (q[:, 1] << 29) | (q[:, 2] << 18) | o
 
+    # The planes a facing partner of a query face would lie in (the offset bins either side
+    # too: an offset near a bin's edge), and the faces in those planes.
+    kf = [key(tris, -1.0, sh) for sh in (-1, 0, 1)]
     kg = key(valid, 1.0)
-    order = np.argsort(kg, kind="stable")
-    kg = kg[order]
-    # Join each face with the faces of the facing plane (opposite normal, the same offset),
-    # looking in the offset bins either side too (an offset near a bin's edge).
-    fs, gs = [], []
+    keep = np.isin(kg, np.concatenate(kf))
+    G, kg = valid[keep], kg[keep]
+    if len(G) == 0:
+        return out, glow
+    planes, gid = np.unique(kg, return_inverse=True)
+    # 2-D coordinates in a plane: drop the axis its normal is closest to.
+    other = np.array([[1, 2], [0, 2], [0, 1]])
+    tvG = scene.tri_vertices[G]
+    g2 = np.take_along_axis(tvG, other[np.argmax(np.abs(n[G]), axis=1)][:, None, :], axis=2)
+    lo, hi = g2.min(axis=1), g2.max(axis=1)                     # (g, 2) bounds
+    h = max(float(np.median((hi - lo).max(axis=1))), tol)
+    c0 = np.floor(lo / h).astype(np.int64)
+    c1 = np.floor(hi / h).astype(np.int64)
+    span = c1 - c0 + 1
+    cells = span[:, 0] * span[:, 1]
+    OFF, LIM = 1 << 19, (1 << 20) - 1
+
+    def cell_key(g_id, cx, cy):
+        return (g_id << 40) | (np.clip(cx + OFF, 0, LIM) << 20) | np.clip(cy + OFF, 0, LIM)
+
+    small = np.flatnonzero(cells <= 64)                         # faces of about the cell size
+    if int(cells[small].sum()) > max_pairs:
+        return out, glow
+    rep = np.repeat(small, cells[small])
+    k = np.arange(len(rep)) - np.repeat(np.cumsum(cells[small]) - cells[small], cells[small])
+    ck = cell_key(gid[rep], c0[rep, 0] + k // span[rep, 1], c0[rep, 1] + k % span[rep, 1])
+    order = np.argsort(ck, kind="stable")
+    ck, cg = ck[order], rep[order]                              # cell -> face (into G)
+    big = np.flatnonzero(cells > 64)                            # faces larger than 64 cells
+    # The query corners, in their partner plane's coordinates.
+    pts = _nudged_corners(scene, tris).reshape(-1, 3)           # (3F, 3)
+    p2 = np.take_along_axis(pts, np.repeat(other[np.argmax(np.abs(n[tris]), axis=1)], 3, axis=0),
+                            axis=1)
+    pc = np.floor(p2 / h).astype(np.int64)
+    pi_l, gi_l = [], []
     total = 0
-    for shift in (-1, 0, 1):
-        kf = key(tris, -1.0, shift)
-        lo, hi = np.searchsorted(kg, kf, "left"), np.searchsorted(kg, kf, "right")
-        cnt = hi - lo
+    for kfs in kf:
+        at = np.searchsorted(planes, kfs)
+        hit = at < len(planes)
+        hit[hit] = planes[at[hit]] == kfs[hit]
+        q = np.flatnonzero(np.repeat(hit, 3))                   # corners with a partner plane
+        if len(q) == 0:
+            continue
+        qg = np.repeat(at, 3)[q]
+        qk = cell_key(qg, pc[q, 0], pc[q, 1])
+        a0, a1 = np.searchsorted(ck, qk, "left"), np.searchsorted(ck, qk, "right")
+        cnt = a1 - a0
         total += int(cnt.sum())
         if total > max_pairs:
             return out, glow
-        f = np.repeat(np.arange(len(tris)), cnt)
-        start = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
-        fs.append(f)
-        gs.append(order[start + np.arange(len(f))])
-    fs, gs = np.concatenate(fs), valid[np.concatenate(gs)]
-    if len(fs) == 0:
+        pi_l.append(np.repeat(q, cnt))
+        start = np.repeat(a0 - (np.cumsum(cnt) - cnt), cnt)
+        gi_l.append(cg[start + np.arange(int(cnt.sum()))])
+        for b in big:                                           # few: each against its plane
+            m = q[qg == gid[b]]
+            total += len(m)
+            if total > max_pairs:
+                return out, glow
+            pi_l.append(m)
+            gi_l.append(np.full(len(m), b))
+    if not pi_l:
         return out, glow
-    ok = np.abs(d[tris[fs]] + d[gs]) <= tol        # the same plane, to within tol
-    fs, gs = fs[ok], gs[ok]
-    pts = _nudged_corners(scene, tris[fs])           # (P, 3, 3)
-    tv = scene.tri_vertices[gs]
+    pi, gi = np.concatenate(pi_l), np.concatenate(gi_l)
+    g = G[gi]
+    ok = np.abs(d[tris[pi // 3]] + d[g]) <= tol                 # the same plane, to within tol
+    pi, g = pi[ok], g[ok]
+    tv = scene.tri_vertices[g]
     e1, e2 = tv[:, 1] - tv[:, 0], tv[:, 2] - tv[:, 0]
-    w = pts - tv[:, None, 0]
+    w = pts[pi] - tv[:, 0]
     d11, d12, d22 = (np.einsum("ij,ij->i", e1, e1), np.einsum("ij,ij->i", e1, e2),
                      np.einsum("ij,ij->i", e2, e2))
-    w1, w2 = np.einsum("ikj,ij->ik", w, e1), np.einsum("ikj,ij->ik", w, e2)
-    det = np.maximum(d11 * d22 - d12 * d12, 1e-300)[:, None]
-    u = (d22[:, None] * w1 - d12[:, None] * w2) / det
-    v = (d11[:, None] * w2 - d12[:, None] * w1) / det
-    inside = (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)     # (P, 3)
-    np.logical_or.at(out, fs, inside)
-    le = np.where(inside[:, :, None], scene.emission[gs][:, None, :], 0.0)
-    np.maximum.at(glow, fs, le)
+    w1, w2 = np.einsum("ij,ij->i", w, e1), np.einsum("ij,ij->i", w, e2)
+    det = np.maximum(d11 * d22 - d12 * d12, 1e-300)
+    u = (d22 * w1 - d12 * w2) / det
+    v = (d11 * w2 - d12 * w1) / det
+    inside = (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)
+    flat = out.reshape(-1)
+    flat[pi[inside]] = True
+    np.maximum.at(glow.reshape(-1, 3), pi[inside], scene.emission[g[inside]])
     return out, glow
 
 
