@@ -259,7 +259,9 @@ def main(argv=None):
         now = time.perf_counter()
         if not args.quiet and now - last[0] >= 0.5:
             last[0] = now
-            _say(f"{100 * info.residual:6.2f}% energy left, {info.shots} shots, "
+            bake = getattr(info, "refine_bake", None)
+            _say((f"refinement bake {bake}: " if bake else "")
+                 + f"{100 * info.residual:6.2f}% energy left, {info.shots} shots, "
                  f"{info.rays / 1e6:.2f}M rays, {info.seconds:.1f} s")
         return None
 

@@ -633,6 +633,18 @@ def _probe_all(ps, entries, samples, seed):
 
 
 # ---------------------------------------------------------------- the loop
+def _tagged(progress, k):
+    """``progress`` that marks each report with the bake (pass) it belongs to: each bake
+    starts its unshot energy afresh."""
+    if progress is None:
+        return None
+
+    def tagged(info):
+        info.refine_bake = k
+        return progress(info)
+    return tagged
+
+
 def bake_refined(scene, view_layer, settings, progress=None):
     """Refine (COPY or IN_PLACE, adaptive or uniform) and bake; returns the last BakeReport
     with ``report.refine`` filled in.  Raises BakeError (and changes nothing) on bad input."""
@@ -669,7 +681,7 @@ def bake_refined(scene, view_layer, settings, progress=None):
             added, stop = session.uniform(st.refine_max_edge, budget)
         samples = int(getattr(st, "direct_samples", 64))
         while True:
-            job, _sol, report = session.bake_once(pass_st, progress)
+            job, _sol, report = session.bake_once(pass_st, _tagged(progress, info["bakes"] + 1))
             info["bakes"] += 1
             if report.cancelled:
                 session.abort()
