@@ -191,7 +191,8 @@ def export_lights(depsgraph, view_layer, warnings):
             parent = inst.parent.original if inst.parent is not None else None
             if parent is not None and not parent.visible_get(view_layer=view_layer):
                 continue
-            if not ((parent is None or vis.take(parent, instancer=True)) and vis.renders(orig, instanced=True)):
+            if (parent is not None and not vis.take(parent, instancer=True)) \
+                    or not vis.renders(orig, instanced=True):
                 continue
             what = f"light '{orig.name}' (instanced by '{parent.name if parent else '?'}')"
         else:
