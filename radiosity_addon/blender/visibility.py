@@ -19,6 +19,13 @@ from __future__ import annotations
 _INSTANCES_CHILDREN = {"VERTS", "FACES"}
 
 
+def _instanced_child(ob):
+    """Whether ``ob`` is instanced on its parent's vertices or faces (then renders show
+    only the instances, not ``ob`` at its own place)."""
+    parent = ob.parent
+    return parent is not None and getattr(parent, "instance_type", "NONE") in _INSTANCES_CHILDREN
+
+
 class Visibility:
     def __init__(self, view_layer):
         self.view_layer = view_layer
@@ -46,17 +53,13 @@ class Visibility:
             return True
         if getattr(ob, "is_instancer", False) and not getattr(ob, "show_instancer_for_render", True):
             return False
-        parent = ob.parent
-        if parent is not None and getattr(parent, "instance_type", "NONE") in _INSTANCES_CHILDREN:
-            return False
-        return True
+        return not _instanced_child(ob)
 
     def take(self, ob, instanced=False, instancer=False):
         """``renders``, and note an object left out that the viewport shows."""
         if self.renders(ob, instanced, instancer):
             return True
-        parent = ob.parent
-        if parent is not None and getattr(parent, "instance_type", "NONE") in _INSTANCES_CHILDREN:
+        if _instanced_child(ob):
             return False                 # rendered as its parent's instances: nothing to say
         if ob.name not in self.not_rendered:
             self.not_rendered.append(ob.name)

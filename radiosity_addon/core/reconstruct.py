@@ -251,7 +251,10 @@ def _contact_corners(scene, tris, max_pairs=5_000_000):
     ck = cell_key(gid[rep], c0[rep, 0] + k // span[rep, 1], c0[rep, 1] + k % span[rep, 1])
     order = np.argsort(ck, kind="stable")
     ck, cg = ck[order], rep[order]                              # cell -> face (into G)
-    big = np.flatnonzero(cells > 64)                            # faces larger than 64 cells
+    # Faces larger than 64 cells: against every corner in their plane.
+    big = np.flatnonzero(cells > 64)
+    big = big[np.argsort(gid[big], kind="stable")]
+    big_gid = gid[big]
     # The query corners, in their partner plane's coordinates.
     pts = _nudged_corners(scene, tris).reshape(-1, 3)           # (3F, 3)
     p2 = np.take_along_axis(pts, np.repeat(other[np.argmax(np.abs(n[tris]), axis=1)], 3, axis=0),
@@ -259,6 +262,15 @@ def _contact_corners(scene, tris, max_pairs=5_000_000):
     pc = np.floor(p2 / h).astype(np.int64)
     pi_l, gi_l = [], []
     total = 0
+
+    def join(q, sorted_keys, values, query_keys):
+        """Pairs (corner, face) of the corners ``q`` with every entry of ``values`` whose
+        key (``sorted_keys``, ascending) equals the corner's."""
+        a0 = np.searchsorted(sorted_keys, query_keys, "left")
+        cnt = np.searchsorted(sorted_keys, query_keys, "right") - a0
+        start = np.repeat(a0 - (np.cumsum(cnt) - cnt), cnt)
+        return np.repeat(q, cnt), values[start + np.arange(int(cnt.sum()))]
+
     for kfs in kf:
         at = np.searchsorted(planes, kfs)
         hit = at < len(planes)
@@ -267,22 +279,13 @@ def _contact_corners(scene, tris, max_pairs=5_000_000):
         if len(q) == 0:
             continue
         qg = np.repeat(at, 3)[q]
-        qk = cell_key(qg, pc[q, 0], pc[q, 1])
-        a0, a1 = np.searchsorted(ck, qk, "left"), np.searchsorted(ck, qk, "right")
-        cnt = a1 - a0
-        total += int(cnt.sum())
-        if total > max_pairs:
-            return out, glow
-        pi_l.append(np.repeat(q, cnt))
-        start = np.repeat(a0 - (np.cumsum(cnt) - cnt), cnt)
-        gi_l.append(cg[start + np.arange(int(cnt.sum()))])
-        for b in big:                                           # few: each against its plane
-            m = q[qg == gid[b]]
-            total += len(m)
+        for p_, g_ in (join(q, ck, cg, cell_key(qg, pc[q, 0], pc[q, 1])),
+                       join(q, big_gid, big, qg)):
+            total += len(p_)
             if total > max_pairs:
                 return out, glow
-            pi_l.append(m)
-            gi_l.append(np.full(len(m), b))
+            pi_l.append(p_)
+            gi_l.append(g_)
     if not pi_l:
         return out, glow
     pi, gi = np.concatenate(pi_l), np.concatenate(gi_l)
