@@ -12,12 +12,20 @@ __all__ = ["light_sources", "direct_irradiance", "patch_points", "points_per_pat
            "HitLight"]
 
 _RAYS_PER_CHUNK = 1 << 17
+_LUMINANCE = (0.2126, 0.7152, 0.0722)
 
 
-def _chunks(M, samples, threads):
+#: Work items per call at least (of 64 points or more), whatever the number of threads:
+#: the chunks, and so the random streams, do not depend on the machine.
+_MIN_CHUNKS = 16
+
+
+def _chunks(M, samples, threads=None):
     """Point ranges of about equal size: at most _RAYS_PER_CHUNK rays each, and at least
-    four per thread (of 64 points or more) so that a small scene keeps every core busy."""
-    n = max(-(-M * samples // _RAYS_PER_CHUNK), min(4 * threads, -(-M // 64)), 1)
+    _MIN_CHUNKS (of 64 points or more) so that a small scene keeps every core busy.  The
+    same for any thread count (``threads`` is not used): chunk k's random stream is the
+    same on every machine."""
+    n = max(-(-M * samples // _RAYS_PER_CHUNK), min(_MIN_CHUNKS, -(-M // 64)), 1)
     bounds = np.linspace(0, M, n + 1).astype(np.int64)
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
@@ -34,7 +42,8 @@ def light_sources(scene, emitters=True):
     return out
 
 
-def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False):
+def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
+                      meter=None):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
@@ -105,6 +114,8 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             else:
                 for c in range(3):
                     out[:, c] += np.bincount(vis // S, weights=contrib[vis, c], minlength=m)
+        if meter is not None:
+            meter.add(m * S * len(sources))
         return out / S
 
     parts = [work(0)] if serial else caster.map(work, list(range(len(chunks))))
@@ -156,7 +167,7 @@ class HitLight:
 
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
-                  hit_light=None):
+                  hit_light=None, moments=False, meter=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -171,7 +182,10 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     fraction of its rays that hit the back of a face (1: the point is buried inside a
     closed object).  ``reflected_back`` (T,3,3) per corner or (T,3) per triangle: the
     reflected radiance of the back sides (two-sided scenes; 0 where there is none), which
-    a ray that hits the back of a face reads; else a back absorbs.
+    a ray that hits the back of a face reads; else a back absorbs.  ``moments``: also
+    return, per point, the mean square of the rays' luminance samples of E_refl (for the
+    estimate's variance; the last value returned).  ``meter``: a progress.Meter that
+    counts the rays of every finished chunk (and cancels).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -179,8 +193,13 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     E_emit = np.zeros((M, 3))
     E_refl = np.zeros((M, 3))
     back = np.zeros(M)
+    m2 = np.zeros(M)
+
+    def result():
+        return (E_emit, E_refl) + ((back,) if back_fraction else ()) + ((m2,) if moments else ())
+
     if M == 0 or (reflected is None and emitters is None):
-        return (E_emit, E_refl, back) if back_fraction else (E_emit, E_refl)
+        return result()
     samples = max(int(samples), 1)
     eps = scene.ray_epsilon()
     rng = np.random.default_rng(seed)
@@ -237,6 +256,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         front = cos_y_all > 0                             # back faces absorb
         out_e = np.zeros((m, 3))
         out_r = np.zeros((m, 3))
+        out_m2 = 0.0
         if reflected is not None:
             # Reflected radiance at the hit point: barycentric blend of the hit triangle's
             # corner values (smooth where the patch solution is smooth), one channel at a
@@ -283,6 +303,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                     "qk,qkc->qc", wq3, ind.reshape(-1, 3, 3))
             at = np.empty(len(h), np.float32)
             tmp = np.empty(len(h), np.float32)
+            lum = np.zeros(len(h), np.float32) if moments else None
             for c in range(3):
                 np.multiply(rows[:, c], w0, out=at)
                 at += np.multiply(rows[:, 3 + c], bu, out=tmp)
@@ -290,6 +311,10 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                 if q is not None and len(q):
                     at[q] = fixed[:, c]
                 out_r[:, c] = np.bincount(ih, weights=at, minlength=m)
+                if moments:
+                    lum += _LUMINANCE[c] * at
+            if moments:
+                out_m2 = np.bincount(ih, weights=np.square(lum, out=lum), minlength=m) * (np.pi ** 2 / samples)
         if emitters is not None:
             em = np.take(emits_ext, j, mode="clip")
             if emitters.side == "front":
@@ -313,10 +338,13 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                 for c in range(3):
                     out_e[:, c] = np.bincount(pe, weights=Le[te, c] * w, minlength=m)
         n_back = ((prim >= 0) & ~front).reshape(m, samples).sum(axis=1) / samples
-        return out_e * (np.pi / samples), out_r * (np.pi / samples), n_back
+        if meter is not None:
+            meter.add(len(d))
+        return out_e * (np.pi / samples), out_r * (np.pi / samples), n_back, out_m2
 
-    for (a, b), (pe, pr, nb) in zip(chunks, caster.map(work, list(range(len(chunks))))):
+    for (a, b), (pe, pr, nb, mm) in zip(chunks, caster.map(work, list(range(len(chunks))))):
         E_emit[a:b] = pe
         E_refl[a:b] = pr
         back[a:b] = nb
-    return (E_emit, E_refl, back) if back_fraction else (E_emit, E_refl)
+        m2[a:b] = mm
+    return result()
