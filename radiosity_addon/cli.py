@@ -172,6 +172,22 @@ def settings_overrides(args, presets):
     return o
 
 
+def progress_line(info, tolerance, max_seconds=0.0):
+    """One progress line: the solve's energy left, or a shade step's share done; with the
+    time left when it can be told."""
+    from .core import StageProgress, eta_seconds
+    bake = getattr(info, "refine_bake", None)
+    head = f"refinement bake {bake}: " if bake else ""
+    if isinstance(info, StageProgress):
+        left = "" if info.eta is None else f", ~{info.eta:.0f} s left"
+        return (head + f"{info.stage} ({info.step}): {100 * info.fraction:3.0f}%, "
+                f"{info.rays / 1e6:.1f}M rays, {info.seconds:.1f} s{left}")
+    eta = eta_seconds(info.residual, tolerance, info.seconds, max_seconds)
+    left = "" if eta is None else f", ~{eta:.0f} s left"
+    return (head + f"solve: {100 * info.residual:6.2f}% energy left, {info.shots} shots, "
+            f"{info.rays / 1e6:.2f}M rays, {info.seconds:.1f} s{left}")
+
+
 def _unwritable(path):
     """Why a file cannot be written at ``path`` (None if it can, or if no path)."""
     if not path:
@@ -253,16 +269,15 @@ def main(argv=None):
             _say(f"error: {opt} {target}: {problem}")
             return EXIT_USAGE
 
-    last = [0.0]
+    last = [0.0, ""]
 
     def progress(info):
         now = time.perf_counter()
-        if not args.quiet and now - last[0] >= 0.5:
-            last[0] = now
-            bake = getattr(info, "refine_bake", None)
-            _say((f"refinement bake {bake}: " if bake else "")
-                 + f"{100 * info.residual:6.2f}% energy left, {info.shots} shots, "
-                 f"{info.rays / 1e6:.2f}M rays, {info.seconds:.1f} s")
+        step = getattr(info, "step", "solve")
+        # A line every 2 s, and one as each part of the bake begins.
+        if not args.quiet and (now - last[0] >= 2.0 or step != last[1]):
+            last[0], last[1] = now, step
+            _say(progress_line(info, settings.tolerance, settings.max_seconds))
         return None
 
     t0 = time.perf_counter()

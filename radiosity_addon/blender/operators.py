@@ -7,7 +7,6 @@ through a queue drained on TIMER events; bpy is touched on the main thread only.
 
 from __future__ import annotations
 
-import math
 import queue
 import threading
 import time
@@ -15,6 +14,7 @@ import time
 import bpy
 from bpy.props import EnumProperty
 
+from ..core.progress import eta_seconds, progress_fraction  # noqa: F401 (re-exported)
 from . import pipeline as _pipeline
 from . import viewport as _viewport
 from . import writeback as _writeback
@@ -37,32 +37,29 @@ def _report_result(op, report):
     op.report({"INFO"}, report.summary())
 
 
-def eta_seconds(residual, tolerance, seconds, max_seconds=0.0):
-    """Time left assuming the residual decays exponentially (None when unknown)."""
-    if not (0.0 < residual < 1.0) or seconds <= 0:
-        return None
-    if residual <= tolerance:
-        return 0.0
-    rate = -math.log(residual) / seconds
-    left = math.log(residual / max(tolerance, 1e-12)) / rate
-    if max_seconds:
-        left = min(left, max(max_seconds - seconds, 0.0))
-    return left
-
-
-def progress_fraction(residual, tolerance):
-    if residual >= 1.0:
-        return 0.0
-    if residual <= tolerance or tolerance <= 0:
-        return 1.0 if residual <= tolerance else min(1.0, -math.log(max(residual, 1e-12)) / 30.0)
-    return min(1.0, math.log(residual) / math.log(tolerance))
+#: The progress bar: the solve fills the first part, the shade stage the rest.
+SOLVE_SHARE = 0.3
 
 
 def status_text(item, tolerance, max_seconds=0.0):
+    """The status bar's text for a progress item (solve or shade)."""
+    bake = f"refinement bake {item['bake']}: " if item.get("bake") else ""
+    if item.get("step"):
+        eta = item.get("eta")
+        left = "" if eta is None else f", ~{eta:.0f} s left"
+        return (f"Radiosity: {bake}shading ({item['step']}), {100 * item['fraction']:.0f}%, "
+                f"{item['seconds']:.1f} s{left}  (Esc / right-click: cancel)")
     eta = eta_seconds(item["residual"], tolerance, item["seconds"], max_seconds)
     left = "" if eta is None else f", ~{eta:.0f} s left"
-    return (f"Radiosity: {item['shots']} shots, {100 * item['residual']:.2f}% energy left, "
+    return (f"Radiosity: {bake}{item['shots']} shots, {100 * item['residual']:.2f}% energy left, "
             f"{item['seconds']:.1f} s{left}  (Esc / right-click: cancel)")
+
+
+def bar_fraction(item, tolerance):
+    """0..1 for the progress bar: the solve's log-residual share, then the shade's."""
+    if item.get("step"):
+        return SOLVE_SHARE + (1 - SOLVE_SHARE) * item["fraction"]
+    return SOLVE_SHARE * progress_fraction(item["residual"], tolerance)
 
 
 class _Runner:
@@ -89,8 +86,13 @@ class _Runner:
     def _progress(self, info):
         if self.cancel_event.is_set():
             return False
+        if hasattr(info, "step"):                # the shade stage: no previews
+            self.queue.put({"step": info.step, "fraction": info.fraction, "seconds": info.seconds,
+                            "eta": info.eta, "rays": info.rays, "colors": None,
+                            "bake": getattr(info, "refine_bake", None)})
+            return not self.cancel_event.is_set()
         item = {"shots": info.shots, "rays": info.rays, "residual": info.residual,
-                "seconds": info.seconds, "colors": None}
+                "seconds": info.seconds, "colors": None, "bake": getattr(info, "refine_bake", None)}
         now = time.perf_counter()
         if now - self._last_preview >= self._interval:
             item["colors"] = self.job.colors(info.radiance())   # NumPy only
@@ -105,8 +107,11 @@ class _Runner:
         try:
             self.solution = self.job.solve(self._progress)
             if not self.solution.stats.get("cancelled", False):
-                # The final colors (shadow rays at every corner) off the main thread too.
-                self.colors = self.job.colors(solution=self.solution)
+                # The shade stage (direct light and gather at the shading points) off the
+                # main thread too.
+                corners = self.job.shade(self.solution, self._progress)
+                if corners is not None:
+                    self.colors = self.job.colors(corners=corners)
                 if self.cancel_event.is_set():      # Esc during the final pass
                     self.solution.stats["cancelled"] = True
         except BaseException as exc:  # noqa: BLE001 - handed to the main thread
@@ -192,7 +197,7 @@ class RADIOSITY_OT_bake(bpy.types.Operator):
             _viewport.tag_redraw()
         if item is not None:
             wm = context.window_manager
-            wm.progress_update(int(1000 * progress_fraction(item["residual"], job.settings.tolerance)))
+            wm.progress_update(int(1000 * bar_fraction(item, job.settings.tolerance)))
             context.workspace.status_text_set(status_text(item, job.settings.tolerance, job.settings.max_seconds))
         if not runner.done.is_set():
             return {"RUNNING_MODAL"}

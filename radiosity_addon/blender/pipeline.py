@@ -1,8 +1,9 @@
-"""The one bake pipeline: export -> solve -> writeback.
+"""The one bake pipeline: prepare (export) -> solve -> shade -> write.
 
 :func:`bake` runs it synchronously (the operator's ``execute()`` and the CLI call it).
 The modal operator runs the same :class:`BakeJob` stages itself: ``prepare()`` and
-``finish()`` on the main thread, ``solve()`` (bpy-free) on a worker thread.
+``finish()`` (write) on the main thread, ``solve()`` and ``shade()`` (bpy-free) on a
+worker thread.  Each stage's seconds and rays go to the report's ``phases``.
 
 Errors the user can fix raise :class:`BakeError` with a one-line message, before anything
 in the .blend has been changed.
@@ -133,6 +134,13 @@ class BakeReport:
     iterations: int = 0
     seconds: float = 0.0          # whole bake
     solve_seconds: float = 0.0
+    solve_rays: int = 0
+    shade_seconds: float = 0.0    # direct light and final gather at the shading points
+    shade_rays: int = 0
+    shading_points: int = 0
+    #: where the time went: [{"name", "seconds", "rays"}] for export, solve, each part of
+    #: the shade stage (direct light, glowing faces, gather k/n) and write
+    phases: list = field(default_factory=list)
     residual: float = 0.0
     cancelled: bool = False
     stop_reason: str = ""
@@ -155,7 +163,21 @@ class BakeReport:
             refined = "; " + _refine.summary(self.refine)
         backs = f" ({self.back_patches} two-sided)" if self.back_patches else ""
         return (f"Radiosity: {baked} object(s), {self.patches} patches{backs}, {self.rays / 1e6:.2f}M rays, "
-                f"{self.shots} shots, {self.seconds:.1f} s, residual {100 * self.residual:.2f}%{refined}")
+                f"{self.shots} shots, {self.seconds:.1f} s, residual {100 * self.residual:.2f}%{refined}"
+                + (f" ({phase_summary(self.phases)})" if self.phases else ""))
+
+
+def phase_summary(phases):
+    """'export 0.4 s, solve 3.1 s / 21M rays, shade 5.2 s / 40M rays, write 0.1 s': the
+    shade stage's parts added up."""
+    total = {}
+    for p in phases:
+        name = p["name"] if p["name"] in ("export", "solve", "write") else "shade"
+        t = total.setdefault(name, [0.0, 0])
+        t[0] += p["seconds"]
+        t[1] += int(p.get("rays", 0))
+    return ", ".join(f"{k} {v[0]:.1f} s" + (f" / {v[1] / 1e6:.1f}M rays" if v[1] else "")
+                     for k, v in total.items())
 
 
 # ---------------------------------------------------------------- memory
@@ -289,10 +311,20 @@ class BakeJob:
         self.snapshots = []
         self.warnings = []
         self.memory_estimate = 0
+        self.phases = []
+        self.solution = None
+        self.shade_stats = {}
         self.t0 = time.perf_counter()
 
     # -- main thread -------------------------------------------------------
     def prepare(self):
+        """Stage 1: read the scene (the PatchScene) and check everything that can fail."""
+        t = time.perf_counter()
+        self._prepare()
+        self.phases.append({"name": "export", "seconds": time.perf_counter() - t, "rays": 0})
+        return self
+
+    def _prepare(self):
         st = self.settings
         st.validate()
         flushed = _leave_edit_mode(self.view_layer)
@@ -341,29 +373,63 @@ class BakeJob:
         _writeback.restore(self.snapshots)
 
     def finish(self, solution, colors=None):
-        """Write the final colors (or restore if the solve was cancelled); the report.
+        """Stage 4: write the final colors (or restore if the bake was cancelled); the report.
 
-        ``colors``: the solution's :meth:`colors`, when already computed (worker thread)."""
+        ``colors``: :meth:`colors` of :meth:`shade`'s corner values, when already computed
+        (worker thread); else the shade stage runs here, without progress."""
         stats = solution.stats
         if "two_sided" in stats and self.settings.two_sided:
             self.warnings.append("Two-Sided Surfaces needs the Progressive solver: this bake "
                                  "absorbs the light that reaches the back of a face")
         if not stats.get("cancelled") and colors is None:
-            colors = self.colors(solution=solution)
+            corners = self.shade(solution)
+            if corners is not None:
+                colors = self.colors(corners=corners)
         self._warn_coarse(solution)
-        report = self._report(stats)
-        if report.cancelled:
+        t = time.perf_counter()
+        cancelled = bool(stats.get("cancelled", False))
+        if cancelled:
             self.restore()
         else:
             self.write(colors)
             if self.settings.show_in_viewport:
                 _viewport.show_in_viewport()
+            self.phases.append({"name": "write", "seconds": time.perf_counter() - t, "rays": 0})
+        report = self._report(stats)
         report.seconds = time.perf_counter() - self.t0
         self._store_stats(report)
         return report
 
     # -- any thread (no bpy) -----------------------------------------------
     def solve(self, progress=None):
+        """Stage 2: the patch radiosity (core.solve); progress gets its ProgressInfo."""
+        t = time.perf_counter()
+        sol = self.solution = self._solve(progress)
+        self.phases.append({"name": "solve", "seconds": time.perf_counter() - t,
+                            "rays": int(sol.stats.get("rays", 0))})
+        return sol
+
+    def shade(self, solution, progress=None):
+        """Stage 3: (T,3,3) the colors' radiance at every triangle corner -- direct light
+        and final gather at the shading points (core.corner_radiance); progress gets
+        core.StageProgress.  None when cancelled (``solution.stats["cancelled"]`` is set)."""
+        st = self.settings
+        stats = {}
+        try:
+            out = core.corner_radiance(
+                self.patch_scene, solution, float(np.degrees(st.smoothing_angle)),
+                samples=st.direct_samples, seed=st.seed,
+                final_gather=int(st.gather_bounces) if st.final_gather else 0,
+                gather_samples=st.gather_samples, progress=progress, stats=stats)
+        except core.Cancelled:
+            solution.stats["cancelled"] = True
+            solution.stats["stop_reason"] = "cancelled"
+            out = None
+        self.phases.extend(stats.get("phases", []))
+        self.shade_stats = stats
+        return out
+
+    def _solve(self, progress=None):
         st = self.settings
         try:
             return core.solve(self.patch_scene, method=METHODS[st.method],
@@ -376,16 +442,13 @@ class BakeJob:
         except ValueError as exc:
             raise BakeError(str(exc)) from None
 
-    def colors(self, radiance=None, solution=None):
-        """Colors per object: a preview from per-patch ``radiance``, or the final colors of
-        a ``solution`` (direct light evaluated at the corners)."""
+    def colors(self, radiance=None, corners=None):
+        """Colors per object: a preview from per-patch ``radiance``, or the final colors
+        from :meth:`shade`'s per-corner radiance ``corners``.  NumPy only."""
         st = self.settings
         return _writeback.object_colors(self.patch_scene, self.emap, radiance, domain=st.domain,
                                         exposure=st.exposure, angle_deg=float(np.degrees(st.smoothing_angle)),
-                                        data_type=st.data_type, solution=solution,
-                                        samples=st.direct_samples, seed=st.seed,
-                                        final_gather=int(st.gather_bounces) if st.final_gather else 0,
-                                        gather_samples=st.gather_samples)
+                                        data_type=st.data_type, corners=corners)
 
     # -- helpers -------------------------------------------------------------
     def _warn_coarse(self, solution):
@@ -408,10 +471,16 @@ class BakeJob:
             objs.append({"name": o.label, "object": o.name, "triangles": o.triangles,
                          "corners": o.corners, "instance": o.instance, "mode": o.mode,
                          "written": o.write, "skipped": o.skip_reason})
+        shade = [p for p in self.phases if p["name"] not in ("export", "solve", "write")]
+        shade_rays = sum(int(p["rays"]) for p in shade)
         return BakeReport(
             patches=int(stats.get("patches", 0)), back_patches=int(stats.get("back_patches", 0)),
             triangles=ps.n_triangles,
-            degenerate=int(stats.get("degenerate", ps.n_degenerate)), rays=int(stats.get("rays", 0)),
+            degenerate=int(stats.get("degenerate", ps.n_degenerate)),
+            rays=int(stats.get("rays", 0)) + shade_rays, solve_rays=int(stats.get("rays", 0)),
+            shade_seconds=sum(p["seconds"] for p in shade), shade_rays=shade_rays,
+            shading_points=int(self.shade_stats.get("points", 0)),
+            phases=[dict(p) for p in self.phases],
             shots=int(stats.get("shots", 0)), iterations=int(stats.get("iterations", 0)),
             solve_seconds=float(stats.get("seconds", 0.0)), residual=float(stats.get("residual", 0.0)),
             cancelled=bool(stats.get("cancelled", False)), stop_reason=str(stats.get("stop_reason", "")),
@@ -445,5 +514,15 @@ def bake(scene=None, view_layer=None, settings=None, progress=None):
     if settings.refine != "OFF":          # refine.py loops over this function's stages
         from . import refine as _refine
         return _refine.bake_refined(scene, view_layer, settings, progress)
-    job = BakeJob(scene, view_layer, settings).prepare()
-    return job.finish(job.solve(progress))
+    return run(BakeJob(scene, view_layer, settings).prepare(), progress)
+
+
+def run(job, progress=None):
+    """A prepared job's other stages: solve -> shade -> write.  Returns the BakeReport."""
+    sol = job.solve(progress)
+    colors = None
+    if not sol.stats.get("cancelled"):
+        corners = job.shade(sol, progress)
+        if corners is not None:
+            colors = job.colors(corners=corners)
+    return job.finish(sol, colors)

@@ -500,8 +500,8 @@ class _Session:
 
     def bake_once(self, settings, progress):
         job = _pipeline.BakeJob(self.scene, self.view_layer, settings).prepare()
-        sol = job.solve(progress)
-        report = job.finish(sol)
+        report = _pipeline.run(job, progress)
+        sol = job.solution
         for w in job.warnings:
             if w not in self.warnings:
                 self.warnings.append(w)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..core import corner_radiance, corner_values, vertex_values
+from ..core import corner_values, vertex_values
 
 COLOR_TYPES = ("FLOAT_COLOR", "BYTE_COLOR")
 DOMAINS = ("CORNER", "POINT")
@@ -29,13 +29,12 @@ def local_object(name):
 
 
 def object_colors(scene, emap, tri_radiance=None, *, domain="CORNER", exposure=0.0,
-                  angle_deg=30.0, data_type="FLOAT_COLOR", solution=None, samples=64, seed=0,
-                  final_gather=True, gather_samples=256):
+                  angle_deg=30.0, data_type="FLOAT_COLOR", corners=None):
     """{object name: (N, 4) float32 RGBA} for every object the map says to write.
 
-    With ``solution`` (the final colors) direct light is evaluated at the corners
-    (:func:`core.corner_radiance`, ``samples`` shadow rays per source and corner); with only
-    ``tri_radiance`` (previews) the per-patch radiance is reconstructed at the corners.
+    ``corners`` (T,3,3): the final colors' radiance per triangle corner (the shade stage,
+    :func:`core.corner_radiance`); with only ``tri_radiance`` (previews) the per-patch
+    radiance is reconstructed at the corners.  NumPy only: no shading happens here.
     """
     if domain not in DOMAINS:
         raise WriteError(f"domain must be one of {DOMAINS}, got {domain!r}")
@@ -44,11 +43,9 @@ def object_colors(scene, emap, tri_radiance=None, *, domain="CORNER", exposure=0
         return {}
     scale = 2.0 ** float(exposure)
     out = {}
-    if solution is not None:
-        cv = corner_radiance(scene, solution, angle_deg, samples=samples, seed=seed,
-                             final_gather=final_gather, gather_samples=gather_samples)   # (T,3,3)
-    if domain == "CORNER" or solution is not None:
-        if solution is None:
+    cv = corners
+    if domain == "CORNER" or cv is not None:
+        if cv is None:
             cv = corner_values(scene, tri_radiance, angle_deg)      # (T,3,3)
         for o in receivers:
             rgb, has = _loop_colors(scene, emap, o, cv)

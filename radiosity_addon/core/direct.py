@@ -43,7 +43,7 @@ def light_sources(scene, emitters=True):
 
 
 def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
-                      meter=None):
+                      meter=None, adaptive=False):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
@@ -51,6 +51,13 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     sample counts when its shadow ray reaches the source.  The sky's cosine-weighted
     directions come from the shared table, turned into each point's frame.  ``serial``:
     all on the calling thread (a caller that is already one of the caster's workers).
+
+    ``adaptive``: each point first takes the first quarter of its samples of a source
+    (at least 8; themselves stratified); only a point whose shadow rays disagree there
+    (some reach the source, some do not: a penumbra) takes the rest.  A point that sees
+    all of a source, or none of it, is done: the cost of a sharp sun shadow is then in its
+    edge, not in the lit or shadowed area around it.  ``samples`` may then also be one
+    count per point (each a multiple of 4 is best).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -58,7 +65,10 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     E = np.zeros((M, 3))
     if M == 0 or not sources:
         return E
-    S = max(int(samples), 1)
+    counts = np.broadcast_to(np.maximum(np.asarray(samples, np.int64), 1), (M,))
+    if not adaptive and np.any(counts != counts[0]):
+        raise ValueError("per-point sample counts need adaptive=True")
+    S = int(counts.max())
     eps = scene.ray_epsilon()
     rng = np.random.default_rng(seed)
     chunks = [(0, M)] if serial else _chunks(M, S, caster.threads)
@@ -66,57 +76,91 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     raw = r4_windows(S, raw=True)                     # (starts, S, 4): the sample points
     rows = r4_windows(S)                              # the same, as [1, b, c, x, y, z]
 
+    def shoot(src, Xp, Np, start, lo, hi, org):
+        """Samples lo..hi-1 of each point's window: (sum of contributions (m,3), shadow
+        rays that reached the source (m,), rays cast (m,))."""
+        m, n = len(Xp), hi - lo
+        out = np.zeros((m, 3))
+        if m == 0 or n <= 0:
+            return out, np.zeros(m), np.zeros(m)
+        org_all = np.repeat(org, n, axis=0)
+        if isinstance(src, SkyLight):
+            # Cosine-weighted directions in the point's frame; every sample counts.
+            d = np.matmul(rows[start][:, lo:hi, 3:], frames_of(Np)).reshape(-1, 3)
+            blocked = caster.occluded(org_all, d, np.full(len(d), 1e30), serial=True)
+            vis = n - blocked.reshape(m, n).sum(axis=1)   # a point's samples are consecutive
+            out += vis[:, None] * (np.pi * src.radiance)[None, :]
+            return out, vis, np.full(m, n)
+        u = raw[start][:, lo:hi].reshape(-1, 4)
+        Xr, Nr = np.repeat(Xp, n, axis=0), np.repeat(Np, n, axis=0)
+        if hasattr(src, "sample_g"):                # one color: one channel to sum
+            d, dist, g, color = src.sample_g(Xr, Nr, u)
+            live = np.flatnonzero(g > 0)
+        else:
+            d, dist, contrib = src.sample(Xr, Nr, u)
+            live = np.flatnonzero(contrib.max(axis=1) > 0)
+        cast = np.bincount(live // n, minlength=m)
+        if len(live) == 0:
+            return out, np.zeros(m), cast
+        dl, dirs, orgs = dist[live], d[live], org_all[live]
+        fin = np.flatnonzero(np.isfinite(dl))
+        if len(fin):
+            # Aim from the nudged origin itself, and stop short of the sample point
+            # along that ray.  (Aiming from the surface point and stopping 2 eps short
+            # crossed an emitter's plane first when it is seen at a grazing angle --
+            # its own triangle then blocked the sample: a lit ceiling beside a glowing
+            # panel came out dark.)
+            v = Xr[live[fin]] + dirs[fin] * dl[fin, None] - orgs[fin]
+            L = np.maximum(np.linalg.norm(v, axis=1), 1e-30)
+            dirs[fin] = v / L[:, None]
+            dl[fin] = L
+        lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * eps, 1e30)
+        blocked = caster.occluded(orgs, dirs, np.maximum(lim, 0.0), serial=True)
+        vis = live[~blocked]
+        if hasattr(src, "sample_g"):
+            out += np.bincount(vis // n, weights=g[vis], minlength=m)[:, None] * color[None, :]
+        else:
+            for c in range(3):
+                out[:, c] += np.bincount(vis // n, weights=contrib[vis, c], minlength=m)
+        return out, np.bincount(vis // n, minlength=m), cast
+
     def work(k):
         (a, b), start_k = chunks[k], starts[k * len(sources):(k + 1) * len(sources)]
         m = b - a
         # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
-        org_all = np.repeat((X[a:b] + eps * N[a:b]).astype(np.float32), S, axis=0)
-        Xr = Nr = frames = None
+        org = (X[a:b] + eps * N[a:b]).astype(np.float32)
+        n_pt = counts[a:b]
         out = np.zeros((m, 3))
+        rays = 0
         for src, start in zip(sources, start_k):
-            if isinstance(src, SkyLight):
-                # Cosine-weighted directions in the point's frame; every sample counts.
-                if frames is None:
-                    frames = frames_of(N[a:b])
-                d = np.matmul(rows[start][..., 3:], frames).reshape(-1, 3)
-                blocked = caster.occluded(org_all, d, np.full(len(d), 1e30), serial=True)
-                g = S - blocked.reshape(m, S).sum(axis=1)   # a point's samples are consecutive
-                out += g[:, None] * (np.pi * src.radiance)[None, :]
+            if not adaptive:
+                tot, _, cast = shoot(src, X[a:b], N[a:b], start, 0, S, org)
+                out += tot / S
+                rays += int(cast.sum())
                 continue
-            u = raw[start].reshape(-1, 4)
-            if Xr is None:
-                Xr, Nr = np.repeat(X[a:b], S, axis=0), np.repeat(N[a:b], S, axis=0)
-            if hasattr(src, "sample_g"):                # one color: one channel to sum
-                d, dist, g, color = src.sample_g(Xr, Nr, u)
-                live = np.flatnonzero(g > 0)
-            else:
-                d, dist, contrib = src.sample(Xr, Nr, u)
-                live = np.flatnonzero(contrib.max(axis=1) > 0)
-            if len(live) == 0:
-                continue
-            dl, dirs, orgs = dist[live], d[live], org_all[live]
-            fin = np.flatnonzero(np.isfinite(dl))
-            if len(fin):
-                # Aim from the nudged origin itself, and stop short of the sample point
-                # along that ray.  (Aiming from the surface point and stopping 2 eps short
-                # crossed an emitter's plane first when it is seen at a grazing angle --
-                # its own triangle then blocked the sample: a lit ceiling beside a glowing
-                # panel came out dark.)
-                v = Xr[live[fin]] + dirs[fin] * dl[fin, None] - orgs[fin]
-                L = np.maximum(np.linalg.norm(v, axis=1), 1e-30)
-                dirs[fin] = v / L[:, None]
-                dl[fin] = L
-            lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * eps, 1e30)
-            blocked = caster.occluded(orgs, dirs, np.maximum(lim, 0.0), serial=True)
-            vis = live[~blocked]
-            if hasattr(src, "sample_g"):
-                out += np.bincount(vis // S, weights=g[vis], minlength=m)[:, None] * color[None, :]
-            else:
-                for c in range(3):
-                    out[:, c] += np.bincount(vis // S, weights=contrib[vis, c], minlength=m)
+            first = np.maximum(np.minimum(8, n_pt), n_pt // 4)
+            tot = np.zeros((m, 3))
+            reached = np.zeros(m)
+            cast = np.zeros(m)
+            for f in np.unique(first):              # one call per first-round count
+                q = np.flatnonzero(first == f)
+                tq, rq, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], 0, int(f), org[q])
+                tot[q], reached[q], cast[q] = tq, rq, cq
+            rays += int(cast.sum())
+            # A penumbra: some shadow rays reached the source, some did not.
+            more = np.flatnonzero((reached > 0) & (reached < cast) & (n_pt > first))
+            used = first.astype(np.float64)
+            for nq in np.unique(n_pt[more]):
+                q = more[n_pt[more] == nq]
+                f = int(first[q[0]])
+                tq, _, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], f, int(nq), org[q])
+                tot[q] += tq
+                used[q] = nq
+                rays += int(cq.sum())
+            out += tot / used[:, None]
         if meter is not None:
-            meter.add(m * S * len(sources))
-        return out / S
+            meter.add(rays)
+        return out
 
     parts = [work(0)] if serial else caster.map(work, list(range(len(chunks))))
     for (a, b), part in zip(chunks, parts):
@@ -184,7 +228,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     reflected radiance of the back sides (two-sided scenes; 0 where there is none), which
     a ray that hits the back of a face reads; else a back absorbs.  ``moments``: also
     return, per point, the mean square of the rays' luminance samples of E_refl (for the
-    estimate's variance; the last value returned).  ``meter``: a progress.Meter that
+    estimate's variance) and the mean of 1 / hit distance over the rays that hit a front
+    (0 when none does), the last two values returned.  ``meter``: a progress.Meter that
     counts the rays of every finished chunk (and cancels).
     """
     X = np.asarray(points, np.float64)
@@ -194,9 +239,10 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     E_refl = np.zeros((M, 3))
     back = np.zeros(M)
     m2 = np.zeros(M)
+    inv_t = np.zeros(M)
 
     def result():
-        return (E_emit, E_refl) + ((back,) if back_fraction else ()) + ((m2,) if moments else ())
+        return (E_emit, E_refl) + ((back,) if back_fraction else ()) + ((m2, inv_t) if moments else ())
 
     if M == 0 or (reflected is None and emitters is None):
         return result()
@@ -209,6 +255,10 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     # Per Embree primitive, float32: normals, the 3 corner values as one row of 9, and
     # whether it emits (one gather per hit instead of several).
     nrm_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
+    plane_ext = None
+    if moments:                       # n . v0 of every primitive's plane
+        v0 = scene.tri_vertices[caster.prim_to_tri, 0]
+        plane_ext = np.r_[0.0, np.einsum("ij,ij->i", caster.prim_normal.astype(np.float64), v0)]
     # Row 0 of each table is the dummy that misses and back faces read (zeros, False).
     refl_ext = (None if reflected is None else np.vstack([
         np.zeros((1, 9), np.float32),
@@ -256,7 +306,16 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         front = cos_y_all > 0                             # back faces absorb
         out_e = np.zeros((m, 3))
         out_r = np.zeros((m, 3))
-        out_m2 = 0.0
+        out_m2 = out_inv_t = 0.0
+        if moments:
+            # 1 / hit distance of the front hits, from the hit triangle's plane
+            # (n.o - n.v0) / cos_y: their harmonic mean tells how near other surfaces are.
+            hf = np.flatnonzero(front)
+            jf = j[hf]
+            no = (nh[hf] * org[hf]).sum(axis=1) - np.take(plane_ext, jf, mode="clip")
+            inv_t = cos_y_all[hf] / np.maximum(no, 1e-30)
+            out_inv_t = (np.bincount(hf // samples, weights=inv_t, minlength=m)
+                         / np.maximum(np.bincount(hf // samples, minlength=m), 1))
         if reflected is not None:
             # Reflected radiance at the hit point: barycentric blend of the hit triangle's
             # corner values (smooth where the patch solution is smooth), one channel at a
@@ -340,11 +399,12 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         n_back = ((prim >= 0) & ~front).reshape(m, samples).sum(axis=1) / samples
         if meter is not None:
             meter.add(len(d))
-        return out_e * (np.pi / samples), out_r * (np.pi / samples), n_back, out_m2
+        return out_e * (np.pi / samples), out_r * (np.pi / samples), n_back, out_m2, out_inv_t
 
-    for (a, b), (pe, pr, nb, mm) in zip(chunks, caster.map(work, list(range(len(chunks))))):
+    for (a, b), (pe, pr, nb, mm, it) in zip(chunks, caster.map(work, list(range(len(chunks))))):
         E_emit[a:b] = pe
         E_refl[a:b] = pr
         back[a:b] = nb
         m2[a:b] = mm
+        inv_t[a:b] = it
     return result()

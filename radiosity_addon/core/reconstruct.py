@@ -179,6 +179,7 @@ class ShadingPoints:
         nrm = np.repeat(scene.normal[tris], 3, axis=0)
         if len(tris) == 0:
             self.corner = np.zeros(0, np.int64)
+            self.count = np.zeros(0, np.int64)
             self.edges = np.zeros((0, 2), np.int64)
             self.X, self.N = pts, nrm
             return
@@ -226,6 +227,7 @@ class ShadingPoints:
         e.sort(axis=1)
         self.edges = np.unique(e, axis=0) if len(e) else np.zeros((0, 2), np.int64)
         self.corner = corner
+        self.count = np.bincount(corner, minlength=P)     # corners per point
         self.X = X
         self.N = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[np.unique(corner, return_index=True)[1]])
 
@@ -244,6 +246,13 @@ class ShadingPoints:
     def __len__(self):
         return len(self.X)
 
+    def near(self, radius):
+        """(E,) bool: the edges whose points lie within both points' ``radius`` (P,) of
+        each other and face the same way (normals within about 18 degrees)."""
+        i, j = self.edges[:, 0], self.edges[:, 1]
+        d = np.linalg.norm(self.X[i] - self.X[j], axis=1)
+        return (d <= np.minimum(radius[i], radius[j])) & (np.einsum("ij,ij->i", self.N[i], self.N[j]) > 0.95)
+
     def to_corners(self, values):
         """(F, 3, C) per corner of ``tris`` from (P, C) per point."""
         v = np.asarray(values)
@@ -260,45 +269,86 @@ def _luminance(x):
 
 
 #: The neighbour filter takes a neighbour's value when the two differ by at most this
-#: many standard errors; it is applied this many times (each reaches one ring further).
+#: many standard errors, lie within _SHARE_RADIUS times the harmonic mean distance of the
+#: surfaces around them (Ward's irradiance-cache radius: indirect light changes over about
+#: that distance) and face within about 18 degrees; it is applied _FILTER_PASSES times
+#: (each reaches one ring of mesh neighbours further).
 _FILTER_SIGMAS = 2.0
 _FILTER_PASSES = 2
+_SHARE_RADIUS = 0.1
+#: A shading point stands for this many corners at most when its sample counts are set
+#: (one per corner, as when every corner took its own samples and they were averaged).
+_CORNERS_MAX = 4
+#: The adaptive gather's levels: a point takes n0 * 2**k rays, k <= _MAX_LEVEL.
+_MAX_LEVEL = 4
 
 
 def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, **kw):
-    """(P,3) the final gather's irradiance at the shading points ``sp``: ``gather_samples``
-    cosine rays per point (:func:`corner_gather`), then averaged with the mesh neighbours
-    whose value agrees to within their noise (:func:`neighbour_filter`, twice: two rings).
-    Where the light is smooth, the noise of neighbouring points averages away (about 13
-    points on a grid: the noise of a 3.6x larger sample); a real change, such as a
-    contact shadow at an object's foot or the edge of a lit area, differs by more than the
-    noise and is kept.  (Measured on a 28k-triangle room: vertex noise 1.5 % -> 0.8 % at
-    the same rays; rays placed by each point's own noise, Neyman's allocation, did not
-    help there and were dropped.)  ``kw``: :func:`corner_gather`'s options."""
+    """(P,3) the final gather's irradiance at the shading points ``sp``.
+
+    The noise of a point's value is that of all the rays that went into it, its own and
+    those of the neighbours it is averaged with; so a point of a dense mesh, with many
+    neighbours nearer than the light changes, needs few rays of its own, and one of a
+    coarse mesh takes them all.  Each point aims at ``gather_samples`` rays per corner it
+    stands for (at most _CORNERS_MAX):
+
+    1. every point casts n0 = gather_samples / 4 rays; they tell its noise, and the
+       harmonic mean distance R of the surfaces around it;
+    2. its neighbours within _SHARE_RADIUS * R (and facing its way) will share their
+       rays with it: a point takes the rest of its aim, divided by how many points share,
+       in levels of n0 * 2**k (one gather call each);
+    3. :func:`neighbour_filter` averages each point with the neighbours that agree with it
+       to within their noise, twice (two rings).  A real change -- the contact shadow at
+       an object's foot, the edge of a lit area -- differs by more than the noise and is
+       kept; so is everything on a mesh coarser than the light's changes.
+    ``kw``: :func:`corner_gather`'s options (valid corners, back sides, ...).
+    """
     from .direct import corner_gather
 
+    P = len(sp)
     G = max(int(gather_samples), 1)
-    _, E, m2 = corner_gather(scene, caster, sp.X, sp.N, refl, None, samples=G, seed=seed,
-                             moments=True, meter=meter, **kw)
-    se = np.sqrt(np.maximum(m2 - _luminance(E) ** 2, 0.0) / G)   # of each point's estimate
+    n0 = max(16, G // 4) if G >= 64 else G
+    _, E, m2, inv_t = corner_gather(scene, caster, sp.X, sp.N, refl, None, samples=n0, seed=seed,
+                                    moments=True, meter=meter, **kw)
+    R = 1.0 / np.maximum(inv_t, 1e-30)
+    aim = G * np.minimum(sp.count, _CORNERS_MAX)
+    near = sp.near(R * _SHARE_RADIUS)                         # (edges) within reach
+    deg = np.bincount(sp.edges[near].ravel(), minlength=P)
+    share = 1 + 3 * deg                                       # two rings of a mesh
+    want = np.maximum(aim / share, n0)
+    level = np.clip(np.ceil(np.log2(want / n0) - 1e-9), 0, _MAX_LEVEL).astype(np.int64)
+    n = np.full(P, n0, np.int64)
+    acc = E * n0
+    acc2 = m2 * n0
+    for k in range(1, _MAX_LEVEL + 1):
+        q = np.flatnonzero(level == k)
+        if len(q) == 0:
+            continue
+        extra = n0 * (2 ** k - 1)
+        _, Ek, m2k, _ = corner_gather(scene, caster, sp.X[q], sp.N[q], refl, None, samples=extra,
+                                      seed=seed + 1000003 * k, moments=True, meter=meter, **kw)
+        acc[q] += Ek * extra
+        acc2[q] += m2k * extra
+        n[q] += extra
+    E = acc / n[:, None]
+    se = np.sqrt(np.maximum(acc2 / n - _luminance(E) ** 2, 0.0) / n)   # of each point's value
     for _ in range(_FILTER_PASSES):
-        E = neighbour_filter(sp, E, se)
+        E = neighbour_filter(sp, E, se, near)
     return E
 
 
-def neighbour_filter(sp, E, se):
+def neighbour_filter(sp, E, se, near=None):
     """(P,3) ``E`` averaged, with equal weights, with the mesh neighbours (points joined by
-    a triangle edge, normals within about 18 degrees) that agree with it:
+    a triangle edge; ``near``: those of ``sp.edges`` that may share) that agree with it:
     |E_i - E_j| <= _FILTER_SIGMAS * sqrt(se_i^2 + se_j^2) in luminance, ``se`` the
     standard error of each point's estimate.  (Inverse-variance weights were biased: a
     brighter point's estimate is noisier, and the mean came out 0.2 % dark per pass.)"""
-    edges = sp.edges
+    edges = sp.edges if near is None else sp.edges[near]
     if len(edges) == 0:
         return E
     i, j = edges[:, 0], edges[:, 1]
     lum = _luminance(E)
-    tol = _FILTER_SIGMAS * np.sqrt(se[i] ** 2 + se[j] ** 2)
-    ok = (np.abs(lum[i] - lum[j]) <= tol) & (np.einsum("ij,ij->i", sp.N[i], sp.N[j]) > 0.95)
+    ok = np.abs(lum[i] - lum[j]) <= _FILTER_SIGMAS * np.sqrt(se[i] ** 2 + se[j] ** 2)
     a = np.concatenate([i[ok], j[ok]])
     b = np.concatenate([j[ok], i[ok]])
     P = len(E)
@@ -523,8 +573,8 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     display_reflectance (per triangle or per corner); degenerate triangles get 0.
 
     Light is evaluated at :class:`ShadingPoints` (one per vertex position and
-    orientation), not at every corner; the last gather pass places its rays by each
-    point's own light and filters its noise over agreeing neighbours (:func:`filtered_gather`).
+    orientation), not at every corner, and the last gather pass filters its noise over
+    agreeing neighbours (:func:`filtered_gather`).
     ``progress(StageProgress)``: called every quarter second or so; a falsy return other
     than None raises progress.Cancelled.  ``stats`` (dict): receives "phases" (a list of
     {name, seconds, rays}), "points" and "rays".
@@ -572,11 +622,14 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
             G = int(gather_samples)
             fg = int(final_gather)
             planned = P * (samples * len(sources) + (mis_rays if emitters is not None else 16 * (fg > 0))
-                           + (max(fg - 1, 0) * _first_pass_samples(G) + G if fg else 0))
+                           + (max(fg - 1, 0) * _first_pass_samples(G) + G if fg else 0)) // 2
             meter = Meter(progress, planned)
             meter.step("direct light")
-            e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
-                                  seed=seed + 15485863, meter=meter)
+            # A point's samples: one set per corner it stands for (at most _CORNERS_MAX);
+            # the rest of a set only where its shadow rays disagree (a penumbra).
+            e = direct_irradiance(scene, caster, pts, nrm, sources,
+                                  samples=samples * np.minimum(sp.count, _CORNERS_MAX),
+                                  seed=seed + 15485863, meter=meter, adaptive=True)
             back = None            # per corner: the fraction of cosine rays that hit backs
             if emitters is not None:
                 # The other half of the MIS pair: mis_rays cosine rays.
