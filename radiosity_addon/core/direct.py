@@ -228,7 +228,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     reflected radiance of the back sides (two-sided scenes; 0 where there is none), which
     a ray that hits the back of a face reads; else a back absorbs.  ``moments``: also
     return, per point, the mean square of the rays' luminance samples of E_refl (for the
-    estimate's variance) and the mean of 1 / hit distance over the rays that hit a front
+    estimate's variance) and the mean of 1 / hit distance over the rays that hit something
     (0 when none does), the last two values returned.  ``meter``: a progress.Meter that
     counts the rays of every finished chunk (and cancels).
     """
@@ -308,12 +308,13 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         out_r = np.zeros((m, 3))
         out_m2 = out_inv_t = 0.0
         if moments:
-            # 1 / hit distance of the front hits, from the hit triangle's plane
-            # (n.o - n.v0) / cos_y: their harmonic mean tells how near other surfaces are.
-            hf = np.flatnonzero(front)
+            # 1 / hit distance of the hits (fronts and backs), from the hit triangle's
+            # plane |n.o - n.v0| / |cos_y|: their harmonic mean tells how near other
+            # surfaces are.
+            hf = np.flatnonzero(prim >= 0)
             jf = j[hf]
-            no = (nh[hf] * org[hf]).sum(axis=1) - np.take(plane_ext, jf, mode="clip")
-            inv_t = cos_y_all[hf] / np.maximum(no, 1e-30)
+            no = np.abs((nh[hf] * org[hf]).sum(axis=1) - np.take(plane_ext, jf, mode="clip"))
+            inv_t = np.abs(cos_y_all[hf]) / np.maximum(no, 1e-30)
             out_inv_t = (np.bincount(hf // samples, weights=inv_t, minlength=m)
                          / np.maximum(np.bincount(hf // samples, minlength=m), 1))
         if reflected is not None:
