@@ -82,6 +82,8 @@ def build_parser():
     b.add_argument("--apply-modifiers", action=argparse.BooleanOptionalAction, default=None,
                    help="apply modifiers that change the corner count so those objects can be baked")
     b.add_argument("--max-memory-gb", type=float, metavar="GB", help="refuse bakes estimated above this")
+    b.add_argument("--threads", type=int, metavar="N",
+                   help="ray-tracing threads (0: all cores); the colors do not depend on it")
     r = p.add_argument_group("mesh refinement (add vertices where the light changes)")
     r.add_argument("--refine", choices=list(_REFINE),
                    help="off: bake the meshes as they are; copy: bake refined copies, originals hidden "
@@ -157,6 +159,8 @@ def settings_overrides(args, presets):
         o["apply_modifiers"] = args.apply_modifiers
     if args.max_memory_gb is not None:
         o["max_memory_gb"] = args.max_memory_gb
+    if args.threads is not None:
+        o["threads"] = args.threads
     if args.refine:
         o["refine"], method = _REFINE[args.refine]
         if method:

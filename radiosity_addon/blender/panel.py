@@ -79,6 +79,7 @@ class VIEW3D_PT_radiosity_output(bpy.types.Panel):
         col.prop(st, "smoothing_angle")
         col.prop(st, "apply_modifiers")
         col.prop(st, "max_memory_gb")
+        col.prop(st, "threads")
         col.prop(st, "show_in_viewport")
         row = layout.row(align=True)
         row.operator("radiosity.show_in_viewport", icon="SHADING_SOLID")

@@ -31,6 +31,9 @@ class BakeError(Exception):
     """A bake that can not run; the message says why, in one line."""
 
 
+#: Ray-tracing threads at most (the setting; 0 means all cores).
+MAX_THREADS = 1024
+
 #: |exposure| at most this: colors are scaled by 2^exposure (2^30 is about 1e9).
 EXPOSURE_LIMIT = 30.0
 
@@ -60,6 +63,7 @@ class BakeSettings:
     show_in_viewport: bool = True
     apply_modifiers: bool = False
     max_memory_gb: float = 0.0        # 0: the memory available now
+    threads: int = 0                  # ray-tracing threads (0: all cores); colors do not depend on it
     # Mesh refinement (refine.py): OFF | COPY | IN_PLACE; ADAPTIVE | UNIFORM.
     refine: str = "OFF"
     refine_method: str = "ADAPTIVE"
@@ -114,6 +118,8 @@ class BakeSettings:
             raise BakeError("the smoothing angle must lie in [0, 180] degrees")
         if not self.max_memory_gb >= 0:
             raise BakeError("the memory limit must be >= 0 GB (0: the memory available)")
+        if not 0 <= self.threads <= MAX_THREADS:
+            raise BakeError(f"threads must lie in [0, {MAX_THREADS}] (0: all cores), got {self.threads}")
         try:
             _writeback.check_name(self.attribute_name, self.data_type, self.domain)
         except _writeback.WriteError as exc:
@@ -369,7 +375,7 @@ class BakeJob:
             return core.solve(self.patch_scene, method=METHODS[st.method],
                               form_factors=FORM_FACTORS[st.form_factors], tolerance=st.tolerance,
                               max_seconds=st.max_seconds or None, seed=st.seed, progress=progress,
-                              rays_per_patch=st.rays_per_patch,
+                              rays_per_patch=st.rays_per_patch, threads=st.threads or None,
                               **({"element_size": st.element_size} if st.element_size > 0 else {}))
         except core.SceneTooLarge as exc:
             raise BakeError(str(exc)) from None
@@ -385,7 +391,7 @@ class BakeJob:
                                         data_type=st.data_type, solution=solution,
                                         samples=st.direct_samples, seed=st.seed,
                                         final_gather=int(st.gather_bounces) if st.final_gather else 0,
-                                        gather_samples=st.gather_samples)
+                                        gather_samples=st.gather_samples, threads=st.threads)
 
     # -- helpers -------------------------------------------------------------
     def _warn_coarse(self, solution):

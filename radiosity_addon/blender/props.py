@@ -190,6 +190,10 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
         name="Memory Limit", description="Refuse bakes whose estimated memory exceeds this (0: available memory)",
         default=0.0, min=0.0, unit="NONE",
     )
+    threads: IntProperty(
+        name="Threads", description="Ray-tracing threads (0: all cores). The colors are the same for "
+        "any number of threads", default=0, min=0, max=1024,
+    )
 
     # Mesh refinement (refine.py).
     refine: EnumProperty(

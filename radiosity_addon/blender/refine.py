@@ -571,7 +571,7 @@ class _Session:
             rd = ps.display_reflectance[s]
             rho[polys] = rd.mean(axis=1) if rd.ndim == 3 else rd
             entries.append((ob, t, ps.vertices[o.vert_start:o.vert_stop], colors, nrm, rho))
-        probes = _probe_all(ps, entries, samples, seed)
+        probes = _probe_all(ps, entries, samples, seed, getattr(self.st, "threads", 0))
         out, short = [], 0
         for (ob, t, pos, colors, _nrm, rho), probe in zip(entries, probes):
             step, dev = edge_scores(t, colors, probe, rho, 2.0 ** exposure)
@@ -604,7 +604,7 @@ def _centers(topo, ids):
     return int(np.count_nonzero(per == 4))
 
 
-def _probe_all(ps, entries, samples, seed):
+def _probe_all(ps, entries, samples, seed, threads=0):
     """Direct irradiance at the probe points of every entry, in one batch of shadow rays."""
     if not entries:
         return []
@@ -622,7 +622,7 @@ def _probe_all(ps, entries, samples, seed):
         pts.append(p)
         nrm.append(n)
         sizes.append((len(t.corner_vert), len(t.face_size)))
-    with RayCaster(ps) as caster:
+    with RayCaster(ps, threads or None) as caster:
         E = direct_irradiance(ps, caster, np.concatenate(pts), np.concatenate(nrm), sources,
                               samples=samples, seed=seed)
     out, k = [], 0

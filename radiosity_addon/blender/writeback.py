@@ -30,12 +30,13 @@ def local_object(name):
 
 def object_colors(scene, emap, tri_radiance=None, *, domain="CORNER", exposure=0.0,
                   angle_deg=30.0, data_type="FLOAT_COLOR", solution=None, samples=64, seed=0,
-                  final_gather=True, gather_samples=256):
+                  final_gather=True, gather_samples=256, threads=0):
     """{object name: (N, 4) float32 RGBA} for every object the map says to write.
 
     With ``solution`` (the final colors) direct light is evaluated at the corners
     (:func:`core.corner_radiance`, ``samples`` shadow rays per source and corner); with only
     ``tri_radiance`` (previews) the per-patch radiance is reconstructed at the corners.
+    ``threads``: ray-tracing threads (0: all cores); the colors do not depend on it.
     """
     if domain not in DOMAINS:
         raise WriteError(f"domain must be one of {DOMAINS}, got {domain!r}")
@@ -45,8 +46,10 @@ def object_colors(scene, emap, tri_radiance=None, *, domain="CORNER", exposure=0
     scale = 2.0 ** float(exposure)
     out = {}
     if solution is not None:
-        cv = corner_radiance(scene, solution, angle_deg, samples=samples, seed=seed,
-                             final_gather=final_gather, gather_samples=gather_samples)   # (T,3,3)
+        from ..core.raycast import RayCaster
+        with RayCaster(scene, threads or None) as caster:
+            cv = corner_radiance(scene, solution, angle_deg, samples=samples, seed=seed, caster=caster,
+                                 final_gather=final_gather, gather_samples=gather_samples)   # (T,3,3)
     if domain == "CORNER" or solution is not None:
         if solution is None:
             cv = corner_values(scene, tri_radiance, angle_deg)      # (T,3,3)

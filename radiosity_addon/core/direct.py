@@ -12,12 +12,17 @@ __all__ = ["light_sources", "direct_irradiance", "patch_points", "points_per_pat
            "HitLight"]
 
 _RAYS_PER_CHUNK = 1 << 17
+#: Small batches are still cut into this many chunks (of 64 points or more), so that a
+#: small scene keeps up to 8 cores busy (4 chunks a thread).
+_MIN_CHUNKS = 32
 
 
-def _chunks(M, samples, threads):
+def _chunks(M, samples, threads=None):
     """Point ranges of about equal size: at most _RAYS_PER_CHUNK rays each, and at least
-    four per thread (of 64 points or more) so that a small scene keeps every core busy."""
-    n = max(-(-M * samples // _RAYS_PER_CHUNK), min(4 * threads, -(-M // 64)), 1)
+    _MIN_CHUNKS (of 64 points or more).  They depend on ``M`` and ``samples`` only, never
+    on the thread count (``threads`` is ignored): each chunk draws its own random starts,
+    so the chunks fix the sample set and a seed gives the same colors on any machine."""
+    n = max(-(-M * samples // _RAYS_PER_CHUNK), min(_MIN_CHUNKS, -(-M // 64)), 1)
     bounds = np.linspace(0, M, n + 1).astype(np.int64)
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
