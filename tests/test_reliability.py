@@ -18,7 +18,7 @@ from conftest import REPO, color_array, cornell_box, emission, grid_mesh
 
 from radiosity_addon.core import PatchScene, PointLight, corner_radiance, solve
 from radiosity_addon.core.raycast import RayCaster, embree_available
-from radiosity_addon.core.scenes import room_with_boxes
+from radiosity_addon.core.scenes import _box_faces, grid, merge, room_with_boxes
 
 needs_embree = pytest.mark.skipif(not embree_available(), reason="embreex is not installed")
 
@@ -39,7 +39,50 @@ def last_line(res):
     return res.stderr.strip().splitlines()[-1] if res.stderr.strip() else ""
 
 
-# ---------------------------------------------------------------- 4. thread count
+# ---------------------------------------------------------------- 1. far and huge geometry
+def _room_on_ground(ground=None, shift=(0.0, 0.0, 0.0)):
+    """A closed 2 m room lit by a panel under its ceiling, on a ground plane of half-size
+    ``ground`` 1 cm below its floor (None: no ground); (scene, part of each triangle)."""
+    parts = _box_faces([-1, -1, 0], [1, 1, 2], 4, inward=True)
+    parts.append(grid([-0.25, -0.25, 1.9], [0, 0.5, 0], [0.5, 0, 0], 1, 1))   # faces down
+    if ground:
+        parts.append(grid([-ground, -ground, -0.01], [2 * ground, 0, 0], [0, 2 * ground, 0], 1, 1))
+    v, t, part = merge(parts)
+    rho, em = np.full((len(t), 3), 0.7), np.zeros((len(t), 3))
+    em[part == 6], rho[part == 6] = 10.0, 0.0
+    return PatchScene(v + np.asarray(shift), t, rho, em, two_sided=True), part
+
+
+def _wall_means(ps, part):
+    sol = solve(ps, seed=1, rays_per_patch=256, tolerance=0.01)
+    L = corner_radiance(ps, sol, 30.0, samples=32, seed=1, final_gather=2, gather_samples=64)
+    assert np.isfinite(L).all()
+    return np.array([L[part == k].mean() for k in range(6)])
+
+
+@needs_embree
+@pytest.mark.parametrize("half_size", [1e5, 1e6])
+def test_far_ground_does_not_change_the_room(half_size):
+    """Ray offsets follow each point's own precision: a 100 km (or 1000 km) ground under a
+    2 m room bakes the room as if the ground were not there, within 1 % (the old offset,
+    2e-6 of the largest coordinate, lifted the room's rays 0.2 m / 2 m: ceiling black)."""
+    alone = _wall_means(*_room_on_ground())
+    with_ground = _wall_means(*_room_on_ground(half_size))
+    assert alone.min() > 0.1
+    np.testing.assert_allclose(with_ground, alone, rtol=0.01)
+
+
+@needs_embree
+def test_ray_offsets_are_per_point():
+    ps, part = _room_on_ground(1e5)
+    room = ps.tri_epsilon[part < 6]
+    assert room.max() < 1e-5                     # the room's own precision, not the ground's
+    pts = np.array([[0.0, 0.0, 1.0], [5e4, 0.0, 0.0], [5e4, 0.0, 0.0]])
+    nrm = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    eps = ps.ray_epsilon(pts, nrm)
+    assert eps[0] < 1e-5 and eps[1] < 1e-5       # a flat ground is exact in z, far or not
+    assert 0.05 < eps[2] < 0.2                   # along x, 5e4 m out: 17 float32 steps
+
 def _open_room():
     """Lights, an emissive panel, a sky (the room has no ceiling) and two-sided faces."""
     ps = room_with_boxes(1200, seed=1)
@@ -104,3 +147,33 @@ def test_bake_threads_setting_gives_identical_colors(bpy_clean):
     assert hasattr(scene.radiosity, "threads") and scene.radiosity.threads == 0
     with pytest.raises(BakeError, match=r"threads must lie in \[0, 1024\]"):
         BakeSettings.from_scene(scene, threads=-1).validate()
+
+
+@pytest.mark.blender
+@pytest.mark.parametrize("case", ["inf", "1e20", "far"])
+def test_precision_running_out_is_named(bpy_clean, case):
+    """An object scaled by inf (Blender clamps it to the float maximum), by 1e20, or a room
+    1000 km from the origin: the bake warns naming them, never a silent black bake."""
+    import math
+
+    from radiosity_addon.blender.pipeline import BakeSettings, bake
+
+    bpy = bpy_clean
+    obs = cornell_box(bpy, n=2)
+    odd = grid_mesh(bpy, "Odd", (-1, -1, -0.5), (2, 0, 0), (0, 2, 0), 1)
+    if case == "far":
+        for ob in obs.values():
+            ob.location = (1e6, 0.0, 0.0)
+    else:
+        odd.scale = (math.inf if case == "inf" else 1e20,) * 3
+    scene = bpy.context.scene
+    report = bake(scene, settings=BakeSettings.from_scene(scene, rays_per_patch=32,
+                                                            show_in_viewport=False))
+    text = " ".join(report.warnings)
+    if case == "far":
+        assert "float32 precision runs out" in text and "Floor" in text and "Ceiling" in text
+        assert "Odd" not in text.split("runs out")[1]
+    else:
+        assert "too large or too far from the world origin to ray trace" in text and "Odd" in text
+        floor = color_array(obs["Floor"].data, "Radiosity")[:, :3]
+        assert np.isfinite(floor).all() and floor.mean() > 0.05      # the room is baked

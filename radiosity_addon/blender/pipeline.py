@@ -19,6 +19,7 @@ import numpy as np
 
 from .. import core
 from ..core.formfactors import MATRIX_MEMORY_LIMIT
+from ..core.geometry import _EPS_COORD, TRACEABLE_LIMIT
 from . import export as _export
 from . import viewport as _viewport
 from . import writeback as _writeback
@@ -283,6 +284,50 @@ def apply_topology_modifiers(objects, depsgraph):
     return applied
 
 
+#: An object whose ray offsets exceed this fraction of its size has run out of precision.
+PRECISION_FRACTION = 2e-3
+
+
+def precision_warnings(ps, emap):
+    """Warnings naming the objects where float32 precision runs out: too large or too far
+    to ray trace at all (their faces are left out), or so far from the world origin that
+    ray offsets are a visible part of their size (corners and contacts unreliable)."""
+    huge, coarse = [], []
+    worst = 0.0
+    for o in emap.objects:
+        s = slice(o.tri_start, o.tri_stop)
+        if o.tri_stop <= o.tri_start:
+            continue
+        tv = ps.tri_vertices[s]
+        with np.errstate(over="ignore", invalid="ignore"):
+            big = float(np.abs(tv).max())
+            if not np.isfinite(big) or big > TRACEABLE_LIMIT:
+                huge.append((o.label, big))
+                continue
+            ok = ps.valid[s]
+            if not ok.any():
+                continue
+            size = float(np.linalg.norm(tv[ok].reshape(-1, 3).max(0) - tv[ok].reshape(-1, 3).min(0)))
+            # What float32 resolves at its largest coordinate, in any direction (its
+            # corners and contacts), and the offsets along its normals.
+            eps = max(_EPS_COORD * big, float(ps.tri_epsilon[s][ok].max()))
+        if eps > PRECISION_FRACTION * size:
+            coarse.append(o.label)
+            worst = max(worst, eps / max(size, 1e-300))
+    out = []
+    if huge:
+        out.append("too large or too far from the world origin to ray trace (coordinates up to "
+                   f"{max(b for _n, b in huge):.3g}; a scale of inf is clamped to the float maximum): "
+                   "they are left out of the bake, casting and receiving no light: "
+                   + ", ".join(n for n, _b in huge))
+    if coarse:
+        out.append("so far from the world origin, for their size, that float32 precision runs out "
+                   f"(ray offsets up to {100 * worst:.2g} % of the object's size): their corners, "
+                   "contact shadows and small details are unreliable; move them nearer the origin "
+                   "(or scale the scene down): " + ", ".join(coarse))
+    return out
+
+
 class BakeJob:
     """One bake: ``prepare()`` -> ``solve()`` -> ``finish()`` (or ``restore()``)."""
 
@@ -319,6 +364,7 @@ class BakeJob:
             raise BakeError(str(exc)) from None
         self.warnings.extend(self.emap.warnings)
         ps = self.patch_scene
+        self.warnings.extend(precision_warnings(ps, self.emap))
         if not np.any(ps.valid):
             raise BakeError("all faces are degenerate (zero area): nothing to bake")
         # Emissive faces, light objects and a non-black World all count.

@@ -39,7 +39,8 @@ def light_sources(scene, emitters=True):
     return out
 
 
-def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False):
+def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
+                      tris=None):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
@@ -47,6 +48,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     sample counts when its shadow ray reaches the source.  The sky's cosine-weighted
     directions come from the shared table, turned into each point's frame.  ``serial``:
     all on the calling thread (a caller that is already one of the caster's workers).
+    ``tris`` (M,): the triangle each point lies on, when known (its ray offset).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -55,7 +57,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     if M == 0 or not sources:
         return E
     S = max(int(samples), 1)
-    eps = scene.ray_epsilon()
+    eps = scene.ray_epsilon(X, N, tris)               # (M,): each point's own precision
     rng = np.random.default_rng(seed)
     chunks = [(0, M)] if serial else _chunks(M, S, caster.threads)
     starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in chunks for _ in sources]
@@ -66,7 +68,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
         (a, b), start_k = chunks[k], starts[k * len(sources):(k + 1) * len(sources)]
         m = b - a
         # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
-        org_all = np.repeat((X[a:b] + eps * N[a:b]).astype(np.float32), S, axis=0)
+        org_all = np.repeat((X[a:b] + eps[a:b, None] * N[a:b]).astype(np.float32), S, axis=0)
         Xr = Nr = frames = None
         out = np.zeros((m, 3))
         for src, start in zip(sources, start_k):
@@ -102,7 +104,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
                 L = np.maximum(np.linalg.norm(v, axis=1), 1e-30)
                 dirs[fin] = v / L[:, None]
                 dl[fin] = L
-            lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * eps, 1e30)
+            lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * eps[a:b][live // S], 1e30)
             blocked = caster.occluded(orgs, dirs, np.maximum(lim, 0.0), serial=True)
             vis = live[~blocked]
             if hasattr(src, "sample_g"):
@@ -161,7 +163,7 @@ class HitLight:
 
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
-                  hit_light=None):
+                  hit_light=None, tris=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -176,7 +178,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     fraction of its rays that hit the back of a face (1: the point is buried inside a
     closed object).  ``reflected_back`` (T,3,3) per corner or (T,3) per triangle: the
     reflected radiance of the back sides (two-sided scenes; 0 where there is none), which
-    a ray that hits the back of a face reads; else a back absorbs.
+    a ray that hits the back of a face reads; else a back absorbs.  ``tris`` (M,): the
+    triangle each point lies on, when known (its ray offset).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -187,7 +190,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     if M == 0 or (reflected is None and emitters is None):
         return (E_emit, E_refl, back) if back_fraction else (E_emit, E_refl)
     samples = max(int(samples), 1)
-    eps = scene.ray_epsilon()
+    eps = scene.ray_epsilon(X, N, tris)               # (M,): each point's own precision
     rng = np.random.default_rng(seed)
     chunks = _chunks(M, samples, caster.threads)
     starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in chunks]
@@ -229,7 +232,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         (a, b), start = chunks[k], starts[k]
         m = b - a
         d = np.matmul(rows_w[start][..., 3:], frames_of(N[a:b])).reshape(-1, 3)
-        org = np.repeat((X[a:b] + eps * N[a:b]).astype(np.float32), samples, axis=0)
+        org = np.repeat((X[a:b] + eps[a:b, None] * N[a:b]).astype(np.float32), samples, axis=0)
         prim, hu, hv = caster.intersect_uv(org, d)
         # Embree's numbering + 1: row 0 is a miss, with normal 0 (so it is no front hit).
         j = prim.astype(np.int64)
@@ -281,7 +284,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                 side = np.where(jh[q] > n_prim, -1.0, 1.0)
                 Eq = direct_irradiance(scene, caster, P, scene.normal[tq] * side[:, None],
                                        hit_light.sources, samples=1, seed=seed + 7 * k + 1,
-                                       serial=True)
+                                       serial=True, tris=tq)
                 ind = np.take(ind_ext, jh[q], axis=0)
                 wq3 = np.stack([w0[q], bu[q], bv[q]], axis=1).astype(np.float64)
                 fixed = np.take(rho_ext, jh[q], axis=0) * Eq + np.einsum(

@@ -55,16 +55,18 @@ class Shooter:
     """
 
     def __init__(self, scene):
-        tri = scene.tri_vertices
+        # (Triangles too large to trace are never shot: zeros, not a float32 overflow.)
+        tri = np.where(scene.traceable[:, None, None], scene.tri_vertices, 0.0)
         n = scene.normal
         t, b = tangent_frames(tri, n) if len(tri) else (n, n)
         f32 = np.float32
         self.scene = scene
-        self.eps = f32(scene.ray_epsilon())
+        # Per patch: its own offset (PatchScene.ray_epsilon: each triangle's precision).
+        self.eps = scene.tri_epsilon.astype(f32)
         # Per patch: origin map rows [v0 + eps n; e1; e2] and frame rows [t; b; n], and
         # both as one block-diagonal 6x6 map: [1, b, c, x, y, z] -> [origin, direction].
         self.ray_map = np.zeros((len(tri), 6, 6), np.float32)
-        self.ray_map[:, :3, :3] = np.stack([tri[:, 0] + self.eps * n, tri[:, 1] - tri[:, 0],
+        self.ray_map[:, :3, :3] = np.stack([tri[:, 0] + scene.tri_epsilon[:, None] * n, tri[:, 1] - tri[:, 0],
                                             tri[:, 2] - tri[:, 0]], axis=1)
         self.ray_map[:, 3:, 3:] = np.stack([t, b, n], axis=1)
         self.origin_map = self.ray_map[:, :3, :3]          # views, no copies
@@ -76,7 +78,7 @@ class Shooter:
         tri = np.asarray(triangles, np.int64)
         back = self.ray_map[tri].copy()
         n = self.ray_map[tri, 5, 3:]
-        back[:, 0, :3] -= 2 * self.eps * n
+        back[:, 0, :3] -= 2 * self.eps[tri, None] * n
         back[:, 4:, 3:] *= -1
         self.ray_map = np.concatenate([self.ray_map, back])
         self.origin_map = self.ray_map[:, :3, :3]

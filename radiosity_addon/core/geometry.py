@@ -3,7 +3,19 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["PatchScene"]
+__all__ = ["PatchScene", "TRACEABLE_LIMIT"]
+
+#: Ray offsets (``PatchScene.ray_epsilon``): per unit of a coordinate's magnitude (about
+#: 17 float32 steps); per unit of a triangle's longest edge, times how far its normal is
+#: from an axis (1 - max |n_k|: Embree's edge and normal arithmetic is exact for an
+#: axis-aligned face); and a floor per unit of that edge, at most _SIZE_CAP times the
+#: scene's median edge (hits near the edges of the faces around a point: a room's corner).
+_EPS_COORD = 2e-6
+_SIZE_CAP = 64.0
+#: Coordinates beyond this cannot be ray traced in float32 (products of two overflow).
+TRACEABLE_LIMIT = 1e18
+_EPS_TILT = 1e-6
+_EPS_SIZE = 2e-6
 
 
 def _as_array(name, value, shape_tail, dtype):
@@ -126,25 +138,43 @@ class PatchScene:
 
         tri = v[t] if T else np.zeros((0, 3, 3))
         self.tri_vertices = tri                       # (T,3,3)
-        e1 = tri[:, 1] - tri[:, 0]
-        e2 = tri[:, 2] - tri[:, 0]
-        cross = np.cross(e1, e2)
-        dbl = np.linalg.norm(cross, axis=1)
+        # Coordinates beyond TRACEABLE_LIMIT (an object scaled by inf, which Blender clamps
+        # to the float maximum) overflow float32 ray tracing: such triangles are left out.
+        self.traceable = (np.abs(tri).max(axis=(1, 2)) <= TRACEABLE_LIMIT) if T else np.zeros(0, bool)
+        with np.errstate(over="ignore", invalid="ignore"):
+            e1 = tri[:, 1] - tri[:, 0]
+            e2 = tri[:, 2] - tri[:, 0]
+            cross = np.cross(e1, e2)
+            dbl = np.linalg.norm(cross, axis=1)
+            dbl[~self.traceable] = 0.0
+            # Degenerate: zero area relative to the triangle's own edge lengths (scale-free).
+            longest = np.maximum.reduce([np.einsum("ij,ij->i", e, e) for e in
+                                         (e1, e2, tri[:, 2] - tri[:, 1])]) if T else np.zeros(0)
+            longest[~self.traceable] = 0.0
         self.area = 0.5 * dbl                          # (T,)
-        # Degenerate: zero area relative to the triangle's own edge lengths (scale-free).
-        longest = np.maximum.reduce([np.einsum("ij,ij->i", e, e) for e in
-                                     (e1, e2, tri[:, 2] - tri[:, 1])]) if T else np.zeros(0)
-        self.valid = dbl > 1e-10 * np.maximum(longest, 1e-300)
+        self.valid = (dbl > 1e-10 * np.maximum(longest, 1e-300)) & self.traceable
         normal = np.zeros_like(cross)
         normal[self.valid] = cross[self.valid] / dbl[self.valid, None]
         self.normal = normal                           # (T,3) unit, zero for degenerate
-        self.centroid = tri.mean(axis=1) if T else np.zeros((0, 3))
-        if len(v):
-            lo, hi = v.min(axis=0), v.max(axis=0)
-            self.diagonal = float(np.linalg.norm(hi - lo))
-            self.extent = float(np.abs(v).max())
-        else:
-            self.diagonal = self.extent = 0.0
+        with np.errstate(over="ignore", invalid="ignore"):
+            self.centroid = tri.mean(axis=1) if T else np.zeros((0, 3))
+            if len(v):
+                lo, hi = v.min(axis=0), v.max(axis=0)
+                self.diagonal = float(np.linalg.norm(hi - lo))
+                self.extent = float(np.abs(v).max())
+            else:
+                self.diagonal = self.extent = 0.0
+        # Per triangle: the offset that keeps rays leaving it off its own plane (see
+        # ray_epsilon); 0 for degenerate triangles.
+        with np.errstate(over="ignore", invalid="ignore"):
+            an = np.abs(normal)
+            mag = np.einsum("tk,tk->t", np.abs(tri).max(axis=1), an) if T else np.zeros(0)
+            size = np.sqrt(longest) if T else np.zeros(0)
+            tilt = 1.0 - an.max(axis=1) if T else np.zeros(0)
+            typical = float(np.median(size[self.valid])) if self.valid.any() else 0.0
+            local = np.minimum(size, _SIZE_CAP * typical)
+            eps = _EPS_COORD * mag + _EPS_TILT * tilt * size + _EPS_SIZE * local
+        self.tri_epsilon = np.where(self.valid & np.isfinite(eps), eps, 0.0)
 
     # ------------------------------------------------------------------ info
     @property
@@ -167,13 +197,39 @@ class PatchScene:
             return True
         return any(getattr(light, "emits", lambda: True)() for light in self.lights)
 
-    def ray_epsilon(self) -> float:
-        """Offset along the normal that keeps ray origins off their own surface."""
-        # What float32 coordinates (Embree's) resolve at the scene's largest coordinate,
-        # about 17 float32 steps, as Cycles offsets by the position's magnitude.  (1e-5 of
-        # the scene's diagonal, the rule before, lifted rays 0.56 m off a 40 km terrain,
-        # and a lamp 2 m above it lost most of its light.)
-        return max(2e-6 * self.extent, 1e-9)
+    def ray_epsilon(self, points=None, normals=None, tris=None):
+        """Offset along the normal that keeps ray origins off their own surface.
+
+        Per point (``points`` (M,3), their unit ``normals`` and, when known, the triangle
+        ``tris`` (M,) each lies on): about 17 float32 steps (Embree's precision) of the
+        point's coordinates and of its triangle's vertices, measured along the normal
+        (``sum_k |n_k| |x_k|``: the error that moves a point off its plane -- a flat
+        ground 100 km wide is exact in z), plus up to 1e-6 of the triangle's longest edge
+        for a face not aligned with an axis (the rounding inside Embree's ray-triangle
+        test), plus 2e-6 of that edge (at most 64 times the scene's median edge), so that
+        rays from a corner robustly hit the faces meeting there.  Without ``normals``: the point's largest coordinate (an offset within a
+        plane, e.g. a corner nudged into its face).  So each point's offset follows its
+        own precision: a far or huge object no longer lifts everyone's rays (the old rule,
+        2e-6 of the scene's largest coordinate, baked a 2 m room on a 1e6 ground black).
+        Without ``tris`` the triangle term is the median of the scene's.
+
+        Without arguments: one value for the whole scene, the largest triangle offset (a
+        bound, for tolerances that need one number).
+        """
+        if points is None:
+            return max(float(self.tri_epsilon.max(initial=0.0)), 1e-30)
+        X = np.asarray(points, np.float64)
+        ax = np.abs(X)
+        if normals is None:
+            mag = ax.max(axis=1) if len(X) else np.zeros(0)
+        else:
+            mag = np.einsum("mk,mk->m", ax, np.abs(np.asarray(normals, np.float64)))
+        if tris is not None:
+            face = self.tri_epsilon[np.asarray(tris, np.int64)]
+        else:
+            ok = self.tri_epsilon[self.valid]
+            face = float(np.median(ok)) if len(ok) else 0.0
+        return np.maximum(_EPS_COORD * mag, face) + 1e-30
 
     def __repr__(self):
         return (f"PatchScene({self.n_triangles} triangles, {self.n_degenerate} degenerate, "

@@ -146,7 +146,8 @@ def _nudged_corners(scene, tris):
     tri = scene.tri_vertices[tris]
     to_c = tri.mean(axis=1, keepdims=True) - tri
     d = np.linalg.norm(to_c, axis=2, keepdims=True)
-    step = np.minimum(1e-3 * d, 4 * scene.ray_epsilon())
+    eps = scene.ray_epsilon(tri.reshape(-1, 3), None, np.repeat(tris, 3)).reshape(-1, 3, 1)
+    step = np.minimum(1e-3 * d, 4 * eps)
     return tri + to_c * (step / np.maximum(d, 1e-300))
 
 
@@ -176,8 +177,8 @@ def _cut_faces(scene, caster, tris):
     edges just above its surface."""
     if len(tris) == 0:
         return np.zeros(0, bool)
-    eps = scene.ray_epsilon()
-    lift = 2 * eps * scene.normal[tris][:, None, :]
+    eps = np.repeat(scene.tri_epsilon[tris], 3)                      # per corner
+    lift = 2 * eps.reshape(-1, 3, 1) * scene.normal[tris][:, None, :]
     a = _nudged_corners(scene, tris) + lift                          # the corner points
     b = np.roll(a, -1, axis=1)
     d = (b - a).reshape(-1, 3)
@@ -187,7 +188,7 @@ def _cut_faces(scene, caster, tris):
     if ok.any():
         blocked[ok] = caster.occluded(a.reshape(-1, 3)[ok].astype(np.float32),
                                       (d[ok] / L[ok, None]).astype(np.float32),
-                                      L[ok] - 2 * eps)
+                                      L[ok] - 2 * eps[ok])
     return blocked.reshape(-1, 3).any(axis=1)
 
 
@@ -208,7 +209,7 @@ def _contact_corners(scene, tris, max_pairs=5_000_000):
     valid = np.flatnonzero(scene.valid)
     if F == 0 or len(valid) == 0:
         return out, glow
-    tol = 8 * scene.ray_epsilon()
+    tol = 8 * scene.ray_epsilon()          # the largest: the planes' bins; each pair its own
     n = scene.normal
     d = np.einsum("ij,ij->i", n, scene.tri_vertices[:, 0])
 
@@ -290,7 +291,8 @@ def _contact_corners(scene, tris, max_pairs=5_000_000):
         return out, glow
     pi, gi = np.concatenate(pi_l), np.concatenate(gi_l)
     g = G[gi]
-    ok = np.abs(d[tris[pi // 3]] + d[g]) <= tol                 # the same plane, to within tol
+    tol_pair = 8 * np.minimum(scene.tri_epsilon[tris[pi // 3]], scene.tri_epsilon[g])
+    ok = np.abs(d[tris[pi // 3]] + d[g]) <= tol_pair            # the same plane, to within tol
     pi, g = pi[ok], g[ok]
     tv = scene.tri_vertices[g]
     e1, e2 = tv[:, 1] - tv[:, 0], tv[:, 2] - tv[:, 0]
@@ -333,7 +335,7 @@ def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
     e = np.zeros((len(pts), 3))
     if sources:
         e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
-                              seed=seed + 179424673)
+                              seed=seed + 179424673, tris=np.repeat(backs, 3))
     e = e.reshape(-1, 3, 3)
     ind = (sol.back_irradiance_indirect[backs][:, None, :]
            + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1))
@@ -403,17 +405,18 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
         # a vertex.
         pts = _corner_points(scene, tri_ok)
         nrm = np.repeat(scene.normal[tri_ok], 3, axis=0)
+        ctri = np.repeat(tri_ok, 3)                   # the triangle of each corner point
         own = caster is None
         caster = caster or RayCaster(scene)
         try:
             e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
-                                  seed=seed + 15485863)
+                                  seed=seed + 15485863, tris=ctri)
             back = None            # per corner: the fraction of cosine rays that hit backs
             if emitters is not None:
                 # The other half of the MIS pair: mis_rays cosine rays.
                 ge, _, back = corner_gather(scene, caster, pts, nrm, None, emitters,
                                             samples=mis_rays, seed=seed + 32452843,
-                                            back_fraction=True)
+                                            back_fraction=True, tris=ctri)
                 e += ge
             E_dir[tri_ok] = e.reshape(-1, 3, 3)
             # What the gather rays read where they land: every corner's own estimate (not
@@ -430,7 +433,8 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
             if final_gather and back is None:
                 # No MIS pass to tell: a few cosine rays find the buried corners.
                 _, _, back = corner_gather(scene, caster, pts, nrm, np.zeros((T, 3, 3)), None,
-                                           samples=16, seed=seed + 86028121, back_fraction=True)
+                                           samples=16, seed=seed + 86028121, back_fraction=True,
+                                           tris=ctri)
             if back is not None:
                 # A corner whose rays nearly all hit the backs of faces is buried inside a
                 # closed object (the floor under a wall): hits do not read it, or it would
@@ -459,7 +463,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                     per = points_per_patch(scene.area[cand], 4, scene.area[tri_ok])
                     cp, owner = patch_points(scene, cand, per, seed=seed + 86028157)
                     ec = direct_irradiance(scene, caster, cp, scene.normal[cand][owner], nee_sources,
-                                           samples=16, seed=seed + 86028161)
+                                           samples=16, seed=seed + 86028161, tris=cand[owner])
                     front_flags[cand] = _hit_light_faces(field_dir[cand], group_mean(owner, ec, len(cand)))
                 # Too coarse: those among the scene's brighter faces (not a deep shadow a
                 # corner peeks out of), with no corner buried under an object standing on
@@ -494,7 +498,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                 _, gr = corner_gather(scene, caster, pts, nrm, refl, None,
                                       samples=gather_samples, seed=seed + 49979687 + bounce,
                                       valid_corners=valid, reflected_back=refl_back,
-                                      hit_light=hit_light)
+                                      hit_light=hit_light, tris=ctri)
                 field_ind = field_ind.copy()
                 field_ind[tri_ok] = gr.reshape(-1, 3, 3)
                 ind = smooth_corner_values(scene, field_ind, angle_deg)

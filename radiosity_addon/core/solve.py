@@ -318,7 +318,7 @@ def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0):
     counts = points_per_patch(scene.area[tris], per_patch, scene.area[scene.valid])
     pts, owner = patch_points(scene, tris, counts, seed=seeds[0])
     e = direct_irradiance(scene, caster, pts, side * scene.normal[tris][owner], sources,
-                          samples=samples, seed=seeds[1])
+                          samples=samples, seed=seeds[1], tris=np.asarray(tris)[owner])
     return group_mean(owner, e, len(tris))
 
 
@@ -338,7 +338,7 @@ def _exposed_backs(scene, caster, compact, seed, samples=16):
     # rays that land on the front of a face.
     _, e, back = corner_gather(scene, caster, scene.centroid[tri], -scene.normal[tri],
                                np.full((scene.n_triangles, 3, 3), 1 / np.pi), None,
-                               samples=samples, seed=seed + 15731, back_fraction=True)
+                               samples=samples, seed=seed + 15731, back_fraction=True, tris=tri)
     sees_fronts = e[:, 0] / np.pi > 0.5 / samples
     sees_open_backs = (back > 0.5 / samples) & (back < 0.9)
     return np.flatnonzero(sees_fronts | sees_open_backs)
@@ -355,13 +355,13 @@ def _behind_any(scene, emitters, limit=2 * 10 ** 8):
     V = scene.vertices[verts]
     n = scene.normal[emitters]
     c = np.einsum("ij,ij->i", n, scene.tri_vertices[emitters, 0])
-    tol = 1e-6 * max(scene.diagonal, 1e-30)
+    tol = 4 * scene.tri_epsilon[emitters] + 1e-30   # each emitter's own precision (not the scene's size)
     # The receivers' bounding box first: an emitter with all 8 box corners in front of
     # its plane (a ceiling light, a wall panel) has nothing behind it.
     lo, hi = V.min(axis=0), V.max(axis=0)
     box = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     straddle = (box @ n.T).min(axis=0) - c < -tol          # (8, E): a tiny product
-    n, c = n[straddle], c[straddle]
+    n, c, tol = n[straddle], c[straddle], tol[straddle]
     # Blocks of about 1M dot products, component by component (emitter-major, so the
     # min runs along contiguous rows): a BLAS product this large would start BLAS's own
     # threads just before the tracers need the cores.
@@ -372,7 +372,7 @@ def _behind_any(scene, emitters, limit=2 * 10 ** 8):
         dots = np.multiply.outer(nb[:, 0], VT[0])
         dots += np.multiply.outer(nb[:, 1], VT[1])
         dots += np.multiply.outer(nb[:, 2], VT[2])
-        if np.any(dots.min(axis=1) - c[a:a + step] < -tol):
+        if np.any(dots.min(axis=1) - c[a:a + step] < -tol[a:a + step]):
             return True
     return False
 
