@@ -177,3 +177,30 @@ def test_precision_running_out_is_named(bpy_clean, case):
         assert "too large or too far from the world origin to ray trace" in text and "Odd" in text
         floor = color_array(obs["Floor"].data, "Radiosity")[:, :3]
         assert np.isfinite(floor).all() and floor.mean() > 0.05      # the room is baked
+
+
+# ---------------------------------------------------------------- CLI fault injection
+@pytest.fixture
+def box_file(bpy_clean, tmp_path):
+    """A small Cornell box saved as in.blend, with fast settings."""
+    bpy = bpy_clean
+    cornell_box(bpy, n=2)
+    st = bpy.context.scene.radiosity
+    st.rays_per_patch, st.tolerance, st.direct_samples, st.gather_samples = 32, 0.05, 8, 16
+    src = tmp_path / "in.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src))
+    return src
+
+
+@pytest.mark.blender
+@pytest.mark.parametrize("args, message", [
+    (["--rays", "99999999999"], "not enough memory for rays per patch 99999999999"),
+    (["--direct-samples", "999999999"], "not enough memory for direct samples 999999999"),
+    (["--gather-samples", "99999999", "--no-final-gather"], "not enough memory for gather samples"),
+])
+def test_cli_huge_ray_counts_refused_before_the_bake(box_file, args, message):
+    before = digest(box_file)
+    res = run_cli(box_file, "--in-place", *args)
+    assert res.returncode == 1, res.stderr
+    assert message in last_line(res) and "energy left" not in res.stderr
+    assert digest(box_file) == before

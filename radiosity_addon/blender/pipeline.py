@@ -195,20 +195,40 @@ def available_memory():
     return None
 
 
+def memory_parts(triangles, settings, threads=None):
+    """Rough peak bytes of a bake of ``triangles`` patches, by what needs them:
+    {what: bytes}.  Every buffer that a setting scales is counted, so that any value the
+    user can type is either within memory or refused before the bake."""
+    T = int(triangles)
+    threads = int(settings.threads or threads or os.cpu_count() or 1)
+    rpp = max(int(settings.rays_per_patch), 1)
+    parts = {"the scene": T * 2000}                 # scene arrays, BVH, solver, writeback
+    # The solver's ray batches (about 2^20 rays, 160 bytes each), and the bookkeeping of a
+    # batch's shots: the emitters shoot about rays-per-patch x patches rays at once, cut
+    # into pieces of 4096 rays or more (160 bytes each).
+    parts[f"rays per patch {rpp}"] = min(1 << 20, T * rpp) * 160 + (T * rpp // 4096) * 160
+    parts["corner reconstruction"] = min(18 * T, 1 << 23) * 120
+    # Corner samples: every point's rays are traced in one chunk (at least 2^17 rays a chunk,
+    # about 250 bytes a ray, one chunk per thread), and the sample tables (about 200 bytes
+    # per sample while they are built).
+    # (The gather samples count without the final gather too: the emitters' MIS rays.)
+    samples = [("direct samples", int(settings.direct_samples)),
+               ("gather samples", int(settings.gather_samples))]
+    name, S = max(samples, key=lambda x: x[1])
+    parts[f"{name} {S}"] = threads * max(S, 1 << 17) * 250 + ((1 << 16) + S) * 200
+    if settings.method != "PROGRESSIVE":
+        parts["the form-factor matrix"] = T * T * 16   # dense (+ a copy)
+    return parts
+
+
 def estimate_memory(triangles, settings):
     """Rough peak bytes of a bake of ``triangles`` patches (solver + reconstruction)."""
-    T = int(triangles)
-    per_tri = 2000                                   # scene arrays, BVH, solver, writeback
-    rays = min(1 << 20, T * max(settings.rays_per_patch, 1)) * 160
-    pairs = min(18 * T, 1 << 23) * 120               # corner reconstruction pairs
-    total = T * per_tri + rays + pairs
-    if settings.method != "PROGRESSIVE":
-        total += T * T * 16                          # dense form-factor matrix (+ a copy)
-    return total
+    return sum(memory_parts(triangles, settings).values())
 
 
 def check_memory(triangles, settings):
-    est = estimate_memory(triangles, settings)
+    parts = memory_parts(triangles, settings)
+    est = sum(parts.values())
     if settings.method != "PROGRESSIVE" and triangles * triangles * 16 > MATRIX_MEMORY_LIMIT:
         raise BakeError(f"scene too large for the {settings.method.lower()} solver: {triangles} patches "
                         f"need about {est / 1e9:.1f} GB for the form-factor matrix (limit "
@@ -219,8 +239,13 @@ def check_memory(triangles, settings):
         avail = available_memory()
         limit, what = (None if avail is None else 0.9 * avail), "available memory"
     if limit is not None and est > limit:
-        raise BakeError(f"scene too large: {triangles} patches need about {est / 1e9:.2f} GB, "
-                        f"more than {what} ({limit / 1e9:.2f} GB)")
+        what_needs, most = max(parts.items(), key=lambda kv: kv[1])
+        if what_needs in ("the scene", "corner reconstruction", "the form-factor matrix"):
+            raise BakeError(f"scene too large: {triangles} patches need about {est / 1e9:.2f} GB, "
+                            f"more than {what} ({limit / 1e9:.2f} GB)")
+        raise BakeError(f"not enough memory for {what_needs}: about {most / 1e9:.3g} GB "
+                        f"({est / 1e9:.3g} GB in all for {triangles} patches), more than {what} "
+                        f"({limit / 1e9:.2f} GB); lower it")
     return est
 
 
