@@ -239,11 +239,17 @@ def check_memory(triangles, settings):
         avail = available_memory()
         limit, what = (None if avail is None else 0.9 * avail), "available memory"
     if limit is not None and est > limit:
-        what_needs, most = max(parts.items(), key=lambda kv: kv[1])
-        if what_needs in ("the scene", "corner reconstruction", "the form-factor matrix"):
+        # A setting whose value alone makes the bake too large is named (what it needs
+        # beyond the same bake with that setting at 1).
+        from dataclasses import replace
+        low = memory_parts(triangles, replace(settings, rays_per_patch=1, direct_samples=1,
+                                              gather_samples=1))
+        low = dict(zip(parts, low.values()))
+        what_needs, excess = max(((k, parts[k] - low[k]) for k in parts), key=lambda kv: kv[1])
+        if excess <= 0.5 * limit:
             raise BakeError(f"scene too large: {triangles} patches need about {est / 1e9:.2f} GB, "
                             f"more than {what} ({limit / 1e9:.2f} GB)")
-        raise BakeError(f"not enough memory for {what_needs}: about {most / 1e9:.3g} GB "
+        raise BakeError(f"not enough memory for {what_needs}: about {parts[what_needs] / 1e9:.3g} GB "
                         f"({est / 1e9:.3g} GB in all for {triangles} patches), more than {what} "
                         f"({limit / 1e9:.2f} GB); lower it")
     return est
