@@ -246,7 +246,7 @@ def check_memory(triangles, settings):
                                               gather_samples=1))
         low = dict(zip(parts, low.values()))
         what_needs, excess = max(((k, parts[k] - low[k]) for k in parts), key=lambda kv: kv[1])
-        if excess <= 0.5 * min(limit, est):
+        if excess <= 0.5 * est:
             raise BakeError(f"scene too large: {triangles} patches need about {est / 1e9:.2f} GB, "
                             f"more than {what} ({limit / 1e9:.2f} GB)")
         raise BakeError(f"not enough memory for {what_needs}: about {parts[what_needs] / 1e9:.3g} GB "
