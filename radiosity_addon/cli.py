@@ -15,15 +15,19 @@ stderr); 2 bad command line, missing or unreadable .blend; 130 interrupted (Ctrl
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
+import shutil
+import signal
+import stat
 import sys
 import time
 
 if not __package__:  # run as a script file: make `radiosity_addon` importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 _QUALITY = {"draft": "DRAFT", "medium": "MEDIUM", "high": "HIGH"}
 _METHOD = {"progressive": "PROGRESSIVE", "jacobi": "JACOBI", "gauss-seidel": "GAUSS_SEIDEL", "sor": "SOR"}
@@ -184,6 +188,13 @@ def _unwritable(path):
     folder = os.path.dirname(path)
     if os.path.isdir(path):
         return "is a folder"
+    if os.path.lexists(path):
+        try:
+            mode = os.stat(path).st_mode
+        except OSError as exc:
+            return f"cannot be read ({exc.strerror or exc})"
+        if not stat.S_ISREG(mode):
+            return "is not a regular file (a device, FIFO or socket): refused"
     if not os.path.isdir(folder):
         return f"the folder {folder} does not exist"
     if not os.access(folder, os.W_OK) or (os.path.exists(path) and not os.access(path, os.W_OK)):
@@ -194,6 +205,76 @@ def _unwritable(path):
 def _write_report(path, data):
     with open(path, "w") as fh:
         json.dump(data, fh, indent=2, default=float)
+
+
+class _HeldSignals:
+    """SIGINT and SIGTERM held back (and remembered in ``.got``) while a file is written
+    and renamed into place, so that the user's file is either the old or the new one."""
+
+    def __enter__(self):
+        self.got, self._old = None, {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._note)
+            except (ValueError, OSError):      # not the main thread: nothing to hold
+                pass
+        return self
+
+    def _note(self, signum, _frame):
+        self.got = self.got or signum
+
+    def __exit__(self, *exc):
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+        return False
+
+
+def _temp_name(target):
+    folder, name = os.path.split(target)
+    return os.path.join(folder, f".{name}.radiosity-{os.getpid()}.tmp.blend")
+
+
+def _remove_stale_temps(target):
+    """Temporary files beside ``target`` left by a killed run (its process is gone)."""
+    folder, name = os.path.split(target)
+    for p in glob.glob(os.path.join(glob.escape(folder), f".{glob.escape(name)}.radiosity-*.tmp.blend*")):
+        try:
+            pid = int(os.path.basename(p)[len(name) + 12:].split(".", 1)[0])
+        except ValueError:
+            continue
+        try:
+            os.kill(pid, 0)
+            continue                           # still running
+        except ProcessLookupError:
+            pass
+        except OSError:
+            continue
+        try:
+            os.remove(p)
+        except OSError:
+            pass
+
+
+def save_atomic(bpy, target, backup=False):
+    """Save the open file to ``target``: written beside it under a temporary name, then
+    renamed over it, so an interrupted or killed save leaves ``target`` as it was.
+    ``backup``: keep the old ``target`` as ``target + "1"`` (Blender's Save Versions)."""
+    target = os.path.abspath(target)
+    _remove_stale_temps(target)
+    tmp = _temp_name(target)
+    try:
+        bpy.ops.wm.save_as_mainfile(filepath=tmp, check_existing=False, copy=True)
+        if backup and os.path.isfile(target):
+            shutil.copy2(target, tmp + "1")
+            os.replace(tmp + "1", target + "1")
+        os.replace(tmp, target)
+    finally:
+        for p in (tmp, tmp + "@", tmp + "1"):
+            if os.path.lexists(p):
+                try:
+                    os.remove(p)
+                except OSError:
+                    pass
 
 
 def main(argv=None):
@@ -279,33 +360,53 @@ def main(argv=None):
         return EXIT_FAILED
     except KeyboardInterrupt:
         _say("error: interrupted; nothing saved")
-        return 130
+        if args.report:
+            _write_report(args.report, {"ok": False, "error": "interrupted", "interrupted": True,
+                                        "input": src, "output": None})
+        return EXIT_INTERRUPTED
     for w in report.warnings:
         _say(f"warning: {w}")
     saved = None
-    try:
-        if args.output:
-            saved = os.path.abspath(args.output)
-            bpy.ops.wm.save_as_mainfile(filepath=saved, check_existing=False, copy=True)
-        elif args.in_place:
-            saved = src
-            bpy.ops.wm.save_mainfile(filepath=src, check_existing=False)
-        else:
-            _say("note: nothing saved (pass --output FILE or --in-place)")
-    except RuntimeError as exc:
-        _say(f"error: cannot save {saved}: {str(exc).strip().splitlines()[-1]}")
-        return EXIT_FAILED
+    with _HeldSignals() as held:
+        try:
+            if args.output:
+                saved = os.path.abspath(args.output)
+                save_atomic(bpy, saved)
+            elif args.in_place:
+                saved = src
+                versions = getattr(getattr(bpy.context.preferences, "filepaths", None), "save_version", 0)
+                save_atomic(bpy, src, backup=bool(versions))
+            else:
+                _say("note: nothing saved (pass --output FILE or --in-place)")
+        except (RuntimeError, OSError) as exc:
+            _say(f"error: cannot save {saved}: {str(exc).strip().splitlines()[-1]}")
+            return EXIT_FAILED
     if args.report:
-        data = dict(report.to_dict(), ok=True, input=src, output=saved,
+        data = dict(report.to_dict(), ok=held.got is None, input=src, output=saved,
                     total_seconds=time.perf_counter() - t0,
                     settings={k: v for k, v in vars(settings).items()})
+        if held.got:
+            data.update(interrupted=True, error="interrupted")
         _write_report(args.report, data)
     _say(report.summary() + (f"; saved {saved}" if saved else ""))
+    if held.got:
+        _say("error: interrupted" + (f" after the save completed ({saved} is the whole baked file)"
+                                     if saved else ""))
+        return EXIT_INTERRUPTED
     return EXIT_OK
 
 
+def run(argv=None):
+    """main(), with Ctrl-C anywhere (opening the file, registering) exiting 130."""
+    try:
+        return main(argv)
+    except KeyboardInterrupt:
+        _say("error: interrupted; nothing saved")
+        return EXIT_INTERRUPTED
+
+
 if __name__ == "__main__":
-    code = main()
+    code = run()
     if "bpy" in sys.modules and not sys.modules["bpy"].app.binary_path:
         # The bpy 4.2 wheel crashes at interpreter exit once a property with an update/get
         # callback was registered (5.0 and 5.3 exit cleanly): leave without the teardown.

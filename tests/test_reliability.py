@@ -204,3 +204,105 @@ def test_cli_huge_ray_counts_refused_before_the_bake(box_file, args, message):
     assert res.returncode == 1, res.stderr
     assert message in last_line(res) and "energy left" not in res.stderr
     assert digest(box_file) == before
+
+
+def run_cli_with(setup, *args, timeout=180):
+    """The CLI in a subprocess, after ``setup`` (Python source) ran there: fault injection."""
+    code = ("import os, signal, sys, time, bpy\n" + setup +
+            "\nfrom radiosity_addon import cli\nsys.stdout.flush()\n"
+            "code = getattr(cli, 'run', cli.main)(sys.argv[1:])\nsys.stderr.flush()\nos._exit(code)\n")
+    return subprocess.run([sys.executable, "-c", code] + [str(a) for a in args], cwd=REPO,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+_SIGNAL_IN_SAVE = """
+@bpy.app.handlers.persistent          # (kept when the CLI opens the file)
+def _hit(*_a):
+    os.kill(os.getpid(), signal.{sig})
+    time.sleep(0.2)
+bpy.app.handlers.save_pre.append(_hit)
+"""
+
+
+@pytest.mark.blender
+@pytest.mark.parametrize("mode", ["--in-place", "--output"])
+def test_cli_ctrl_c_while_saving_exits_130_with_report(box_file, tmp_path, mode):
+    target = box_file if mode == "--in-place" else tmp_path / "out.blend"
+    args = [mode] if mode == "--in-place" else [mode, target]
+    rep = tmp_path / "r.json"
+    res = run_cli_with(_SIGNAL_IN_SAVE.format(sig="SIGINT"), box_file, *args, "--report", rep)
+    assert res.returncode == 130, res.stderr
+    assert "Traceback" not in res.stderr and "KeyboardInterrupt" not in res.stderr
+    assert "interrupted" in last_line(res)
+    data = json.loads(rep.read_text())
+    assert data["interrupted"] is True and data["output"] == str(target)
+    # The save completed atomically: the target is a whole baked file, no temporaries.
+    assert not [p.name for p in tmp_path.iterdir() if p.name.endswith("@") or ".tmp." in p.name]
+    res = run_cli(target, "--quiet", "--rays", "8", "--no-final-gather")   # it opens
+    assert res.returncode == 0, res.stderr
+
+
+@pytest.mark.blender
+def test_cli_sigkill_while_saving_leaves_the_file(bpy_clean, tmp_path):
+    """SIGKILL while the file is being written (Blender's NAME@ temporary exists): the
+    input keeps its bytes, no NAME.blend@ is left, and the next run removes its temporary."""
+    import time
+
+    bpy = bpy_clean
+    cornell_box(bpy, n=2)
+    st = bpy.context.scene.radiosity
+    st.rays_per_patch, st.tolerance, st.direct_samples, st.gather_samples = 16, 0.1, 4, 8
+    # A big vertex cloud (no faces: not baked) makes the write last long enough to catch.
+    me = bpy.data.meshes.new("Cloud")
+    me.vertices.add(1_500_000)
+    me.vertices.foreach_set("co", np.random.default_rng(0).random(4_500_000).astype(np.float32))
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Cloud", me))
+    src = tmp_path / "in.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src))
+    before = digest(src)
+    caught = False
+    for _attempt in range(3):
+        proc = subprocess.Popen([sys.executable, "-m", "radiosity_addon.cli", str(src), "--in-place",
+                                 "--quiet"], cwd=REPO, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        while proc.poll() is None:
+            if any(n.endswith("@") for n in os.listdir(tmp_path)):
+                proc.kill()
+                caught = True
+                break
+            time.sleep(0.0005)
+        proc.wait()
+        if caught:
+            break
+        before = digest(src)            # that run completed: its save is the new reference
+    assert caught, "the save was never caught in progress"
+    assert digest(src) == before
+    assert not (tmp_path / "in.blend@").exists()
+    res = run_cli(src, "--in-place", "--quiet", "--rays", "8", "--no-final-gather")
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) in (["in.blend"], ["in.blend", "in.blend1"])
+
+
+@pytest.mark.blender
+@pytest.mark.parametrize("target", ["/dev/null", "fifo", "dangling"])
+def test_cli_output_onto_a_device_or_fifo_is_refused(box_file, tmp_path, target):
+    if target == "fifo":
+        path = tmp_path / "pipe"
+        os.mkfifo(path)
+    elif target == "dangling":
+        path = tmp_path / "link.blend"
+        os.symlink(tmp_path / "missing" / "x.blend", path)
+    else:
+        path = target
+    for opt in ("--output", "--report"):
+        res = run_cli(box_file, opt, path, timeout=60)
+        assert res.returncode == 2, res.stderr
+        assert f"error: {opt} {path}:" in last_line(res), last_line(res)
+    if target == "fifo":
+        assert stat_is_fifo(path)
+    assert os.path.exists("/dev/null") and not os.path.isfile("/dev/null")
+
+
+def stat_is_fifo(path):
+    import stat
+    return stat.S_ISFIFO(os.stat(path).st_mode)
