@@ -306,3 +306,60 @@ def test_cli_output_onto_a_device_or_fifo_is_refused(box_file, tmp_path, target)
 def stat_is_fifo(path):
     import stat
     return stat.S_ISFIFO(os.stat(path).st_mode)
+
+
+# ---------------------------------------------------------------- 5. failed bakes
+def _box_with_subsurf(bpy, failure):
+    """The Cornell box, Apply Topology Modifiers on, a Subdivision modifier on 'Sub'
+    (96 corners -> 384), and one reason for the bake to fail."""
+    obs = cornell_box(bpy, n=2, light_strength=0.0 if failure == "nothing emits" else 8.0)
+    sub = grid_mesh(bpy, "Sub", (-0.5, -0.5, 0.5), (1, 0, 0), (0, 1, 0), 4)
+    sub.modifiers.new("Subdivision", "SUBSURF").levels = 1
+    st = bpy.context.scene.radiosity
+    st.apply_modifiers, st.rays_per_patch, st.show_in_viewport = True, 16, False
+    if failure == "attribute conflict":
+        sub.data.attributes.new("Radiosity", "FLOAT", "POINT")
+    elif failure == "nan":
+        obs["Back"].data.vertices[0].co = (float("nan"), 0.0, 0.0)
+    return sub
+
+
+@pytest.mark.blender
+@pytest.mark.parametrize("failure, message", [
+    ("nothing emits", "nothing emits"),
+    ("attribute conflict", "already has a non-color attribute named 'Radiosity'"),
+    ("nan", "NaN"),
+])
+@pytest.mark.parametrize("how", ["bake", "operator", "refine in place"])
+def test_failed_bake_leaves_modifiers_and_meshes(bpy_clean, failure, message, how):
+    from radiosity_addon.blender.pipeline import BakeError, bake
+
+    bpy = bpy_clean
+    sub = _box_with_subsurf(bpy, failure)
+    if how == "refine in place":
+        bpy.context.scene.radiosity.refine = "IN_PLACE"
+    mesh, corners = sub.data.name, len(sub.data.loops)
+    assert corners == 64
+    if how == "operator":
+        with pytest.raises(RuntimeError, match=message):
+            bpy.ops.radiosity.bake()
+    else:
+        with pytest.raises(BakeError, match=message):
+            bake()
+    assert [m.type for m in sub.modifiers] == ["SUBSURF"]
+    assert sub.data.name == mesh and len(sub.data.loops) == corners
+    if failure == "attribute conflict":
+        attr = sub.data.attributes["Radiosity"]
+        assert (attr.data_type, attr.domain) == ("FLOAT", "POINT")
+
+
+@pytest.mark.blender
+def test_apply_modifiers_still_bakes(bpy_clean):
+    from radiosity_addon.blender.pipeline import bake
+
+    bpy = bpy_clean
+    sub = _box_with_subsurf(bpy, None)
+    report = bake()
+    assert not sub.modifiers and len(sub.data.loops) == 256
+    assert "applied topology-changing modifiers: Sub" in report.warnings
+    assert color_array(sub.data, "Radiosity")[:, :3].max() > 0

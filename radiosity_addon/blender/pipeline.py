@@ -293,16 +293,23 @@ def _apply_topology_modifiers(depsgraph, view_layer):
     return apply_topology_modifiers(view_layer.objects, depsgraph)
 
 
+def topology_modifier_objects(objects, depsgraph):
+    """The local mesh objects of ``objects`` whose modifiers change their corner count."""
+    out = []
+    for ob in objects:
+        if ob is None or ob.type != "MESH" or not ob.modifiers or ob.library is not None or ob.data.library is not None:
+            continue
+        if len(ob.evaluated_get(depsgraph).data.loops) != len(ob.data.loops):
+            out.append(ob)
+    return out
+
+
 def apply_topology_modifiers(objects, depsgraph):
     """For each local mesh object of ``objects`` whose modifiers change its corner count:
     the evaluated mesh becomes its mesh and the modifiers go.  Returns their names."""
     applied = []
-    for ob in objects:
-        if ob is None or ob.type != "MESH" or not ob.modifiers or ob.library is not None or ob.data.library is not None:
-            continue
+    for ob in topology_modifier_objects(objects, depsgraph):
         ob_eval = ob.evaluated_get(depsgraph)
-        if len(ob_eval.data.loops) == len(ob.data.loops):
-            continue
         mesh = bpy.data.meshes.new_from_object(ob_eval, preserve_all_data_layers=True, depsgraph=depsgraph)
         old = ob.data
         ob.modifiers.clear()
@@ -382,10 +389,25 @@ class BakeJob:
             self.warnings.append("left Edit Mode to bake (edits kept): " + ", ".join(flushed))
         dg = _depsgraph(self.view_layer)
         if st.apply_modifiers:
-            applied = _apply_topology_modifiers(dg, self.view_layer)
-            if applied:
-                self.warnings.append("applied topology-changing modifiers: " + ", ".join(applied))
-                dg = _depsgraph(self.view_layer)
+            pending = topology_modifier_objects(self.view_layer.objects, dg)
+            if pending:
+                # Everything that can fail is checked before a mesh is touched (a failed
+                # bake must leave the file as it was: no undo step restores the modifiers).
+                n_warnings = len(self.warnings)
+                self._export_and_check(dg, extra_targets=pending)
+                del self.warnings[n_warnings:]          # the export after applying repeats them
+                applied = apply_topology_modifiers(pending, dg)
+                if applied:
+                    self.warnings.append("applied topology-changing modifiers: " + ", ".join(applied))
+                    dg = _depsgraph(self.view_layer)
+        targets = self._export_and_check(dg)
+        self.snapshots = _writeback.snapshot(targets, st.attribute_name)
+        return self
+
+    def _export_and_check(self, dg, extra_targets=()):
+        """Export the scene and make every check that can fail; the objects to write.
+        ``extra_targets``: objects that will receive the bake too (modifiers to apply)."""
+        st = self.settings
         try:
             self.patch_scene, self.emap = _export.export_scene(
                 dg, view_layer=self.view_layer, selected_only=st.selected_only,
@@ -402,18 +424,22 @@ class BakeJob:
         if not ps.emits():
             raise BakeError(str(core.NothingEmits()))
         receivers = self.emap.receivers()
-        if not receivers:
+        # (Of the objects whose modifiers are to be applied, those the bake will write.)
+        waiting = {o.name for o in self.emap.objects
+                   if not o.write and (o.skip_reason or "").startswith("its modifiers change")}
+        extra_targets = [ob for ob in extra_targets if ob.name in waiting]
+        if not receivers and not extra_targets:
             reasons = "; ".join(w for w in self.emap.warnings if w.startswith("not baked")) or \
                 "every object is excluded, occluder-only or unselected"
             raise BakeError(f"no object can receive the bake ({reasons})")
         self.memory_estimate = check_memory(int(np.count_nonzero(ps.valid)), st)
         targets = [_writeback.local_object(o.name) for o in receivers]
         try:
-            _writeback.check_targets(targets, st.attribute_name)
+            _writeback.check_targets(targets + [ob for ob in extra_targets if ob not in targets],
+                                     st.attribute_name)
         except _writeback.WriteError as exc:
             raise BakeError(str(exc)) from None
-        self.snapshots = _writeback.snapshot(targets, st.attribute_name)
-        return self
+        return targets
 
     def write(self, colors):
         st = self.settings

@@ -656,9 +656,10 @@ def bake_refined(scene, view_layer, settings, progress=None):
     if flushed:
         warnings.append("left Edit Mode to bake (edits kept): " + ", ".join(flushed))
     if st.refine == "IN_PLACE" and st.apply_modifiers:
-        applied = _pipeline._apply_topology_modifiers(_pipeline._depsgraph(view_layer), view_layer)
-        if applied:
-            warnings.append("applied topology-changing modifiers: " + ", ".join(applied))
+        # The ordinary bake's checks first: it applies the modifiers only once nothing
+        # can fail (a failed bake leaves the meshes as they were).
+        job = _pipeline.BakeJob(scene, view_layer, replace(st, refine="OFF")).prepare()
+        warnings.extend(w for w in job.warnings if w.startswith("applied topology-changing"))
     targets = _targets(view_layer, st)
     if not targets:
         # Nothing to refine: the ordinary bake's checks give the reason when there is one.
