@@ -43,7 +43,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser():
     p = _Parser(
-        prog="python -m radiosity_addon.cli",
+        prog="python -m radiosity_addon.cli", allow_abbrev=False,
         description="Bake radiosity into mesh color attributes of a .blend file, headless.",
         epilog="Quality presets: draft = 64 rays/patch, tolerance 0.05; medium = 256, 0.01; "
         "high = 1024, 0.002.  Exit codes: 0 ok, 1 bake failed, 2 bad arguments or file.",
@@ -298,8 +298,12 @@ def main(argv=None):
 
     if args.blend:
         path = os.path.abspath(args.blend)
+        if os.path.isdir(path):
+            _say(f"error: {args.blend} is a folder, not a .blend file")
+            return EXIT_USAGE
         if not os.path.isfile(path):
-            _say(f"error: file not found: {args.blend}")
+            _say(f"error: file not found: {args.blend}" if not os.path.lexists(path) else
+                 f"error: {args.blend} is not a regular file")
             return EXIT_USAGE
         try:
             bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)

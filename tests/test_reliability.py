@@ -363,3 +363,89 @@ def test_apply_modifiers_still_bakes(bpy_clean):
     assert not sub.modifiers and len(sub.data.loops) == 256
     assert "applied topology-changing modifiers: Sub" in report.warnings
     assert color_array(sub.data, "Radiosity")[:, :3].max() > 0
+
+
+# ---------------------------------------------------------------- 8. and the cases that held
+@pytest.fixture
+def baked_file(bpy_clean, tmp_path):
+    """A box whose Floor already holds a 'Radiosity' attribute of known values."""
+    bpy = bpy_clean
+    obs = cornell_box(bpy, n=2)
+    st = bpy.context.scene.radiosity
+    st.rays_per_patch, st.tolerance, st.direct_samples, st.gather_samples = 16, 0.1, 4, 8
+    me = obs["Floor"].data
+    attr = me.color_attributes.new("Radiosity", "FLOAT_COLOR", "CORNER")
+    attr.data.foreach_set("color", np.full(len(me.loops) * 4, 0.25, np.float32))
+    src = tmp_path / "in.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src))
+    return src
+
+
+def _nan_vertex(bpy):
+    bpy.data.objects["Back"].data.vertices[0].co = (float("nan"), 0.0, 0.0)
+
+
+def _no_light(bpy):
+    bpy.data.objects["Light"].data.materials[0].node_tree.nodes["Emission"].inputs[
+        "Strength"].default_value = 0.0
+
+
+def _edit_mode(bpy):
+    ob = bpy.data.objects["Floor"]
+    bpy.context.view_layer.objects.active = ob
+    ob.select_set(True)
+    bpy.ops.object.mode_set(mode="EDIT")
+    _no_light(bpy)                        # and then a failure: the file is still untouched
+
+
+@pytest.mark.blender
+@pytest.mark.parametrize("change, args, status, message", [
+    (None, ["--attribute", "a" * 64], 2, "the attribute name is too long: 64 bytes, at most 63"),
+    (None, ["--attribute", "é" * 32], 2, "the attribute name is too long: 64 bytes"),
+    (None, ["--ray", "10"], 2, "unrecognized arguments: --ray 10"),
+    (None, ["--thread", "2"], 2, "unrecognized arguments: --thread 2"),
+    (None, ["--threads", "-1"], 2, "threads must lie in [0, 1024]"),
+    (None, ["--rays", "0"], 2, "rays per patch must be at least 1"),
+    (None, ["--exposure", "nan"], 2, "exposure must lie in [-30, 30]"),
+    (None, ["--attribute", "position"], 2, "'position' is a name Blender reserves"),
+    (None, ["--max-memory-gb", "0.00001"], 1, "scene too large"),
+    (_nan_vertex, [], 1, "NaN"),
+    (_no_light, [], 1, "nothing emits"),
+    (_edit_mode, [], 1, "nothing emits"),
+])
+def test_cli_failures_leave_file_and_attribute(bpy_clean, baked_file, change, args, status, message):
+    bpy = bpy_clean
+    if change is not None:
+        bpy.ops.wm.open_mainfile(filepath=str(baked_file))
+        change(bpy)
+        bpy.ops.wm.save_mainfile()
+    before = digest(baked_file)
+    res = run_cli(baked_file, "--in-place", *args)
+    assert res.returncode == status, res.stderr
+    assert message in last_line(res), last_line(res)
+    assert "Traceback" not in res.stderr
+    assert digest(baked_file) == before
+    bpy.ops.wm.open_mainfile(filepath=str(baked_file))
+    np.testing.assert_array_equal(color_array(bpy.data.objects["Floor"].data, "Radiosity"), 0.25)
+
+
+@pytest.mark.blender
+@pytest.mark.parametrize("what, message", [
+    ("folder", "is a folder, not a .blend file"),
+    ("missing", "file not found"),
+    ("corrupt", "cannot open"),
+    ("empty", "cannot open"),
+])
+def test_cli_bad_input_paths(tmp_path, what, message):
+    path = tmp_path / ("in.blend" if what != "folder" else "scenes.blend")
+    if what == "folder":
+        path.mkdir()
+    elif what == "corrupt":
+        path.write_bytes(b"BLENDER-v300" + os.urandom(2000))
+    elif what == "empty":
+        path.write_bytes(b"")
+    res = run_cli(path, "--in-place")
+    assert res.returncode == 2, res.stderr
+    assert message in last_line(res) and "Traceback" not in res.stderr
+    if what in ("corrupt", "empty"):
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["in.blend"]

@@ -120,12 +120,20 @@ BUILTIN_NAMES = {
 }
 
 
+#: Longest attribute name (UTF-8 bytes) every supported Blender takes (4.2: 63; 5.x: 67).
+MAX_NAME_BYTES = 63
+
+
 def check_name(name, data_type="FLOAT_COLOR", domain="CORNER"):
     """Raise WriteError if no mesh can hold a color attribute called ``name``: empty,
     Blender's internal ('.'-prefixed) or built-in names (position, material_index, ...).
     Asked of a throwaway mesh, so that it holds for every Blender version."""
     if not name:
         raise WriteError("the attribute name is empty")
+    size = len(name.encode("utf-8"))
+    if size > MAX_NAME_BYTES:
+        raise WriteError(f"the attribute name is too long: {size} bytes, at most {MAX_NAME_BYTES} "
+                         f"(Blender 4.2's limit): '{name[:24]}...'")
     if name.startswith("."):
         raise WriteError(f"attribute names starting with '.' are Blender's internal data: "
                          f"choose another name than '{name}'")
