@@ -2,19 +2,54 @@
 # `make demo` bakes the demo scenes headless; `make test` runs the test suite.
 # Both create the pinned virtual environment (.venv) themselves.
 
-# The bpy 5.0 wheel needs exactly Python 3.11: prefer python3.11, else python3.
-PYTHON ?= $(shell command -v python3.11 2>/dev/null || echo python3)
+# The bpy wheel needs one exact Python: bpy 5.0.1 (requirements.txt) is for Python 3.11,
+# bpy 5.3 (requirements-bpy53.txt) for Python 3.13.  Python 3.11 is preferred
+# (python3.11, or python3 if it is 3.11, or pyenv's 3.11), else Python 3.13 the same way;
+# where neither exists, `make venv` stops with one line that says what to install.
+# Override with PYTHON=... REQUIREMENTS=...
+_pyver = $(shell $(1) -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null)
+_find_python = $(firstword $(foreach c,$(2),$(if $(filter $(1),$(call _pyver,$(c))),$(c))))
+PYENV_ROOT_DIR := $(shell pyenv root 2>/dev/null)
+ifeq ($(origin PYTHON311),undefined)
+  PYTHON311 := $(call _find_python,3.11,python3.11 python3 \
+                 $(wildcard $(PYENV_ROOT_DIR)/versions/3.11*/bin/python3.11))
+endif
+ifeq ($(origin PYTHON),undefined)
+  ifneq ($(PYTHON311),)
+    PYTHON := $(PYTHON311)
+    REQUIREMENTS ?= requirements.txt
+  else
+    PYTHON := $(call _find_python,3.13,python3.13 python3 \
+                 $(wildcard $(PYENV_ROOT_DIR)/versions/3.13*/bin/python3.13))
+    REQUIREMENTS ?= $(if $(PYTHON),requirements-bpy53.txt,requirements.txt)
+  endif
+endif
+PYTHON_VERSION := $(if $(PYTHON),$(call _pyver,$(PYTHON)))
+REQUIREMENTS ?= $(if $(filter 3.13,$(PYTHON_VERSION)),requirements-bpy53.txt,requirements.txt)
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 
-.PHONY: venv test test-compat bench bench-formfactors bench-accuracy bench-refine clean
+.PHONY: venv which-python test test-compat bench bench-formfactors bench-accuracy bench-refine clean fuzz
 
-$(VENV)/.installed: requirements.txt
+NO_PYTHON = no Python 3.11 or 3.13 found$(if $(PYTHON), ($(PYTHON) $(if $(PYTHON_VERSION),is \
+  Python $(PYTHON_VERSION),does not run))): install \
+  Python 3.11 (for bpy 5.0) or Python 3.13 (for bpy 5.3), e.g. apt install python3.11-venv, \
+  brew install python@3.11 or pyenv install 3.11
+CHOSEN = make: Python $(PYTHON_VERSION) ($(PYTHON)) with $(REQUIREMENTS)
+
+# Which Python and requirements `make venv` takes (or the one line saying what to install).
+which-python:
+	$(if $(filter 3.11 3.13,$(PYTHON_VERSION)),,$(error $(NO_PYTHON)))
+	@echo "$(CHOSEN)"
+
+$(VENV)/.installed: $(REQUIREMENTS)
+	$(if $(filter 3.11 3.13,$(PYTHON_VERSION)),,$(error $(NO_PYTHON)))
+	@echo "$(CHOSEN)"
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	# Tried up to three times: a download cut off by the network is the usual failure.
-	$(PY) -m pip install --quiet -r requirements.txt || (sleep 5; $(PY) -m pip install --quiet -r requirements.txt) \
-		|| (sleep 10; $(PY) -m pip install --quiet -r requirements.txt)
+	$(PY) -m pip install --quiet -r $(REQUIREMENTS) || (sleep 5; $(PY) -m pip install --quiet -r $(REQUIREMENTS)) \
+		|| (sleep 10; $(PY) -m pip install --quiet -r $(REQUIREMENTS))
 	touch $@
 
 venv: $(VENV)/.installed
@@ -26,7 +61,7 @@ test: venv
 # (Python 3.13 from pyenv, .venv-bpy53), one pytest process per version; a version whose
 # Python is missing is skipped with a message. See tools/test_compat.py.
 test-compat:
-	$(PYTHON) tools/test_compat.py
+	$(or $(PYTHON),python3) tools/test_compat.py
 
 # Benchmarks print their numbers (they are not tests).
 bench: venv
@@ -58,7 +93,7 @@ extension: venv
 # open in 4.2).
 VENV42 ?= .venv-bpy42
 $(VENV42)/.installed: requirements-bpy42.txt
-	$(PYTHON) -m venv $(VENV42)
+	$(or $(PYTHON311),python3.11) -m venv $(VENV42)
 	$(VENV42)/bin/python -m pip install --quiet --upgrade pip
 	$(VENV42)/bin/python -m pip install --quiet -r requirements-bpy42.txt
 	touch $@

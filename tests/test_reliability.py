@@ -449,3 +449,33 @@ def test_cli_bad_input_paths(tmp_path, what, message):
     assert message in last_line(res) and "Traceback" not in res.stderr
     if what in ("corrupt", "empty"):
         assert sorted(p.name for p in tmp_path.iterdir()) == ["in.blend"]
+
+
+# ---------------------------------------------------------------- 7. set-up without 3.11
+@pytest.mark.skipif(not os.path.exists("/usr/bin/make") and not os.path.exists("/bin/make"),
+                    reason="no make")
+@pytest.mark.parametrize("pythons, expect", [
+    ({"python3.11": "3.11", "python3": "3.12"}, "make: Python 3.11 (python3.11) with requirements.txt"),
+    ({"python3": "3.11"}, "make: Python 3.11 (python3) with requirements.txt"),
+    ({"python3": "3.12", "python3.13": "3.13"},
+     "make: Python 3.13 (python3.13) with requirements-bpy53.txt"),
+    ({"python3": "3.13"}, "make: Python 3.13 (python3) with requirements-bpy53.txt"),
+    ({"python3": "3.12"}, "no Python 3.11 or 3.13 found: install Python 3.11 (for bpy 5.0) or "
+                          "Python 3.13 (for bpy 5.3)"),
+    ({}, "no Python 3.11 or 3.13 found: install"),
+])
+def test_makefile_picks_python_and_requirements(tmp_path, pythons, expect):
+    """`make` takes Python 3.11 with requirements.txt, else Python 3.13 with the bpy 5.3
+    requirements, else stops with one line saying what to install (fake interpreters on
+    an otherwise empty PATH)."""
+    for name, version in pythons.items():
+        p = tmp_path / name
+        p.write_text(f"#!/bin/sh\necho {version}\n")
+        p.chmod(0o755)
+    make = "/usr/bin/make" if os.path.exists("/usr/bin/make") else "/bin/make"
+    res = subprocess.run([make, "-s", "-C", REPO, "which-python"], capture_output=True, text=True,
+                         env={"PATH": str(tmp_path), "HOME": str(tmp_path)}, timeout=60)
+    out = (res.stdout + res.stderr).strip().splitlines()
+    assert len(out) == 1, out
+    assert expect in out[0]
+    assert res.returncode == (0 if expect.startswith("make: Python") else 2)
