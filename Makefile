@@ -77,6 +77,15 @@ bench-accuracy: venv
 bench-refine: venv
 	$(PY) tests/benchmarks/bench_refine.py
 
+# Bake randomly generated bad and odd scenes with the CLI (degenerate faces, huge / tiny /
+# infinite scales, NaN, n-gons, instances, far objects): each must bake finite colors or
+# fail with a one-line message, never a traceback or a silent black object.  Not part of
+# `make test` (about 2 s a scene): FUZZ_COUNT=200 FUZZ_SEED=7 make fuzz for a longer run.
+FUZZ_COUNT ?= 24
+FUZZ_SEED  ?= 0
+fuzz: venv
+	$(PY) tools/fuzz.py --count $(FUZZ_COUNT) --seed $(FUZZ_SEED)
+
 clean:
 	rm -rf dist demo_blend/out .pytest_cache
 

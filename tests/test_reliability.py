@@ -479,3 +479,19 @@ def test_makefile_picks_python_and_requirements(tmp_path, pythons, expect):
     assert len(out) == 1, out
     assert expect in out[0]
     assert res.returncode == (0 if expect.startswith("make: Python") else 2)
+
+
+@pytest.mark.blender
+def test_object_of_only_degenerate_faces_is_named(bpy_clean):
+    """Found by `make fuzz`: such an object was written black without a word."""
+    from radiosity_addon.blender.pipeline import BakeSettings, bake
+
+    bpy = bpy_clean
+    cornell_box(bpy, n=2)
+    me = bpy.data.meshes.new("Sliver")
+    me.from_pydata([(0, 0, 1), (0.5, 0, 1), (1, 0, 1)], [], [(0, 1, 2)])
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Sliver", me))
+    scene = bpy.context.scene
+    report = bake(scene, settings=BakeSettings.from_scene(scene, rays_per_patch=16,
+                                                            show_in_viewport=False))
+    assert any("only zero-area (degenerate) faces" in w and "Sliver" in w for w in report.warnings)

@@ -330,7 +330,7 @@ def precision_warnings(ps, emap):
     """Warnings naming the objects where float32 precision runs out: too large or too far
     to ray trace at all (their faces are left out), or so far from the world origin that
     ray offsets are a visible part of their size (corners and contacts unreliable)."""
-    huge, coarse = [], []
+    huge, coarse, flat = [], [], []
     worst = 0.0
     for o in emap.objects:
         s = slice(o.tri_start, o.tri_stop)
@@ -344,6 +344,8 @@ def precision_warnings(ps, emap):
                 continue
             ok = ps.valid[s]
             if not ok.any():
+                if o.write:
+                    flat.append(o.label)
                 continue
             size = float(np.linalg.norm(tv[ok].reshape(-1, 3).max(0) - tv[ok].reshape(-1, 3).min(0)))
             # What float32 resolves at its largest coordinate, in any direction (its
@@ -358,6 +360,9 @@ def precision_warnings(ps, emap):
                    f"{max(b for _n, b in huge):.3g}; a scale of inf is clamped to the float maximum): "
                    "they are left out of the bake, casting and receiving no light: "
                    + ", ".join(n for n, _b in huge))
+    if flat:
+        out.append("only zero-area (degenerate) faces, which receive no light: written black: "
+                   + ", ".join(flat))
     if coarse:
         out.append("so far from the world origin, for their size, that float32 precision runs out "
                    f"(ray offsets up to {100 * worst:.2g} % of the object's size): their corners, "
