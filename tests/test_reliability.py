@@ -284,28 +284,34 @@ def test_cli_sigkill_while_saving_leaves_the_file(bpy_clean, tmp_path):
 
 
 @pytest.mark.blender
-@pytest.mark.parametrize("target", ["/dev/null", "fifo", "dangling"])
+@pytest.mark.parametrize("target", ["device", "link to /dev/null", "fifo", "dangling"])
 def test_cli_output_onto_a_device_or_fifo_is_refused(box_file, tmp_path, target):
-    if target == "fifo":
-        path = tmp_path / "pipe"
+    """Never the real /dev/null: code with the bug (run as root) renames it and writes a
+    .blend in its place.  A device node of its own (root only), a link to /dev/null (the
+    bug moves the link, not the device), a FIFO, a dangling link."""
+    import stat
+
+    path = tmp_path / "out.blend"
+    if target == "device":
+        try:
+            os.mknod(path, stat.S_IFCHR | 0o666, os.makedev(1, 3))     # a null device
+        except (PermissionError, OSError) as exc:
+            pytest.skip(f"cannot make a device node here ({exc})")
+    elif target == "link to /dev/null":
+        os.symlink("/dev/null", path)
+    elif target == "fifo":
         os.mkfifo(path)
-    elif target == "dangling":
-        path = tmp_path / "link.blend"
-        os.symlink(tmp_path / "missing" / "x.blend", path)
     else:
-        path = target
+        os.symlink(tmp_path / "missing" / "x.blend", path)
     for opt in ("--output", "--report"):
         res = run_cli(box_file, opt, path, timeout=60)
         assert res.returncode == 2, res.stderr
         assert f"error: {opt} {path}:" in last_line(res), last_line(res)
-    if target == "fifo":
-        assert stat_is_fifo(path)
-    assert os.path.exists("/dev/null") and not os.path.isfile("/dev/null")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.blend", "out.blend"]
+    kind = os.lstat(path).st_mode
+    assert {"device": stat.S_ISCHR, "fifo": stat.S_ISFIFO}.get(target, stat.S_ISLNK)(kind)
 
 
-def stat_is_fifo(path):
-    import stat
-    return stat.S_ISFIFO(os.stat(path).st_mode)
 
 
 # ---------------------------------------------------------------- 5. failed bakes
