@@ -20,6 +20,7 @@ import numpy as np
 
 from .. import core
 from ..core.formfactors import MATRIX_MEMORY_LIMIT
+from ..core.geometry import _EPS_COORD, TRACEABLE_LIMIT
 from . import export as _export
 from . import viewport as _viewport
 from . import writeback as _writeback
@@ -31,6 +32,9 @@ FORM_FACTORS = {"MONTECARLO": "montecarlo", "HEMICUBE": "hemicube"}
 class BakeError(Exception):
     """A bake that can not run; the message says why, in one line."""
 
+
+#: Ray-tracing threads at most (the setting; 0 means all cores).
+MAX_THREADS = 1024
 
 #: |exposure| at most this: colors are scaled by 2^exposure (2^30 is about 1e9).
 EXPOSURE_LIMIT = 30.0
@@ -61,6 +65,7 @@ class BakeSettings:
     show_in_viewport: bool = True
     apply_modifiers: bool = False
     max_memory_gb: float = 0.0        # 0: the memory available now
+    threads: int = 0                  # ray-tracing threads (0: all cores); colors do not depend on it
     # Mesh refinement (refine.py): OFF | COPY | IN_PLACE; ADAPTIVE | UNIFORM.
     refine: str = "OFF"
     refine_method: str = "ADAPTIVE"
@@ -115,6 +120,8 @@ class BakeSettings:
             raise BakeError("the smoothing angle must lie in [0, 180] degrees")
         if not self.max_memory_gb >= 0:
             raise BakeError("the memory limit must be >= 0 GB (0: the memory available)")
+        if not 0 <= self.threads <= MAX_THREADS:
+            raise BakeError(f"threads must lie in [0, {MAX_THREADS}] (0: all cores), got {self.threads}")
         try:
             _writeback.check_name(self.attribute_name, self.data_type, self.domain)
         except _writeback.WriteError as exc:
@@ -210,20 +217,40 @@ def available_memory():
     return None
 
 
+def memory_parts(triangles, settings, threads=None):
+    """Rough peak bytes of a bake of ``triangles`` patches, by what needs them:
+    {what: bytes}.  Every buffer that a setting scales is counted, so that any value the
+    user can type is either within memory or refused before the bake."""
+    T = int(triangles)
+    threads = int(settings.threads or threads or os.cpu_count() or 1)
+    rpp = max(int(settings.rays_per_patch), 1)
+    parts = {"the scene": T * 2000}                 # scene arrays, BVH, solver, writeback
+    # The solver's ray batches (about 2^20 rays, 160 bytes each), and the bookkeeping of a
+    # batch's shots: the emitters shoot about rays-per-patch x patches rays at once, cut
+    # into pieces of 4096 rays or more (160 bytes each).
+    parts[f"rays per patch {rpp}"] = min(1 << 20, T * rpp) * 160 + (T * rpp // 4096) * 160
+    parts["corner reconstruction"] = min(18 * T, 1 << 23) * 120
+    # Corner samples: every point's rays are traced in one chunk (at least 2^17 rays a chunk,
+    # about 250 bytes a ray, one chunk per thread), and the sample tables (about 200 bytes
+    # per sample while they are built).
+    # (The gather samples count without the final gather too: the emitters' MIS rays.)
+    samples = [("direct samples", int(settings.direct_samples)),
+               ("gather samples", int(settings.gather_samples))]
+    name, S = max(samples, key=lambda x: x[1])
+    parts[f"{name} {S}"] = threads * max(S, 1 << 17) * 250 + ((1 << 16) + S) * 200
+    if settings.method != "PROGRESSIVE":
+        parts["the form-factor matrix"] = T * T * 16   # dense (+ a copy)
+    return parts
+
+
 def estimate_memory(triangles, settings):
     """Rough peak bytes of a bake of ``triangles`` patches (solver + reconstruction)."""
-    T = int(triangles)
-    per_tri = 2000                                   # scene arrays, BVH, solver, writeback
-    rays = min(1 << 20, T * max(settings.rays_per_patch, 1)) * 160
-    pairs = min(18 * T, 1 << 23) * 120               # corner reconstruction pairs
-    total = T * per_tri + rays + pairs
-    if settings.method != "PROGRESSIVE":
-        total += T * T * 16                          # dense form-factor matrix (+ a copy)
-    return total
+    return sum(memory_parts(triangles, settings).values())
 
 
 def check_memory(triangles, settings):
-    est = estimate_memory(triangles, settings)
+    parts = memory_parts(triangles, settings)
+    est = sum(parts.values())
     if settings.method != "PROGRESSIVE" and triangles * triangles * 16 > MATRIX_MEMORY_LIMIT:
         raise BakeError(f"scene too large for the {settings.method.lower()} solver: {triangles} patches "
                         f"need about {est / 1e9:.1f} GB for the form-factor matrix (limit "
@@ -234,8 +261,19 @@ def check_memory(triangles, settings):
         avail = available_memory()
         limit, what = (None if avail is None else 0.9 * avail), "available memory"
     if limit is not None and est > limit:
-        raise BakeError(f"scene too large: {triangles} patches need about {est / 1e9:.2f} GB, "
-                        f"more than {what} ({limit / 1e9:.2f} GB)")
+        # A setting whose value alone makes the bake too large is named (what it needs
+        # beyond the same bake with that setting at 1).
+        from dataclasses import replace
+        low = memory_parts(triangles, replace(settings, rays_per_patch=1, direct_samples=1,
+                                              gather_samples=1))
+        low = dict(zip(parts, low.values()))
+        what_needs, excess = max(((k, parts[k] - low[k]) for k in parts), key=lambda kv: kv[1])
+        if excess <= 0.5 * est:
+            raise BakeError(f"scene too large: {triangles} patches need about {est / 1e9:.2f} GB, "
+                            f"more than {what} ({limit / 1e9:.2f} GB)")
+        raise BakeError(f"not enough memory for {what_needs}: about {parts[what_needs] / 1e9:.3g} GB "
+                        f"({est / 1e9:.3g} GB in all for {triangles} patches), more than {what} "
+                        f"({limit / 1e9:.2f} GB); lower it")
     return est
 
 
@@ -277,16 +315,23 @@ def _apply_topology_modifiers(depsgraph, view_layer):
     return apply_topology_modifiers(view_layer.objects, depsgraph)
 
 
+def topology_modifier_objects(objects, depsgraph):
+    """The local mesh objects of ``objects`` whose modifiers change their corner count."""
+    out = []
+    for ob in objects:
+        if ob is None or ob.type != "MESH" or not ob.modifiers or ob.library is not None or ob.data.library is not None:
+            continue
+        if len(ob.evaluated_get(depsgraph).data.loops) != len(ob.data.loops):
+            out.append(ob)
+    return out
+
+
 def apply_topology_modifiers(objects, depsgraph):
     """For each local mesh object of ``objects`` whose modifiers change its corner count:
     the evaluated mesh becomes its mesh and the modifiers go.  Returns their names."""
     applied = []
-    for ob in objects:
-        if ob is None or ob.type != "MESH" or not ob.modifiers or ob.library is not None or ob.data.library is not None:
-            continue
+    for ob in topology_modifier_objects(objects, depsgraph):
         ob_eval = ob.evaluated_get(depsgraph)
-        if len(ob_eval.data.loops) == len(ob.data.loops):
-            continue
         mesh = bpy.data.meshes.new_from_object(ob_eval, preserve_all_data_layers=True, depsgraph=depsgraph)
         old = ob.data
         ob.modifiers.clear()
@@ -297,6 +342,55 @@ def apply_topology_modifiers(objects, depsgraph):
             mesh.name = name
         applied.append(ob.name)
     return applied
+
+
+#: An object whose ray offsets exceed this fraction of its size has run out of precision.
+PRECISION_FRACTION = 2e-3
+
+
+def precision_warnings(ps, emap):
+    """Warnings naming the objects where float32 precision runs out: too large or too far
+    to ray trace at all (their faces are left out), or so far from the world origin that
+    ray offsets are a visible part of their size (corners and contacts unreliable)."""
+    huge, coarse, flat = [], [], []
+    worst = 0.0
+    for o in emap.objects:
+        s = slice(o.tri_start, o.tri_stop)
+        if o.tri_stop <= o.tri_start:
+            continue
+        tv = ps.tri_vertices[s]
+        with np.errstate(over="ignore", invalid="ignore"):
+            big = float(np.abs(tv).max())
+            if not np.isfinite(big) or big > TRACEABLE_LIMIT:
+                huge.append((o.label, big))
+                continue
+            ok = ps.valid[s]
+            if not ok.any():
+                if o.write:
+                    flat.append(o.label)
+                continue
+            size = float(np.linalg.norm(tv[ok].reshape(-1, 3).max(0) - tv[ok].reshape(-1, 3).min(0)))
+            # What float32 resolves at its largest coordinate, in any direction (its
+            # corners and contacts), and the offsets along its normals.
+            eps = max(_EPS_COORD * big, float(ps.tri_epsilon[s][ok].max()))
+        if eps > PRECISION_FRACTION * size:
+            coarse.append(o.label)
+            worst = max(worst, eps / max(size, 1e-300))
+    out = []
+    if huge:
+        out.append("too large or too far from the world origin to ray trace (coordinates up to "
+                   f"{max(b for _n, b in huge):.3g}; a scale of inf is clamped to the float maximum): "
+                   "they are left out of the bake, casting and receiving no light: "
+                   + ", ".join(n for n, _b in huge))
+    if flat:
+        out.append("only zero-area (degenerate) faces, which receive no light: written black: "
+                   + ", ".join(flat))
+    if coarse:
+        out.append("so far from the world origin, for their size, that float32 precision runs out "
+                   f"(ray offsets up to {100 * worst:.2g} % of the object's size): their corners, "
+                   "contact shadows and small details are unreliable; move them nearer the origin "
+                   "(or scale the scene down): " + ", ".join(coarse))
+    return out
 
 
 class BakeJob:
@@ -332,10 +426,25 @@ class BakeJob:
             self.warnings.append("left Edit Mode to bake (edits kept): " + ", ".join(flushed))
         dg = _depsgraph(self.view_layer)
         if st.apply_modifiers:
-            applied = _apply_topology_modifiers(dg, self.view_layer)
-            if applied:
-                self.warnings.append("applied topology-changing modifiers: " + ", ".join(applied))
-                dg = _depsgraph(self.view_layer)
+            pending = topology_modifier_objects(self.view_layer.objects, dg)
+            if pending:
+                # Everything that can fail is checked before a mesh is touched (a failed
+                # bake must leave the file as it was: no undo step restores the modifiers).
+                n_warnings = len(self.warnings)
+                self._export_and_check(dg, extra_targets=pending)
+                del self.warnings[n_warnings:]          # the export after applying repeats them
+                applied = apply_topology_modifiers(pending, dg)
+                if applied:
+                    self.warnings.append("applied topology-changing modifiers: " + ", ".join(applied))
+                    dg = _depsgraph(self.view_layer)
+        targets = self._export_and_check(dg)
+        self.snapshots = _writeback.snapshot(targets, st.attribute_name)
+        return self
+
+    def _export_and_check(self, dg, extra_targets=()):
+        """Export the scene and make every check that can fail; the objects to write.
+        ``extra_targets``: objects that will receive the bake too (modifiers to apply)."""
+        st = self.settings
         try:
             self.patch_scene, self.emap = _export.export_scene(
                 dg, view_layer=self.view_layer, selected_only=st.selected_only,
@@ -345,24 +454,29 @@ class BakeJob:
             raise BakeError(str(exc)) from None
         self.warnings.extend(self.emap.warnings)
         ps = self.patch_scene
+        self.warnings.extend(precision_warnings(ps, self.emap))
         if not np.any(ps.valid):
             raise BakeError("all faces are degenerate (zero area): nothing to bake")
         # Emissive faces, light objects and a non-black World all count.
         if not ps.emits():
             raise BakeError(str(core.NothingEmits()))
         receivers = self.emap.receivers()
-        if not receivers:
+        # (Of the objects whose modifiers are to be applied, those the bake will write.)
+        waiting = {o.name for o in self.emap.objects
+                   if not o.write and (o.skip_reason or "").startswith("its modifiers change")}
+        extra_targets = [ob for ob in extra_targets if ob.name in waiting]
+        if not receivers and not extra_targets:
             reasons = "; ".join(w for w in self.emap.warnings if w.startswith("not baked")) or \
                 "every object is excluded, occluder-only or unselected"
             raise BakeError(f"no object can receive the bake ({reasons})")
         self.memory_estimate = check_memory(int(np.count_nonzero(ps.valid)), st)
         targets = [_writeback.local_object(o.name) for o in receivers]
         try:
-            _writeback.check_targets(targets, st.attribute_name)
+            _writeback.check_targets(targets + [ob for ob in extra_targets if ob not in targets],
+                                     st.attribute_name)
         except _writeback.WriteError as exc:
             raise BakeError(str(exc)) from None
-        self.snapshots = _writeback.snapshot(targets, st.attribute_name)
-        return self
+        return targets
 
     def write(self, colors):
         st = self.settings
@@ -413,14 +527,17 @@ class BakeJob:
         """Stage 3: (T,3,3) the colors' radiance at every triangle corner -- direct light
         and final gather at the shading points (core.corner_radiance); progress gets
         core.StageProgress.  None when cancelled (``solution.stats["cancelled"]`` is set)."""
+        from ..core.raycast import RayCaster
+
         st = self.settings
         stats = {}
         try:
-            out = core.corner_radiance(
-                self.patch_scene, solution, float(np.degrees(st.smoothing_angle)),
-                samples=st.direct_samples, seed=st.seed,
-                final_gather=int(st.gather_bounces) if st.final_gather else 0,
-                gather_samples=st.gather_samples, progress=progress, stats=stats)
+            with RayCaster(self.patch_scene, st.threads or None) as caster:
+                out = core.corner_radiance(
+                    self.patch_scene, solution, float(np.degrees(st.smoothing_angle)),
+                    samples=st.direct_samples, seed=st.seed, caster=caster,
+                    final_gather=int(st.gather_bounces) if st.final_gather else 0,
+                    gather_samples=st.gather_samples, progress=progress, stats=stats)
         except core.Cancelled:
             solution.stats["cancelled"] = True
             solution.stats["stop_reason"] = "cancelled"
@@ -435,7 +552,7 @@ class BakeJob:
             return core.solve(self.patch_scene, method=METHODS[st.method],
                               form_factors=FORM_FACTORS[st.form_factors], tolerance=st.tolerance,
                               max_seconds=st.max_seconds or None, seed=st.seed, progress=progress,
-                              rays_per_patch=st.rays_per_patch,
+                              rays_per_patch=st.rays_per_patch, threads=st.threads or None,
                               **({"element_size": st.element_size} if st.element_size > 0 else {}))
         except core.SceneTooLarge as exc:
             raise BakeError(str(exc)) from None

@@ -14,17 +14,16 @@ __all__ = ["light_sources", "direct_irradiance", "patch_points", "points_per_pat
 _RAYS_PER_CHUNK = 1 << 17
 _LUMINANCE = (0.2126, 0.7152, 0.0722)
 
-
-#: Work items per call at least (of 64 points or more), whatever the number of threads:
-#: the chunks, and so the random streams, do not depend on the machine.
-_MIN_CHUNKS = 16
+#: Small batches are still cut into this many chunks (of 64 points or more), so that a
+#: small scene keeps up to 8 cores busy (4 chunks a thread).
+_MIN_CHUNKS = 32
 
 
 def _chunks(M, samples, threads=None):
     """Point ranges of about equal size: at most _RAYS_PER_CHUNK rays each, and at least
-    _MIN_CHUNKS (of 64 points or more) so that a small scene keeps every core busy.  The
-    same for any thread count (``threads`` is not used): chunk k's random stream is the
-    same on every machine."""
+    _MIN_CHUNKS (of 64 points or more).  They depend on ``M`` and ``samples`` only, never
+    on the thread count (``threads`` is ignored): each chunk draws its own random starts,
+    so the chunks fix the sample set and a seed gives the same colors on any machine."""
     n = max(-(-M * samples // _RAYS_PER_CHUNK), min(_MIN_CHUNKS, -(-M // 64)), 1)
     bounds = np.linspace(0, M, n + 1).astype(np.int64)
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
@@ -43,7 +42,7 @@ def light_sources(scene, emitters=True):
 
 
 def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
-                      meter=None, adaptive=False):
+                      meter=None, adaptive=False, tris=None):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
@@ -58,6 +57,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     all of a source, or none of it, is done: the cost of a sharp sun shadow is then in its
     edge, not in the lit or shadowed area around it.  ``samples`` may then also be one
     count per point (each a multiple of 4 is best).
+    ``tris`` (M,): the triangle each point lies on, when known (its ray offset).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -69,16 +69,17 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     if not adaptive and np.any(counts != counts[0]):
         raise ValueError("per-point sample counts need adaptive=True")
     S = int(counts.max())
-    eps = scene.ray_epsilon()
+    eps = scene.ray_epsilon(X, N, tris)               # (M,): each point's own precision
     rng = np.random.default_rng(seed)
     chunks = [(0, M)] if serial else _chunks(M, S, caster.threads)
     starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in chunks for _ in sources]
     raw = r4_windows(S, raw=True)                     # (starts, S, 4): the sample points
     rows = r4_windows(S)                              # the same, as [1, b, c, x, y, z]
 
-    def shoot(src, Xp, Np, start, lo, hi, org):
-        """Samples lo..hi-1 of each point's window: (sum of contributions (m,3), shadow
-        rays that reached the source (m,), rays cast (m,))."""
+    def shoot(src, Xp, Np, start, lo, hi, org, ep):
+        """Samples lo..hi-1 of each point's window (``org`` the nudged origins, ``ep`` the
+        offsets): (sum of contributions (m,3), shadow rays that reached the source (m,),
+        rays cast (m,))."""
         m, n = len(Xp), hi - lo
         out = np.zeros((m, 3))
         if m == 0 or n <= 0:
@@ -114,7 +115,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             L = np.maximum(np.linalg.norm(v, axis=1), 1e-30)
             dirs[fin] = v / L[:, None]
             dl[fin] = L
-        lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * eps, 1e30)
+        lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * ep[live // n], 1e30)
         blocked = caster.occluded(orgs, dirs, np.maximum(lim, 0.0), serial=True)
         vis = live[~blocked]
         if hasattr(src, "sample_g"):
@@ -128,13 +129,13 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
         (a, b), start_k = chunks[k], starts[k * len(sources):(k + 1) * len(sources)]
         m = b - a
         # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
-        org = (X[a:b] + eps * N[a:b]).astype(np.float32)
+        org = (X[a:b] + eps[a:b, None] * N[a:b]).astype(np.float32)
         n_pt = counts[a:b]
         out = np.zeros((m, 3))
         rays = 0
         for src, start in zip(sources, start_k):
             if not adaptive:
-                tot, _, cast = shoot(src, X[a:b], N[a:b], start, 0, S, org)
+                tot, _, cast = shoot(src, X[a:b], N[a:b], start, 0, S, org, eps[a:b])
                 out += tot / S
                 rays += int(cast.sum())
                 continue
@@ -144,7 +145,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             cast = np.zeros(m)
             for f in np.unique(first):              # one call per first-round count
                 q = np.flatnonzero(first == f)
-                tq, rq, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], 0, int(f), org[q])
+                tq, rq, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], 0, int(f), org[q], eps[a:b][q])
                 tot[q], reached[q], cast[q] = tq, rq, cq
             rays += int(cast.sum())
             # A penumbra: some shadow rays reached the source, some did not.
@@ -153,7 +154,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             for nq in np.unique(n_pt[more]):
                 q = more[n_pt[more] == nq]
                 f = int(first[q[0]])
-                tq, _, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], f, int(nq), org[q])
+                tq, _, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], f, int(nq), org[q], eps[a:b][q])
                 tot[q] += tq
                 used[q] = nq
                 rays += int(cq.sum())
@@ -211,7 +212,7 @@ class HitLight:
 
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
-                  hit_light=None, moments=False, meter=None):
+                  hit_light=None, moments=False, meter=None, tris=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -230,7 +231,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     return, per point, the mean square of the rays' luminance samples of E_refl (for the
     estimate's variance) and the mean of 1 / hit distance over the rays that hit something
     (0 when none does), the last two values returned.  ``meter``: a progress.Meter that
-    counts the rays of every finished chunk (and cancels).
+    counts the rays of every finished chunk (and cancels).  ``tris`` (M,): the
+    triangle each point lies on, when known (its ray offset).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -247,7 +249,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     if M == 0 or (reflected is None and emitters is None):
         return result()
     samples = max(int(samples), 1)
-    eps = scene.ray_epsilon()
+    eps = scene.ray_epsilon(X, N, tris)               # (M,): each point's own precision
     rng = np.random.default_rng(seed)
     chunks = _chunks(M, samples, caster.threads)
     starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in chunks]
@@ -293,7 +295,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         (a, b), start = chunks[k], starts[k]
         m = b - a
         d = np.matmul(rows_w[start][..., 3:], frames_of(N[a:b])).reshape(-1, 3)
-        org = np.repeat((X[a:b] + eps * N[a:b]).astype(np.float32), samples, axis=0)
+        org = np.repeat((X[a:b] + eps[a:b, None] * N[a:b]).astype(np.float32), samples, axis=0)
         prim, hu, hv = caster.intersect_uv(org, d)
         # Embree's numbering + 1: row 0 is a miss, with normal 0 (so it is no front hit).
         j = prim.astype(np.int64)
@@ -356,7 +358,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                 side = np.where(jh[q] > n_prim, -1.0, 1.0)
                 Eq = direct_irradiance(scene, caster, P, scene.normal[tq] * side[:, None],
                                        hit_light.sources, samples=1, seed=seed + 7 * k + 1,
-                                       serial=True)
+                                       serial=True, tris=tq)
                 ind = np.take(ind_ext, jh[q], axis=0)
                 wq3 = np.stack([w0[q], bu[q], bv[q]], axis=1).astype(np.float64)
                 fixed = np.take(rho_ext, jh[q], axis=0) * Eq + np.einsum(

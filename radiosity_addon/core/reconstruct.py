@@ -146,7 +146,8 @@ def _nudged_corners(scene, tris):
     tri = scene.tri_vertices[tris]
     to_c = tri.mean(axis=1, keepdims=True) - tri
     d = np.linalg.norm(to_c, axis=2, keepdims=True)
-    step = np.minimum(1e-3 * d, 4 * scene.ray_epsilon())
+    eps = scene.ray_epsilon(tri.reshape(-1, 3), None, np.repeat(tris, 3)).reshape(-1, 3, 1)
+    step = np.minimum(1e-3 * d, 4 * eps)
     return tri + to_c * (step / np.maximum(d, 1e-300))
 
 
@@ -170,7 +171,9 @@ class ShadingPoints:
     concave edge stays on its faces' side) and faces the area-weighted mean normal.
 
     ``corner`` (3F,) the point of each corner of ``tris`` (row-major: triangle, corner);
-    ``X``, ``N`` (P,3) positions and unit normals.
+    ``X``, ``N`` (P,3) positions and unit normals; ``count`` (P,) corners per point; ``tri``
+    (P,) a triangle each point lies on (its ray offset); ``edges`` (E,2) points joined by
+    a triangle edge.
     """
 
     def __init__(self, scene, tris, angle_deg=30.0, caster=None):
@@ -180,6 +183,7 @@ class ShadingPoints:
         if len(tris) == 0:
             self.corner = np.zeros(0, np.int64)
             self.count = np.zeros(0, np.int64)
+            self.tri = np.zeros(0, np.int64)
             self.edges = np.zeros((0, 2), np.int64)
             self.X, self.N = pts, nrm
             return
@@ -200,8 +204,8 @@ class ShadingPoints:
             # vertex line) parts its corners: each side sees other light, and a gather
             # hit on either side must read its own.  A corner whose short ray to the
             # mirror of itself across the point is blocked keeps a point of its own.
-            eps = scene.ray_epsilon()
-            a = pts + 2 * eps * nrm
+            eps = scene.ray_epsilon(pts, nrm, np.repeat(tris, 3))
+            a = pts + 2 * eps[:, None] * nrm
             d = 2 * (X[corner] - pts)
             L = np.linalg.norm(d, axis=1)
             probe = np.flatnonzero(L > 1e-3 * eps)
@@ -228,6 +232,9 @@ class ShadingPoints:
         self.edges = np.unique(e, axis=0) if len(e) else np.zeros((0, 2), np.int64)
         self.corner = corner
         self.count = np.bincount(corner, minlength=P)     # corners per point
+        first = np.zeros(P, np.int64)
+        first[corner[::-1]] = np.arange(len(corner))[::-1]
+        self.tri = np.repeat(tris, 3)[first]              # a triangle each point lies on
         self.X = X
         self.N = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[np.unique(corner, return_index=True)[1]])
 
@@ -325,8 +332,9 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, *
         if len(q) == 0:
             continue
         extra = n0 * (2 ** k - 1)
+        kq = dict(kw, tris=None if kw.get("tris") is None else kw["tris"][q])
         _, Ek, m2k, _ = corner_gather(scene, caster, sp.X[q], sp.N[q], refl, None, samples=extra,
-                                      seed=seed + 1000003 * k, moments=True, meter=meter, **kw)
+                                      seed=seed + 1000003 * k, moments=True, meter=meter, **kq)
         acc[q] += Ek * extra
         acc2[q] += m2k * extra
         n[q] += extra
@@ -380,8 +388,8 @@ def _cut_faces(scene, caster, tris):
     edges just above its surface."""
     if len(tris) == 0:
         return np.zeros(0, bool)
-    eps = scene.ray_epsilon()
-    lift = 2 * eps * scene.normal[tris][:, None, :]
+    eps = np.repeat(scene.tri_epsilon[tris], 3)                      # per corner
+    lift = 2 * eps.reshape(-1, 3, 1) * scene.normal[tris][:, None, :]
     a = _nudged_corners(scene, tris) + lift                          # the corner points
     b = np.roll(a, -1, axis=1)
     d = (b - a).reshape(-1, 3)
@@ -391,7 +399,7 @@ def _cut_faces(scene, caster, tris):
     if ok.any():
         blocked[ok] = caster.occluded(a.reshape(-1, 3)[ok].astype(np.float32),
                                       (d[ok] / L[ok, None]).astype(np.float32),
-                                      L[ok] - 2 * eps)
+                                      L[ok] - 2 * eps[ok])
     return blocked.reshape(-1, 3).any(axis=1)
 
 
@@ -412,7 +420,7 @@ def _contact_corners(scene, tris, max_pairs=5_000_000):
     valid = np.flatnonzero(scene.valid)
     if F == 0 or len(valid) == 0:
         return out, glow
-    tol = 8 * scene.ray_epsilon()
+    tol = 8 * scene.ray_epsilon()          # the largest: the planes' bins; each pair its own
     n = scene.normal
     d = np.einsum("ij,ij->i", n, scene.tri_vertices[:, 0])
 
@@ -494,7 +502,8 @@ def _contact_corners(scene, tris, max_pairs=5_000_000):
         return out, glow
     pi, gi = np.concatenate(pi_l), np.concatenate(gi_l)
     g = G[gi]
-    ok = np.abs(d[tris[pi // 3]] + d[g]) <= tol                 # the same plane, to within tol
+    tol_pair = 8 * np.minimum(scene.tri_epsilon[tris[pi // 3]], scene.tri_epsilon[g])
+    ok = np.abs(d[tris[pi // 3]] + d[g]) <= tol_pair            # the same plane, to within tol
     pi, g = pi[ok], g[ok]
     tv = scene.tri_vertices[g]
     e1, e2 = tv[:, 1] - tv[:, 0], tv[:, 2] - tv[:, 0]
@@ -537,7 +546,7 @@ def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
     e = np.zeros((len(pts), 3))
     if sources:
         e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
-                              seed=seed + 179424673)
+                              seed=seed + 179424673, tris=np.repeat(backs, 3))
     e = e.reshape(-1, 3, 3)
     ind = (sol.back_irradiance_indirect[backs][:, None, :]
            + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1))
@@ -629,14 +638,14 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
             # the rest of a set only where its shadow rays disagree (a penumbra).
             e = direct_irradiance(scene, caster, pts, nrm, sources,
                                   samples=samples * np.minimum(sp.count, _CORNERS_MAX),
-                                  seed=seed + 15485863, meter=meter, adaptive=True)
+                                  seed=seed + 15485863, meter=meter, adaptive=True, tris=sp.tri)
             back = None            # per corner: the fraction of cosine rays that hit backs
             if emitters is not None:
                 # The other half of the MIS pair: mis_rays cosine rays.
                 meter.step("glowing faces")
                 ge, _, back = corner_gather(scene, caster, pts, nrm, None, emitters,
                                             samples=mis_rays, seed=seed + 32452843,
-                                            back_fraction=True, meter=meter)
+                                            back_fraction=True, meter=meter, tris=sp.tri)
                 e += ge
             E_dir[tri_ok] = sp.to_corners(e)
             # What the gather rays read where they land: every corner's own estimate (not
@@ -654,7 +663,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                 # No MIS pass to tell: a few cosine rays find the buried corners.
                 _, _, back = corner_gather(scene, caster, pts, nrm, np.zeros((T, 3, 3)), None,
                                            samples=16, seed=seed + 86028121, back_fraction=True,
-                                           meter=meter)
+                                           meter=meter, tris=sp.tri)
             if back is not None:
                 # A corner whose rays nearly all hit the backs of faces is buried inside a
                 # closed object (the floor under a wall): hits do not read it, or it would
@@ -683,7 +692,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                     per = points_per_patch(scene.area[cand], 4, scene.area[tri_ok])
                     cp, owner = patch_points(scene, cand, per, seed=seed + 86028157)
                     ec = direct_irradiance(scene, caster, cp, scene.normal[cand][owner], nee_sources,
-                                           samples=16, seed=seed + 86028161)
+                                           samples=16, seed=seed + 86028161, tris=cand[owner])
                     front_flags[cand] = _hit_light_faces(field_dir[cand], group_mean(owner, ec, len(cand)))
                 # Too coarse: those among the scene's brighter faces (not a deep shadow a
                 # corner peeks out of), with no corner buried under an object standing on
@@ -716,7 +725,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                     rest[front_flags] = patch_ind[front_flags]
                     hit_light = HitLight(nee_sources, front_flags, rho_pi * rest, back_flags, back_ind)
                 kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
-                          meter=meter)
+                          meter=meter, tris=sp.tri)
                 last = bounce == int(final_gather) - 1
                 if meter is not None:
                     meter.step(f"gather {bounce + 1}/{int(final_gather)}")
