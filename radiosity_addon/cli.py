@@ -73,6 +73,9 @@ def build_parser():
     b.add_argument("--time-limit", type=float, metavar="SECONDS", help="stop the solve after this long (0: none)")
     b.add_argument("--seed", type=int, metavar="N")
     b.add_argument("--attribute", metavar="NAME", help="color attribute name")
+    b.add_argument("--content", choices=["full", "light"],
+                   help="full: the color a diffuse surface shows (albedo x light + emission); "
+                   "light: the light only, as a white surface shows it (multiply by the textures)")
     b.add_argument("--domain", choices=["corner", "point"])
     b.add_argument("--type", choices=["float", "byte"], help="FLOAT_COLOR (linear) or BYTE_COLOR (sRGB, clipped)")
     b.add_argument("--exposure", type=float, metavar="STOPS")
@@ -142,6 +145,8 @@ def settings_overrides(args, presets):
         o["seed"] = args.seed
     if args.attribute is not None:
         o["attribute_name"] = args.attribute
+    if args.content:
+        o["content"] = args.content.upper()
     if args.domain:
         o["domain"] = args.domain.upper()
     if args.type:

@@ -50,7 +50,7 @@ def configure(bpy, samples=256, seed=0, bounces=32):
 
 
 def cycles_bake(bpy, objects, *, samples=256, seed=0, domain="POINT", bounces=32,
-                name="_CyclesRef", timing=None):
+                name="_CyclesRef", timing=None, bake_type="COMBINED", pass_filter=None):
     """Bake ``objects`` (mesh objects) with Cycles; {object name: (N, 3) float64}.
 
     ``domain`` POINT gives one value per vertex (Cycles' mean of the corners), CORNER one
@@ -73,7 +73,8 @@ def cycles_bake(bpy, objects, *, samples=256, seed=0, domain="POINT", bounces=32
         ob.select_set(True)
     vl.objects.active = objects[0]
     t0 = time.perf_counter()
-    bpy.ops.object.bake(type="COMBINED", target="VERTEX_COLORS", pass_filter=PASSES)
+    bpy.ops.object.bake(type=bake_type, target="VERTEX_COLORS",
+                        pass_filter=PASSES if pass_filter is None else set(pass_filter))
     if timing is not None:
         timing.append(time.perf_counter() - t0)
     out = {}

@@ -272,8 +272,11 @@ def _is_editable(ob):
 
 
 def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_name="Radiosity",
-                 two_sided_emission=True, two_sided=True):
+                 two_sided_emission=True, two_sided=True, light_only=False):
     """Export the visible mesh-like objects of an evaluated depsgraph.
+
+    ``light_only``: the baked colors show the light arriving, as on a white surface
+    (display reflectance 1; the writeback leaves out the emission).
 
     Returns ``(PatchScene, ExportMap)``.  ``selected_only``: only selected objects receive
     colors; the rest of the scene still casts and reflects light.  Raises ValueError when
@@ -403,6 +406,9 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
             if st is not None and st.override_reflectance:
                 rho[:] = np.asarray(st.reflectance, np.float64)
                 rho_d[:] = rho
+                textured = []
+            if light_only:                    # shown as a white surface would show it
+                rho_d[:] = 1.0
                 textured = []
             if st is not None and st.override_emission:
                 le[:] = np.asarray(st.emission, np.float64) * st.emission_strength

@@ -273,7 +273,9 @@ class RADIOSITY_OT_preview_material(bpy.types.Operator):
     def execute(self, context):
         obs = target_objects(context)
         if self.action == "ADD":
-            n = _viewport.add_preview_to_objects(obs, context.scene.radiosity.attribute_name)
+            st = context.scene.radiosity
+            n = _viewport.add_preview_to_objects(obs, st.attribute_name,
+                                                 light_only=st.content == "LIGHT")
             self.report({"INFO"}, f"Preview added to {n} material(s)")
         else:
             n = _viewport.remove_preview_from_objects(obs)

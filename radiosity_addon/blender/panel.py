@@ -73,6 +73,7 @@ class VIEW3D_PT_radiosity_output(bpy.types.Panel):
         col.use_property_split = True
         col.use_property_decorate = False
         col.prop(st, "attribute_name")
+        col.prop(st, "content")
         col.prop(st, "domain")
         col.prop(st, "data_type")
         col.prop(st, "exposure")

@@ -25,6 +25,10 @@ from . import writeback as _writeback
 
 METHODS = {"PROGRESSIVE": "progressive", "JACOBI": "jacobi", "GAUSS_SEIDEL": "gauss-seidel", "SOR": "sor"}
 FORM_FACTORS = {"MONTECARLO": "montecarlo", "HEMICUBE": "hemicube"}
+#: What the attribute holds: FULL, the color a diffuse surface shows (albedo x light +
+#: emission); LIGHT, the light arriving as a white surface shows it (irradiance / pi,
+#: Cycles' Diffuse bake with Color off), to be multiplied by the textures' albedo.
+CONTENTS = ("FULL", "LIGHT")
 
 
 class BakeError(Exception):
@@ -52,6 +56,7 @@ class BakeSettings:
     two_sided_emission: bool = True   # glowing faces emit from their backs too, as in Cycles
     two_sided: bool = True            # faces reflect on both sides, as in Cycles
     attribute_name: str = "Radiosity"
+    content: str = "FULL"             # FULL: the color a diffuse surface shows; LIGHT: light only
     domain: str = "CORNER"
     data_type: str = "FLOAT_COLOR"
     exposure: float = 0.0
@@ -85,6 +90,8 @@ class BakeSettings:
             raise BakeError(f"unknown solver {self.method!r} (one of {', '.join(METHODS)})")
         if self.form_factors not in FORM_FACTORS:
             raise BakeError(f"unknown form-factor method {self.form_factors!r}")
+        if self.content not in CONTENTS:
+            raise BakeError(f"unknown bake content {self.content!r} (one of {', '.join(CONTENTS)})")
         if self.domain not in _writeback.DOMAINS:
             raise BakeError(f"unknown domain {self.domain!r} (CORNER or POINT)")
         if self.data_type not in _writeback.COLOR_TYPES:
@@ -308,7 +315,7 @@ class BakeJob:
             self.patch_scene, self.emap = _export.export_scene(
                 dg, view_layer=self.view_layer, selected_only=st.selected_only,
                 attribute_name=st.attribute_name, two_sided_emission=st.two_sided_emission,
-                two_sided=st.two_sided)
+                two_sided=st.two_sided, light_only=st.content == "LIGHT")
         except ValueError as exc:
             raise BakeError(str(exc)) from None
         self.warnings.extend(self.emap.warnings)
@@ -385,7 +392,8 @@ class BakeJob:
                                         data_type=st.data_type, solution=solution,
                                         samples=st.direct_samples, seed=st.seed,
                                         final_gather=int(st.gather_bounces) if st.final_gather else 0,
-                                        gather_samples=st.gather_samples)
+                                        gather_samples=st.gather_samples,
+                                        light_only=st.content == "LIGHT")
 
     # -- helpers -------------------------------------------------------------
     def _warn_coarse(self, solution):

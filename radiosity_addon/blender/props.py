@@ -146,6 +146,17 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
                       default=0, min=0)
     attribute_name: StringProperty(name="Attribute", description="Name of the color attribute to write",
                                    default="Radiosity")
+    content: EnumProperty(
+        name="Content",
+        description="What the baked attribute holds",
+        items=[
+            ("FULL", "Full", "The color a diffuse surface shows: its albedo (textures included) "
+             "times the light, plus its emission"),
+            ("LIGHT", "Light Only", "The light arriving, as a white surface shows it (Cycles' "
+             "Diffuse bake with Color off): to be multiplied by the textures, which keep their detail"),
+        ],
+        default="FULL",
+    )
     domain: EnumProperty(
         name="Domain",
         items=[

@@ -7,12 +7,15 @@
   EEVEE show the bake too.  The previous active output's name is kept in the material's
   custom property ``radiosity_preview_output``; removing the preview deletes exactly the
   nodes it added (their names start with ``Radiosity Preview``) and re-activates it.
+  For a *Light Only* bake the Emission color is the material's own base color (its
+  texture included) times the attribute: textures lit by the bake.
 """
 
 from __future__ import annotations
 
 import bpy
 
+from . import materials as _materials
 from .materials import PREVIEW_KEY as _KEY
 from .materials import PREVIEW_TAG
 
@@ -56,8 +59,34 @@ def _has_preview(mat):
     return mat.node_tree is not None and any(n.name.startswith(PREVIEW_TAG) for n in mat.node_tree.nodes)
 
 
-def add_preview(material, attribute_name):
-    """Add the preview node setup to a material; False if it already has one."""
+def base_color_socket(tree, output):
+    """The base color input (Principled Base Color, Diffuse Color) of the BSDF feeding
+    ``output``'s Surface, or None."""
+    if output is None:
+        return None
+    try:
+        src = _materials._linked_from(output.inputs["Surface"])
+    except (_materials._NotUnderstood, KeyError):
+        return None
+    if src is None:
+        return None
+    node = src[0]
+    if node.bl_idname == "ShaderNodeBsdfPrincipled":
+        return node.inputs.get("Base Color")
+    if node.bl_idname == "ShaderNodeBsdfDiffuse":
+        return node.inputs.get("Color")
+    return None
+
+
+def _socket(sockets, identifier):
+    return next(s for s in sockets if s.identifier == identifier)
+
+
+def add_preview(material, attribute_name, light_only=False):
+    """Add the preview node setup to a material; False if it already has one.
+
+    ``light_only``: the attribute holds the light only; the Emission color is the
+    material's base color (what feeds it, a texture included) times the attribute."""
     tree = material.node_tree
     if tree is None:
         if bpy.app.version < (5, 0, 0):
@@ -76,7 +105,26 @@ def add_preview(material, attribute_name):
     out.name = out.label = PREVIEW_TAG + " Output"
     x, y = (prev.location.x, prev.location.y - 300) if prev is not None else (300, 0)
     attr.location, emit.location, out.location = (x - 400, y), (x - 200, y), (x, y)
-    tree.links.new(attr.outputs["Color"], emit.inputs["Color"])
+    base = base_color_socket(tree, prev) if light_only else None
+    if light_only:
+        mix = tree.nodes.new("ShaderNodeMix")
+        mix.name = mix.label = PREVIEW_TAG + " Multiply"
+        mix.data_type = "RGBA"
+        mix.blend_type = "MULTIPLY"
+        mix.location = (x - 300, y - 150)
+        _socket(mix.inputs, "Factor_Float").default_value = 1.0
+        a, b = _socket(mix.inputs, "A_Color"), _socket(mix.inputs, "B_Color")
+        if base is not None and base.is_linked:
+            link = base.links[0]
+            tree.links.new(link.from_socket, a)
+        elif base is not None:
+            a.default_value = tuple(base.default_value)
+        else:
+            a.default_value = (1.0, 1.0, 1.0, 1.0)
+        tree.links.new(attr.outputs["Color"], b)
+        tree.links.new(_socket(mix.outputs, "Result_Color"), emit.inputs["Color"])
+    else:
+        tree.links.new(attr.outputs["Color"], emit.inputs["Color"])
     tree.links.new(emit.outputs["Emission"], out.inputs["Surface"])
     for node in tree.nodes:
         if node.bl_idname == "ShaderNodeOutputMaterial":
@@ -100,18 +148,18 @@ def remove_preview(material):
     return True
 
 
-def preview_material(attribute_name):
+def preview_material(attribute_name, light_only=False):
     """The shared material given to objects without materials while the preview is on."""
     mat = bpy.data.materials.get(PREVIEW_MATERIAL)
     if mat is None:
         mat = bpy.data.materials.new(PREVIEW_MATERIAL)
         mat["radiosity_preview_only"] = True
     if not _has_preview(mat):
-        add_preview(mat, attribute_name)
+        add_preview(mat, attribute_name, light_only)
     return mat
 
 
-def add_preview_to_objects(objects, attribute_name):
+def add_preview_to_objects(objects, attribute_name, light_only=False):
     """Add the preview to the materials of ``objects``; objects without a material get
     the shared preview material (removed again by :func:`remove_preview_from_objects`)."""
     n = 0
@@ -122,12 +170,12 @@ def add_preview_to_objects(objects, attribute_name):
         slots_empty = len(ob.material_slots) == 0 or all(s.material is None for s in ob.material_slots)
         if slots_empty:
             if len(ob.data.materials) == 0:
-                ob.data.materials.append(preview_material(attribute_name))
+                ob.data.materials.append(preview_material(attribute_name, light_only))
                 ob.data["radiosity_preview_slot"] = True
                 n += 1
             continue
         for m in mats:
-            if m.library is None and add_preview(m, attribute_name):
+            if m.library is None and add_preview(m, attribute_name, light_only):
                 n += 1
     return n
 

@@ -30,12 +30,14 @@ def local_object(name):
 
 def object_colors(scene, emap, tri_radiance=None, *, domain="CORNER", exposure=0.0,
                   angle_deg=30.0, data_type="FLOAT_COLOR", solution=None, samples=64, seed=0,
-                  final_gather=True, gather_samples=256):
+                  final_gather=True, gather_samples=256, light_only=False):
     """{object name: (N, 4) float32 RGBA} for every object the map says to write.
 
     With ``solution`` (the final colors) direct light is evaluated at the corners
     (:func:`core.corner_radiance`, ``samples`` shadow rays per source and corner); with only
     ``tri_radiance`` (previews) the per-patch radiance is reconstructed at the corners.
+    ``light_only``: the light arriving, as a white surface shows it (the scene's display
+    reflectance is 1 then, see ``export_scene(light_only=True)``): the emission is left out.
     """
     if domain not in DOMAINS:
         raise WriteError(f"domain must be one of {DOMAINS}, got {domain!r}")
@@ -47,6 +49,13 @@ def object_colors(scene, emap, tri_radiance=None, *, domain="CORNER", exposure=0
     if solution is not None:
         cv = corner_radiance(scene, solution, angle_deg, samples=samples, seed=seed,
                              final_gather=final_gather, gather_samples=gather_samples)   # (T,3,3)
+        if light_only:
+            cv = np.maximum(cv - scene.emission[:, None, :], 0.0)
+    elif light_only and tri_radiance is not None:
+        # Preview: the patch radiance L = Le + rho E / pi, as the light E / pi.
+        rho = scene.reflectance
+        tri_radiance = np.where(rho > 0, np.maximum(tri_radiance - scene.emission, 0.0)
+                                / np.maximum(rho, 1e-12), 0.0)
     if domain == "CORNER" or solution is not None:
         if solution is None:
             cv = corner_values(scene, tri_radiance, angle_deg)      # (T,3,3)

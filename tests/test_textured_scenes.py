@@ -1,0 +1,179 @@
+"""Textured scenes (issue 14): light-only bakes, textured material inputs, alpha
+cut-outs, against Cycles' own bake (tests/cycles_ref.py).
+
+Errors are noise-corrected: with two Cycles bakes R1, R2 of different seeds,
+sqrt(mean((X - R1)(X - R2))) / mean(R) estimates the add-on's own error without the
+reference's noise.
+"""
+
+import numpy as np
+import pytest
+
+from conftest import color_array, diffuse, grid_mesh, new_material
+
+pytest.importorskip("bpy")
+pytestmark = pytest.mark.blender
+
+from cycles_ref import cycles_bake  # noqa: E402
+
+LIGHT_PASS = dict(bake_type="DIFFUSE", pass_filter={"DIRECT", "INDIRECT"})
+
+
+def corrected_error(x, r1, r2):
+    """sqrt(mean((x - r1)(x - r2))) / mean(r): the error of x without the reference noise."""
+    m = float(np.mean((x - r1) * (x - r2)))
+    return float(np.sqrt(max(m, 0.0)) / np.mean(0.5 * (r1 + r2)))
+
+
+def cycles_pair(bpy, objects, samples, **kw):
+    a = cycles_bake(bpy, objects, samples=samples, seed=1, **kw)
+    b = cycles_bake(bpy, objects, samples=samples, seed=2, **kw)
+    return (np.concatenate([a[o.name] for o in objects]),
+            np.concatenate([b[o.name] for o in objects]))
+
+
+def addon(bpy, objects, **kw):
+    from radiosity_addon.blender.pipeline import BakeSettings, bake
+
+    kw.setdefault("domain", "POINT")
+    kw.setdefault("show_in_viewport", False)
+    st = BakeSettings.from_scene(bpy.context.scene, **kw)
+    report = bake(bpy.context.scene, settings=st)
+    return np.concatenate([color_array(o.data, st.attribute_name)[:, :3] for o in objects]
+                          ).astype(np.float64), report
+
+
+def planar_uv(ob, lo=-1.0, size=2.0, axes=(0, 1)):
+    me = ob.data
+    uv = me.uv_layers.new(name="UVMap")
+    lv = np.empty(len(me.loops), np.int64)
+    me.loops.foreach_get("vertex_index", lv)
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3)[lv][:, list(axes)]
+    uv.uv.foreach_set("vector", ((co - lo) / size).astype(np.float32).ravel())
+
+
+def image(bpy, name, rgba):
+    h, w = rgba.shape[:2]
+    img = bpy.data.images.new(name, w, h, alpha=rgba.shape[2] == 4)
+    img.pixels.foreach_set(np.ascontiguousarray(rgba, np.float32).ravel())
+    img.pack()
+    return img
+
+
+def stripes(bpy, n=16):
+    c = (np.arange(n) + 0.5) / n
+    U, V = np.meshgrid(c, c, indexing="xy")
+    pix = np.ones((n, n, 4))
+    pix[..., 0] = 0.1 + 0.85 * U
+    pix[..., 1] = 0.1 + 0.3 * (np.sin(6 * np.pi * V) > 0)
+    pix[..., 2] = 0.9 - 0.8 * V
+    return image(bpy, "Stripes", pix)
+
+
+def textured_material(bpy, img, bsdf="ShaderNodeBsdfDiffuse"):
+    mat = new_material(bpy, "Textured")
+    nt = mat.node_tree
+    nt.nodes.remove(nt.nodes["Principled BSDF"])
+    b = nt.nodes.new(bsdf)
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    nt.links.new(tex.outputs["Color"], b.inputs["Color" if "Diffuse" in bsdf else "Base Color"])
+    nt.links.new(b.outputs[0], nt.nodes["Material Output"].inputs["Surface"])
+    return mat
+
+
+def add_light(bpy, kind, loc, **props):
+    ld = bpy.data.lights.new("Lamp", kind)
+    for k, v in props.items():
+        setattr(ld, k, v)
+    ob = bpy.data.objects.new("Lamp", ld)
+    ob.location = loc
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def textured_room(bpy, n=12):
+    """A stripe-textured floor, a white wall and a glowing panel (its light only goes
+    into a light-only bake as light arriving), under an area light."""
+    floor = grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), n, textured_material(bpy, stripes(bpy)))
+    planar_uv(floor)
+    wall = grid_mesh(bpy, "Wall", (-1, 1, 0), (2, 0, 0), (0, 0, 1.5), n, diffuse(bpy, "W", (0.85, 0.6, 0.4)))
+    from conftest import emission
+    grid_mesh(bpy, "Panel", (0.6, -0.9, 0.9), (0, 0.3, 0), (0.3, 0, 0), 1, emission(bpy, "Glow", (1, 1, 1), 3.0))
+    add_light(bpy, "AREA", (0, -0.3, 1.2), energy=60.0, shape="SQUARE", size=0.5)
+    bpy.context.view_layer.update()
+    return floor, wall
+
+
+# ---------------------------------------------------------------- light only
+def test_light_only_matches_cycles_diffuse_bake_without_color(bpy_clean):
+    """Content = Light Only against Cycles' Diffuse bake with Color off (direct +
+    indirect), per vertex on a textured floor and a colored wall."""
+    bpy = bpy_clean
+    floor, wall = textured_room(bpy)
+    r1, r2 = cycles_pair(bpy, [floor, wall], 256, **LIGHT_PASS)
+    x, _ = addon(bpy, [floor, wall], content="LIGHT")
+    full, _ = addon(bpy, [floor, wall], content="FULL")
+    err = corrected_error(x, r1, r2)
+    ratio = x.mean() / (0.5 * (r1 + r2)).mean()
+    print(f"\n[light only] noise-corrected relative error {err:.4f}, add-on/Cycles {ratio:.4f}; "
+          f"full/light mean {full.mean() / x.mean():.3f}")
+    assert err < 0.03 and abs(ratio - 1) < 0.02, (err, ratio)
+    # The full bake is darker (albedo < 1): light only is not the full colors.
+    assert full.mean() < 0.8 * x.mean()
+
+
+def test_full_is_albedo_times_light_only_per_corner(bpy_clean):
+    """On diffuse surfaces Full = albedo (the texture at each corner) x Light Only."""
+    bpy = bpy_clean
+    floor, wall = textured_room(bpy, n=6)
+    kw = dict(domain="CORNER", rays_per_patch=64, gather_samples=64, direct_samples=16)
+    light, _ = addon(bpy, [floor], content="LIGHT", **kw)
+    full, _ = addon(bpy, [floor], content="FULL", **kw)
+    from radiosity_addon.blender.export import export_scene
+    ps, emap = export_scene(bpy.context.evaluated_depsgraph_get(), view_layer=bpy.context.view_layer)
+    o = next(o for o in emap.objects if o.name == "Floor")
+    s = slice(o.tri_start, o.tri_stop)
+    rho = np.zeros((o.corners, 3))
+    rho[emap.tri_loops[s].ravel()] = ps.display_reflectance[s].reshape(-1, 3)
+    assert np.ptp(rho[:, 0]) > 0.5                                     # textured
+    np.testing.assert_allclose(full, rho * light, rtol=1e-4, atol=1e-6)
+
+
+def test_light_only_preview_multiplies_base_color_by_the_bake(bpy_clean):
+    bpy = bpy_clean
+    floor, wall = textured_room(bpy, n=4)
+    st = bpy.context.scene.radiosity
+    st.content = "LIGHT"
+    with bpy.context.temp_override(selected_objects=[floor, wall], active_object=floor):
+        bpy.ops.radiosity.preview_material(action="ADD")
+    nt = floor.active_material.node_tree
+    out = nt.get_output_node("ALL")
+    assert out.name.startswith("Radiosity Preview")
+    emit = out.inputs["Surface"].links[0].from_node
+    mix = emit.inputs["Color"].links[0].from_node
+    assert mix.bl_idname == "ShaderNodeMix" and mix.blend_type == "MULTIPLY"
+    a = next(s for s in mix.inputs if s.identifier == "A_Color")
+    b = next(s for s in mix.inputs if s.identifier == "B_Color")
+    assert a.links[0].from_node.bl_idname == "ShaderNodeTexImage"     # the texture
+    assert b.links[0].from_node.layer_name == st.attribute_name        # times the bake
+    # The unlinked base color of the wall's Diffuse BSDF is copied.
+    wmix = [n for n in wall.active_material.node_tree.nodes if n.bl_idname == "ShaderNodeMix"][0]
+    wa = next(s for s in wmix.inputs if s.identifier == "A_Color")
+    assert tuple(wa.default_value)[:3] == pytest.approx((0.85, 0.6, 0.4))
+    # A bake reads the material under the preview, not the preview itself.
+    x, _ = addon(bpy, [floor], content="FULL", rays_per_patch=32, gather_samples=32, direct_samples=8)
+    assert x[:, 0].std() > 0.05
+    with bpy.context.temp_override(selected_objects=[floor, wall], active_object=floor):
+        bpy.ops.radiosity.preview_material(action="REMOVE")
+    assert not any(n.name.startswith("Radiosity Preview") for n in nt.nodes)
+
+
+def test_cli_content_option():
+    from radiosity_addon import cli
+    p = cli.build_parser()
+    assert cli.settings_overrides(p.parse_args(["x.blend", "--content", "light"]), {})["content"] == "LIGHT"
+    assert cli.settings_overrides(p.parse_args(["x.blend", "--content", "full"]), {})["content"] == "FULL"
+    assert "content" not in cli.settings_overrides(p.parse_args(["x.blend"]), {})
