@@ -177,3 +177,92 @@ def test_cli_content_option():
     assert cli.settings_overrides(p.parse_args(["x.blend", "--content", "light"]), {})["content"] == "LIGHT"
     assert cli.settings_overrides(p.parse_args(["x.blend", "--content", "full"]), {})["content"] == "FULL"
     assert "content" not in cli.settings_overrides(p.parse_args(["x.blend"]), {})
+
+
+# ---------------------------------------------------------------- textured material inputs
+def data_image(bpy, name, rgba):
+    img = image(bpy, name, rgba)
+    img.colorspace_settings.name = "Non-Color"
+    return img
+
+
+def metal_rough_material(bpy, variant):
+    """A Principled BSDF whose inputs are driven by textures, as glTF's importer builds them
+    (metallicRoughness texture -> Separate Color: Green -> Roughness (x factor), Blue ->
+    Metallic), or a grey map into Specular IOR Level and its alpha into Coat Weight."""
+    n = 8
+    c = (np.arange(n) + 0.5) / n
+    U, V = np.meshgrid(c, c, indexing="xy")
+    mat = new_material(bpy, "MetalRough")
+    nt = mat.node_tree
+    p = nt.nodes["Principled BSDF"]
+    p.inputs["Base Color"].default_value = (0.8, 0.6, 0.4, 1.0)
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    uvn = nt.nodes.new("ShaderNodeUVMap")
+    uvn.uv_map = "UVMap"
+    nt.links.new(uvn.outputs["UV"], tex.inputs["Vector"])
+    pix = np.ones((n, n, 4))
+    if variant == "gltf":
+        pix[..., 0] = 0.0
+        pix[..., 1] = 0.1 + 0.8 * V                              # roughness
+        pix[..., 2] = (np.floor(U * n / 2) % 2 == 0) * 1.0       # metallic stripes
+        tex.image = data_image(bpy, "MR", pix)
+        sep = nt.nodes.new("ShaderNodeSeparateColor")
+        nt.links.new(tex.outputs["Color"], sep.inputs[0])
+        nt.links.new(sep.outputs["Blue"], p.inputs["Metallic"])
+        mul = nt.nodes.new("ShaderNodeMath")
+        mul.operation = "MULTIPLY"
+        mul.inputs[1].default_value = 0.9
+        nt.links.new(sep.outputs["Green"], mul.inputs[0])
+        nt.links.new(mul.outputs[0], p.inputs["Roughness"])
+    else:
+        pix[..., :3] = (0.2 + 0.8 * U)[..., None]                 # specular level 0.2..1
+        pix[..., 3] = (np.floor(V * n / 2) % 2 == 0) * 0.8        # coat 0 / 0.8
+        tex.image = data_image(bpy, "SpecCoat", pix)
+        p.inputs["Roughness"].default_value = 0.2
+        p.inputs["IOR"].default_value = 2.0
+        nt.links.new(tex.outputs["Color"], p.inputs["Specular IOR Level"])
+        nt.links.new(tex.outputs["Alpha"], p.inputs["Coat Weight"])
+        tr = nt.nodes.new("ShaderNodeMath")
+        tr.operation = "MULTIPLY"
+        tr.inputs[1].default_value = 0.5
+        nt.links.new(tex.outputs["Alpha"], tr.inputs[0])
+        nt.links.new(tr.outputs[0], p.inputs["Transmission Weight"])
+    return mat
+
+
+@pytest.mark.parametrize("variant", ["gltf", "spec_coat_transmission"])
+def test_textured_principled_inputs_match_cycles(bpy_clean, variant):
+    """Metallic / Roughness (glTF's split through Separate Color) or Specular IOR Level,
+    Coat and Transmission driven by textures: read per corner, as Cycles bakes them."""
+    bpy = bpy_clean
+    plane = grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), 16, metal_rough_material(bpy, variant))
+    planar_uv(plane)
+    ld = add_light(bpy, "SUN", (0, 0, 2), energy=3.0)
+    ld.rotation_euler = (0.5, 0.2, 0.0)
+    bpy.context.view_layer.update()
+    r1, r2 = cycles_pair(bpy, [plane], 64)
+    x, report = addon(bpy, [plane])
+    err = corrected_error(x, r1, r2)
+    ratio = x.mean() / (0.5 * (r1 + r2)).mean()
+    print(f"\n[{variant}] noise-corrected relative error {err:.4f}, add-on/Cycles {ratio:.4f}, "
+          f"min/max {x.min():.3f}/{x.max():.3f}")
+    assert err < 0.02 and abs(ratio - 1) < 0.01, (err, ratio)
+    assert not any("not read" in w or "does not read" in w for w in report.warnings), report.warnings
+
+
+def test_unread_texture_inputs_are_named_in_a_warning(bpy_clean):
+    bpy = bpy_clean
+    mat = new_material(bpy, "Bumpy")
+    nt = mat.node_tree
+    p = nt.nodes["Principled BSDF"]
+    noise = nt.nodes.new("ShaderNodeTexNoise")
+    nt.links.new(noise.outputs["Fac"], p.inputs["Roughness"])
+    bump = nt.nodes.new("ShaderNodeBump")
+    nt.links.new(bump.outputs["Normal"], p.inputs["Normal"])
+    grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), 2, mat)
+    add_light(bpy, "SUN", (0, 0, 2), energy=3.0)
+    from radiosity_addon.blender.export import export_scene
+    _, emap = export_scene(bpy.context.evaluated_depsgraph_get(), view_layer=bpy.context.view_layer)
+    w = [m for m in emap.warnings if "does not read" in m]
+    assert len(w) == 1 and "'Bumpy'" in w[0] and "Roughness" in w[0] and "Normal" in w[0], emap.warnings

@@ -193,6 +193,7 @@ class _MaterialTable:
         self.names = ["(no material)"]
         self.default = _materials.default_material()
         self.not_understood = []
+        self.unread = []         # "material: node: input" not read (their own value used)
 
     def get(self, material):
         if material is None:
@@ -203,6 +204,7 @@ class _MaterialTable:
             info = _materials.interpret(orig)
             if not info.understood:
                 self.not_understood.append(orig.name)
+            self.unread.extend(f"'{orig.name}' ({u})" for u in info.unread)
             self.infos[key] = (len(self.names), info)
             self.names.append(orig.name)
         return self.infos[key]
@@ -233,12 +235,35 @@ class _Sampler:
                 self._means[key] = lin.reshape(-1, 3).mean(axis=0)
         return self._pixels[key], self._means[key]
 
+    def alpha(self, image):
+        """(h, w, 1) alpha values of an image as stored (1 without an alpha channel), or None."""
+        key = ("alpha", (image.original or image).as_pointer())
+        if key not in self._pixels:
+            self._pixels[key] = _materials.image_alpha(image)
+        return self._pixels[key]
+
     def bind(self, mesh: _MeshData, tri_sel, corners=False):
         """``sample(source)``: (n, 3) values per selected triangle, or with ``corners``
         (3n, 3) per corner (corner k of triangle i at row 3i + k)."""
         n = len(tri_sel) * (3 if corners else 1)
 
+        def sample_alpha(src):
+            _, image, uvname, interp, ext = src
+            alpha = self.alpha(image)
+            if alpha is None:
+                return np.ones(n)
+            uv = mesh.uv_corners(uvname) if corners else mesh.uv_points(uvname)
+            if uv is None:
+                return np.full(n, float(alpha.mean()))
+            val = _materials.sample_image(alpha, uv[tri_sel].reshape(-1, 2), interp, ext)[:, 0]
+            return val if corners else val.reshape(-1, 3).mean(axis=1)
+
         def sample(src):
+            if src[0] == "PRINCIPLED":
+                # A Principled BSDF's share of its base color, from textured inputs.
+                _, which, exprs = src
+                vals = [_materials.evaluate_scalar(e, n, sample, sample_alpha) for e in exprs]
+                return np.repeat(_materials.principled_factor(which, vals)[:, None], 3, axis=1)
             if src[0] == "IMAGE":
                 _, image, uvname, interp, ext = src
                 pix, mean = self.pixels(image)
@@ -474,6 +499,9 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     if mats.not_understood:
         warnings.insert(0, "materials not understood, using their viewport color: "
                         + ", ".join(sorted(set(mats.not_understood))))
+    if mats.unread:
+        warnings.insert(0, "material inputs driven by nodes the bake does not read (their own "
+                        "values used): " + ", ".join(mats.unread))
     _warn_skipped(objects, warnings)
 
     lights = _lights.export_lights(depsgraph, view_layer, warnings)

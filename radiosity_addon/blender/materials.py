@@ -39,6 +39,9 @@ class MaterialInfo:
     #: terms of what the baked color shows (Cycles bakes the diffuse lobe only); None:
     #: the same as ``reflectance``
     display: list | None = None
+    #: inputs driven by nodes the add-on cannot read (their own values stand in): names
+    #: like "Principled BSDF: Normal", for the bake's warning
+    unread: list = field(default_factory=list)
 
     @property
     def emits(self) -> bool:
@@ -104,25 +107,36 @@ def _input(node, *names):
     raise _NotUnderstood
 
 
+def _image_source(node):
+    """("IMAGE", image, uv map, interpolation, extension) of an Image Texture node."""
+    if node.image is None:
+        raise _NotUnderstood
+    uv = ""
+    vec = _linked_from(node.inputs["Vector"])
+    if vec is not None:
+        if vec[0].bl_idname != "ShaderNodeUVMap":
+            raise _NotUnderstood
+        uv = vec[0].uv_map
+    return ("IMAGE", node.image, uv, getattr(node, "interpolation", "Linear"),
+            getattr(node, "extension", "REPEAT"))
+
+
 def _color(socket) -> list:
     src = _linked_from(socket)
     if src is None:
         return constant(socket.default_value)
-    node, out = src
+    return _color_node(*src)
+
+
+def _color_node(node, out) -> list:
+    """Terms of a color output socket ``out`` of ``node``."""
     kind = node.bl_idname
     if kind == "ShaderNodeRGB":
         return constant(node.outputs[0].default_value)
     if kind == "ShaderNodeTexImage":
-        if node.image is None or out.name != "Color":
+        if out.name != "Color":
             raise _NotUnderstood
-        uv = ""
-        vec = _linked_from(node.inputs["Vector"])
-        if vec is not None:
-            if vec[0].bl_idname != "ShaderNodeUVMap":
-                raise _NotUnderstood
-            uv = vec[0].uv_map
-        return [(np.ones(3), (("IMAGE", node.image, uv, getattr(node, "interpolation", "Linear"),
-                                getattr(node, "extension", "REPEAT")),))]
+        return [(np.ones(3), (_image_source(node),))]
     if kind == "ShaderNodeVertexColor":
         if out.name != "Color":
             raise _NotUnderstood
@@ -190,6 +204,128 @@ def _scalar(node, names, default):
     return default
 
 
+# A scalar expression, read per corner / per face like a color term:
+#   ("CONST", v) | ("CHAN", terms, channel 0..2 or "LUM") | ("ALPHA", image source)
+#   | ("MATH", operation, a, b, clamp)
+_MATH = {"ADD", "SUBTRACT", "MULTIPLY", "DIVIDE", "MINIMUM", "MAXIMUM", "POWER"}
+#: Rec. 709 luminance: Cycles' color -> float conversion in the default scene space.
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+def _scalar_expr(socket):
+    """The scalar expression feeding a float input; raises _NotUnderstood."""
+    src = _linked_from(socket)
+    if src is None:
+        return ("CONST", float(socket.default_value))
+    node, out = src
+    kind = node.bl_idname
+    if kind == "ShaderNodeValue":
+        return ("CONST", float(node.outputs[0].default_value))
+    if kind == "ShaderNodeTexImage" and out.name == "Alpha":
+        return ("ALPHA", _image_source(node))
+    if kind in ("ShaderNodeSeparateColor", "ShaderNodeSeparateRGB"):
+        if getattr(node, "mode", "RGB") != "RGB":
+            raise _NotUnderstood
+        ch = {"Red": 0, "R": 0, "Green": 1, "G": 1, "Blue": 2, "B": 2}.get(out.name)
+        if ch is None:
+            raise _NotUnderstood
+        return ("CHAN", _color(node.inputs[0]), ch)
+    if kind == "ShaderNodeMath":
+        if node.operation not in _MATH:
+            raise _NotUnderstood
+        return ("MATH", node.operation, _scalar_expr(node.inputs[0]), _scalar_expr(node.inputs[1]),
+                bool(node.use_clamp))
+    if out.type == "RGBA":          # a color into a float input: its luminance
+        return ("CHAN", _color_node(node, out), "LUM")
+    raise _NotUnderstood
+
+
+def _is_const(expr):
+    return expr[0] == "CONST"
+
+
+#: Principled BSDF inputs that set the share of the base color Cycles bakes, in the
+#: order :func:`principled_factor` takes them, with their names (4.x, 3.x) and defaults.
+_PRINCIPLED_INPUTS = (
+    ("Metallic", ("Metallic",), 0.0),
+    ("Transmission", ("Transmission Weight", "Transmission"), 0.0),
+    ("Roughness", ("Roughness",), 0.5),
+    ("IOR", ("IOR",), 1.5),
+    ("Specular IOR Level", ("Specular IOR Level",), 0.5),
+    ("Coat", ("Coat Weight",), 0.0),
+    ("Coat Roughness", ("Coat Roughness",), 0.03),
+    ("Coat IOR", ("Coat IOR",), 1.5),
+)
+#: Inputs that do not change the diffuse color Cycles bakes (or are read elsewhere).
+_PRINCIPLED_IGNORED = {"Base Color", "Emission Color", "Emission", "Emission Strength",
+                       "Tangent", "Anisotropic", "Anisotropic Rotation", "Weight", "Alpha"}
+
+
+def _principled_inputs(node, unread):
+    """Scalar expressions of the _PRINCIPLED_INPUTS; a linked input that cannot be read
+    keeps its own value and is named in ``unread``."""
+    exprs = []
+    for label, names, default in _PRINCIPLED_INPUTS:
+        sock = next((node.inputs.get(n) for n in names if node.inputs.get(n) is not None), None)
+        if sock is None:
+            exprs.append(("CONST", default))
+            continue
+        try:
+            exprs.append(_scalar_expr(sock))
+        except _NotUnderstood:
+            unread.append(label)
+            exprs.append(("CONST", float(sock.default_value)))
+    known = {n for _, names, _ in _PRINCIPLED_INPUTS for n in names} | _PRINCIPLED_IGNORED
+    for sock in node.inputs:
+        if sock.enabled and sock.is_linked and sock.name not in known and sock.name not in unread:
+            unread.append(sock.name)
+    return exprs
+
+
+def _specular_keep_array(roughness, f0):
+    """_specular_keep for arrays (bilinear in the same table)."""
+    r = np.clip(np.asarray(roughness, np.float64), 0.0, 1.0)
+    f = np.clip(np.asarray(f0, np.float64), 0.0, 1.0)
+    by_f0 = np.stack([np.interp(f, _KEEP_F0, row) for row in _KEEP])          # (R, n)
+    i = np.clip(np.searchsorted(_KEEP_ROUGHNESS, r, side="right") - 1, 0, len(_KEEP_ROUGHNESS) - 2)
+    w = (r - _KEEP_ROUGHNESS[i]) / (_KEEP_ROUGHNESS[i + 1] - _KEEP_ROUGHNESS[i])
+    cols = np.arange(len(r))
+    return by_f0[i, cols] * (1.0 - w) + by_f0[i + 1, cols] * w
+
+
+def _f0_array(ior, level):
+    ior = np.maximum(ior, 1.0)
+    return np.minimum(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * np.maximum(level, 0.0), 1.0)
+
+
+def principled_factor(which, values):
+    """(n,) transport or display factor of a Principled BSDF's base color from its
+    _PRINCIPLED_INPUTS values (n,) each: what :func:`_principled` computes per sample."""
+    metallic, transmission, roughness, ior, level, coat, coat_rough, coat_ior = values
+    metallic = np.clip(metallic, 0.0, 1.0)
+    transmission = np.clip(transmission, 0.0, 1.0)
+    dielectric = (1.0 - metallic) * (1.0 - transmission)
+    if which == "transport":
+        return dielectric + metallic * (1.0 - transmission)
+    keep = _specular_keep_array(roughness, _f0_array(ior, level))
+    coat = np.clip(coat, 0.0, 1.0)
+    keep = keep * (1.0 - coat * (1.0 - _specular_keep_array(coat_rough, _f0_array(coat_ior, 0.5))))
+    return dielectric * keep
+
+
+def _principled_terms(node, base, unread):
+    """(transport terms, display terms) of a Principled BSDF with base color terms
+    ``base``: constant factors (:func:`_principled`) unless a texture drives one of its
+    inputs; then a ("PRINCIPLED", which, expressions) source read per corner and face."""
+    exprs = _principled_inputs(node, unread)
+    if all(_is_const(e) for e in exprs):
+        t, d = _principled_from([e[1] for e in exprs])
+        return _scale(base, t), _scale(base, d)
+    exprs = tuple(exprs)
+    return tuple(_product(base, [(np.ones(3), (("PRINCIPLED", which, exprs),))])
+                 for which in ("transport", "display"))
+
+
 def _principled(node):
     """(transport, display) factors on a Principled BSDF's base color.
 
@@ -201,21 +337,28 @@ def _principled(node):
     and an open room with Principled materials, this is 3.4 and 2.6 % from Cycles (the
     base color for both: 3.5 and 4.6 %; the display factor for both: 8.5 and 4.8 %).
     """
-    metallic = min(max(_scalar(node, ("Metallic",), 0.0), 0.0), 1.0)
-    transmission = min(max(_scalar(node, ("Transmission Weight", "Transmission"), 0.0), 0.0), 1.0)
-    roughness = _scalar(node, ("Roughness",), 0.5)
-    f0 = _f0(_scalar(node, ("IOR",), 1.5), _scalar(node, ("Specular IOR Level",), 0.5))
+    return _principled_from([_scalar(node, names, default) for _, names, default in _PRINCIPLED_INPUTS])
+
+
+def _principled_from(values):
+    """:func:`_principled` from the _PRINCIPLED_INPUTS values (floats)."""
+    metallic, transmission, roughness, ior, level, coat, coat_rough, coat_ior = values
+    metallic = min(max(metallic, 0.0), 1.0)
+    transmission = min(max(transmission, 0.0), 1.0)
+    f0 = _f0(ior, level)
     dielectric = (1.0 - metallic) * (1.0 - transmission)
     keep = _specular_keep(roughness, f0)
-    coat = min(max(_scalar(node, ("Coat Weight",), 0.0), 0.0), 1.0)
+    coat = min(max(coat, 0.0), 1.0)
     if coat > 0:
-        keep *= 1.0 - coat * (1.0 - _specular_keep(_scalar(node, ("Coat Roughness",), 0.03),
-                                                   _f0(_scalar(node, ("Coat IOR",), 1.5))))
+        keep *= 1.0 - coat * (1.0 - _specular_keep(coat_rough, _f0(coat_ior)))
     return dielectric + metallic * (1.0 - transmission), dielectric * keep
 
 
-def _shader(socket):
-    """(reflectance terms, display reflectance terms, emission terms) of a shader socket."""
+def _shader(socket, unread=None):
+    """(reflectance terms, display reflectance terms, emission terms) of a shader socket.
+
+    ``unread``: a list that receives "Node: Input" for linked inputs not read."""
+    unread = [] if unread is None else unread
     src = _linked_from(socket)
     if src is None:
         return [], [], []  # nothing connected: black, as in Cycles
@@ -223,24 +366,28 @@ def _shader(socket):
     kind = node.bl_idname
     if kind == "ShaderNodeBsdfPrincipled":
         base = _color(_input(node, "Base Color"))
-        t, d = _principled(node)
-        rho = _scale(base, t)
+        names = []
+        rho, rho_d = _principled_terms(node, base, names)
+        unread.extend(f"{node.name}: {n}" for n in names if f"{node.name}: {n}" not in unread)
         le = _scale(_color(_input(node, "Emission Color", "Emission")),
                     _value(_input(node, "Emission Strength")))
-        return rho, _scale(base, d), le
+        return rho, rho_d, le
     if kind == "ShaderNodeBsdfDiffuse":
         c = _color(_input(node, "Color"))
+        for sock in node.inputs:
+            if sock.enabled and sock.is_linked and sock.name not in ("Color", "Weight"):
+                unread.append(f"{node.name}: {sock.name}")
         return c, c, []
     if kind == "ShaderNodeEmission":
         return [], [], _scale(_color(_input(node, "Color")), _value(_input(node, "Strength")))
     if kind == "ShaderNodeMixShader":
         f = min(max(_value(_input(node, "Fac", "Factor")), 0.0), 1.0)
-        a = _shader(node.inputs[1])
-        b = _shader(node.inputs[2])
+        a = _shader(node.inputs[1], unread)
+        b = _shader(node.inputs[2], unread)
         return tuple(_scale(x, 1.0 - f) + _scale(y, f) for x, y in zip(a, b))
     if kind == "ShaderNodeAddShader":
-        a = _shader(node.inputs[0])
-        b = _shader(node.inputs[1])
+        a = _shader(node.inputs[0], unread)
+        b = _shader(node.inputs[1], unread)
         return tuple(x + y for x, y in zip(a, b))
     raise _NotUnderstood
 
@@ -269,12 +416,13 @@ def interpret(material) -> MaterialInfo:
     if output is None:
         viewport.understood = False
         return viewport
+    unread = []
     try:
-        rho, rho_d, le = _shader(output.inputs["Surface"])
+        rho, rho_d, le = _shader(output.inputs["Surface"], unread)
     except (_NotUnderstood, KeyError, AttributeError, TypeError, ValueError):
         viewport.understood = False
         return viewport
-    return MaterialInfo(name, _prune(rho), _prune(le), display=_prune(rho_d))
+    return MaterialInfo(name, _prune(rho), _prune(le), display=_prune(rho_d), unread=unread)
 
 
 def evaluate(terms, n, sample) -> np.ndarray:
@@ -286,6 +434,28 @@ def evaluate(terms, n, sample) -> np.ndarray:
             val = val * sample(src)
         out += val
     return out
+
+
+def evaluate_scalar(expr, n, sample, sample_alpha) -> np.ndarray:
+    """(n,) values of a scalar expression; ``sample`` as in :func:`evaluate`,
+    ``sample_alpha(image source)`` (n,) alpha values."""
+    kind = expr[0]
+    if kind == "CONST":
+        return np.full(n, expr[1])
+    if kind == "ALPHA":
+        return sample_alpha(expr[1])
+    if kind == "CHAN":
+        rgb = evaluate(expr[1], n, sample)
+        return rgb @ LUMINANCE if expr[2] == "LUM" else rgb[:, expr[2]]
+    _, op, a, b, clamp = expr
+    a = evaluate_scalar(a, n, sample, sample_alpha)
+    b = evaluate_scalar(b, n, sample, sample_alpha)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = {"ADD": lambda: a + b, "SUBTRACT": lambda: a - b, "MULTIPLY": lambda: a * b,
+             "DIVIDE": lambda: np.where(b != 0, a / np.where(b != 0, b, 1), 0.0),
+             "MINIMUM": lambda: np.minimum(a, b), "MAXIMUM": lambda: np.maximum(a, b),
+             "POWER": lambda: np.nan_to_num(np.power(a, b))}[op]()
+    return np.clip(v, 0.0, 1.0) if clamp else v
 
 
 # ---------------------------------------------------------------- images
@@ -315,6 +485,19 @@ def image_pixels(image, as_stored=False):
     if as_stored:
         return rgb, srgb
     return srgb_to_linear(rgb) if srgb else rgb
+
+
+def image_alpha(image):
+    """(h, w, 1) alpha of a bpy Image as stored (all 1 without an alpha channel), or None
+    if it has no pixels."""
+    w, h = image.size
+    if w == 0 or h == 0:
+        return None
+    if image.channels < 4:
+        return np.ones((h, w, 1))
+    buf = np.empty(w * h * image.channels, np.float32)
+    image.pixels.foreach_get(buf)
+    return buf.reshape(h, w, image.channels)[..., 3:4].astype(np.float64)
 
 
 def _texel_index(i, n, extension):
