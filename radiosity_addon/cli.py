@@ -49,6 +49,12 @@ def build_parser():
     out.add_argument("--output", "-o", metavar="OUT.blend", help="save the baked file here")
     out.add_argument("--in-place", action="store_true", help="overwrite the input .blend")
     out.add_argument("--report", metavar="REPORT.json", help="write bake statistics as JSON")
+    out.add_argument("--export-gltf", metavar="OUT.glb",
+                     help="after the bake, write the baked objects as glTF (.glb, or .gltf with "
+                     "separate files): baked colors as COLOR_0, unlit materials")
+    out.add_argument("--gltf-colors", choices=["float", "16bit", "8bit"], default="float",
+                     help="COLOR_0 as linear floats (default; values above 1 survive) or normalized "
+                     "integers under an exposure that fits them")
     out.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     b = p.add_argument_group("bake settings (default: the values saved in the file)")
     b.add_argument("--scene", help="scene name (default: the file's active scene)")
@@ -249,10 +255,14 @@ def main(argv=None):
         if args.report and not _unwritable(args.report):
             _write_report(args.report, {"ok": False, "error": str(exc), "input": src})
         return EXIT_USAGE
+    if args.export_gltf and args.gltf_colors != "float" and not args.export_gltf.lower().endswith(".glb"):
+        _say("error: --gltf-colors 16bit/8bit need a .glb file for --export-gltf")
+        return EXIT_USAGE
     if args.output and os.path.abspath(args.output) == os.path.abspath(src) and not args.in_place:
         _say("error: --output is the input file; pass --in-place to overwrite it")
         return EXIT_USAGE
-    for opt, target in (("--output", args.output), ("--report", args.report)):
+    for opt, target in (("--output", args.output), ("--report", args.report),
+                        ("--export-gltf", args.export_gltf)):
         problem = _unwritable(target)
         if problem:
             _say(f"error: {opt} {target}: {problem}")
@@ -296,8 +306,25 @@ def main(argv=None):
     except RuntimeError as exc:
         _say(f"error: cannot save {saved}: {str(exc).strip().splitlines()[-1]}")
         return EXIT_FAILED
+    gltf_result = None
+    if args.export_gltf:
+        if __package__:
+            from .blender import gltf as _gltf
+        else:
+            from radiosity_addon.blender import gltf as _gltf
+        try:
+            gltf_result = _gltf.export_gltf(
+                args.export_gltf, scene, view_layer, attribute_name=settings.attribute_name,
+                content=settings.content, selected_only=settings.selected_only,
+                colors={"float": "FLOAT", "16bit": "UNORM16", "8bit": "UNORM8"}[args.gltf_colors])
+        except _gltf.GltfError as exc:
+            _say(f"error: {exc}")
+            return EXIT_FAILED
+        for w in gltf_result["warnings"]:
+            _say(f"warning: {w}")
+        _say(f"exported glTF {gltf_result['path']}")
     if args.report:
-        data = dict(report.to_dict(), ok=True, input=src, output=saved,
+        data = dict(report.to_dict(), ok=True, input=src, output=saved, gltf=gltf_result,
                     total_seconds=time.perf_counter() - t0,
                     settings={k: v for k, v in vars(settings).items()})
         _write_report(args.report, data)

@@ -1,4 +1,5 @@
-"""Operators: radiosity.bake (sync execute, modal invoke), cancel, clear, previews.
+"""Operators: radiosity.bake (sync execute, modal invoke), cancel, clear, previews,
+export_gltf.
 
 The modal bake only adds the interactive layer around the pipeline's :class:`BakeJob`:
 the bpy-free solve runs on a worker thread; progress and preview colors come back
@@ -13,8 +14,10 @@ import threading
 import time
 
 import bpy
-from bpy.props import EnumProperty
+from bpy.props import EnumProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper
 
+from . import gltf as _gltf
 from . import pipeline as _pipeline
 from . import viewport as _viewport
 from . import writeback as _writeback
@@ -283,6 +286,41 @@ class RADIOSITY_OT_preview_material(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class RADIOSITY_OT_export_gltf(bpy.types.Operator, ExportHelper):
+    """Export the baked objects as glTF for game engines and web viewers: the baked colors as COLOR_0, unlit materials"""
+    bl_idname = "radiosity.export_gltf"
+    bl_label = "Export glTF"
+    bl_options = {"REGISTER"}
+
+    filename_ext = ".glb"
+    filter_glob: StringProperty(default="*.glb;*.gltf", options={"HIDDEN"})
+    colors: EnumProperty(
+        name="Colors",
+        items=[("FLOAT", "Float", "Linear floats: values above 1 survive (glTF allows them)"),
+               ("UNORM16", "16-bit", "Normalized 16-bit integers, under an exposure that fits them "
+                "(values still above 1 are clipped, and named in a warning)"),
+               ("UNORM8", "8-bit", "Normalized 8-bit integers, under an exposure that fits them")],
+        default="FLOAT")
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and _ACTIVE is None
+
+    def execute(self, context):
+        st = context.scene.radiosity
+        try:
+            res = _gltf.export_gltf(self.filepath, context.scene, context.view_layer,
+                                    attribute_name=st.attribute_name, content=st.content,
+                                    colors=self.colors, selected_only=st.selected_only)
+        except _gltf.GltfError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        for w in res["warnings"]:
+            self.report({"WARNING"}, w)
+        self.report({"INFO"}, f"Exported {len(res['objects'])} object(s) to {res['path']}")
+        return {"FINISHED"}
+
+
 class RADIOSITY_OT_show_in_viewport(bpy.types.Operator):
     """Switch 3D views to Solid shading showing the color attribute, flat lit"""
     bl_idname = "radiosity.show_in_viewport"
@@ -299,4 +337,4 @@ def is_baking():
 
 
 classes = (RADIOSITY_OT_bake, RADIOSITY_OT_cancel, RADIOSITY_OT_clear,
-           RADIOSITY_OT_preview_material, RADIOSITY_OT_show_in_viewport)
+           RADIOSITY_OT_preview_material, RADIOSITY_OT_show_in_viewport, RADIOSITY_OT_export_gltf)

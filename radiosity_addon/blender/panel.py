@@ -87,6 +87,7 @@ class VIEW3D_PT_radiosity_output(bpy.types.Panel):
         op.action = "ADD"
         op = row.operator("radiosity.preview_material", text="", icon="X")
         op.action = "REMOVE"
+        layout.operator("radiosity.export_gltf", icon="EXPORT")
 
 
 class VIEW3D_PT_radiosity_refine(bpy.types.Panel):
