@@ -4,6 +4,7 @@
 
     .venv/bin/python tools/render_baked.py BAKED.blend OUT.png [--attribute Radiosity]
                                            [--resolution 512] [--exposure 0]
+    .venv/bin/python tools/render_baked.py BAKED.glb OUT.png      (a glTF from Export glTF)
 
 Workbench engine, flat lighting, color type Attribute ('VERTEX': the active color
 attribute), no shadows, cavity, outline or specular, view transform Standard: each pixel
@@ -41,8 +42,17 @@ def main(argv) -> int:
     if not os.path.isfile(args.blend):
         print(f"render_baked: no such file: {args.blend}", file=sys.stderr)
         return 2
-    bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend), load_ui=False)
-    scene = bpy.data.scenes[args.scene] if args.scene else bpy.context.scene
+    if args.blend.lower().endswith((".glb", ".gltf")):
+        # A glTF written by Export glTF: Blender's importer puts COLOR_0 in "Color".
+        bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+        bpy.ops.import_scene.gltf(filepath=os.path.abspath(args.blend))
+        scene = bpy.context.scene
+        scene.camera = next((ob for ob in scene.objects if ob.type == "CAMERA"), None)
+        if args.attribute == "Radiosity":
+            args.attribute = "Color"
+    else:
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend), load_ui=False)
+        scene = bpy.data.scenes[args.scene] if args.scene else bpy.context.scene
     if scene.camera is None:
         print(f"render_baked: scene {scene.name!r} has no camera", file=sys.stderr)
         return 1

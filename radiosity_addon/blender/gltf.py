@@ -265,7 +265,7 @@ def _exporter_options(filepath):
     want = dict(filepath=filepath, export_format=fmt, use_selection=True, export_materials="EXPORT",
                 export_vertex_color="MATERIAL", export_all_vertex_colors=False,
                 export_active_vertex_color_when_no_material=True, export_colors=True,
-                export_lights=False, export_apply=False, export_attributes=False,
+                export_lights=False, export_cameras=True, export_apply=False, export_attributes=False,
                 export_extras=False)
     props = bpy.ops.export_scene.gltf.get_rna_type().properties.keys()
     return {k: v for k, v in want.items() if k in props}
@@ -336,6 +336,9 @@ def export_gltf(filepath, scene=None, view_layer=None, *, attribute_name="Radios
             ob.select_set(False)
         for ob in targets:
             ob.select_set(True)
+        cam = scene.camera
+        if cam is not None and cam.name in view_layer.objects:
+            cam.select_set(True)                     # engines and viewers like a camera
         view_layer.objects.active = targets[0]
         opts = _exporter_options(filepath)
         try:
