@@ -266,3 +266,75 @@ def test_unread_texture_inputs_are_named_in_a_warning(bpy_clean):
     _, emap = export_scene(bpy.context.evaluated_depsgraph_get(), view_layer=bpy.context.view_layer)
     w = [m for m in emap.warnings if "does not read" in m]
     assert len(w) == 1 and "'Bumpy'" in w[0] and "Roughness" in w[0] and "Normal" in w[0], emap.warnings
+
+
+# ---------------------------------------------------------------- alpha cut-outs
+def leaf_material(bpy, pattern):
+    """A leaf-like cut-out: an RGBA image, opaque where the leaf is, with round holes and
+    a half-transparent band; through a Principled BSDF's Alpha or mixed with a
+    Transparent BSDF."""
+    n = 32
+    c = (np.arange(n) + 0.5) / n
+    U, V = np.meshgrid(c, c, indexing="xy")
+    pix = np.ones((n, n, 4))
+    pix[..., 0], pix[..., 1], pix[..., 2] = 0.2, 0.5, 0.1
+    leaf = ((U - 0.5) / 0.48) ** 2 + ((V - 0.5) / 0.3) ** 2 < 1.0        # an ellipse
+    holes = ((U - 0.3) ** 2 + (V - 0.5) ** 2 < 0.1 ** 2) | ((U - 0.7) ** 2 + (V - 0.45) ** 2 < 0.07 ** 2)
+    alpha = np.where(leaf & ~holes, 1.0, 0.0)
+    alpha[(np.abs(U - 0.5) < 0.06) & leaf] = 0.5                           # a half-transparent vein
+    pix[..., 3] = alpha
+    img = image(bpy, "Leaf", pix)
+    mat = new_material(bpy, "Leaf")
+    nt = mat.node_tree
+    out = nt.nodes["Material Output"]
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    p = nt.nodes["Principled BSDF"]
+    nt.links.new(tex.outputs["Color"], p.inputs["Base Color"])
+    if pattern == "principled":
+        nt.links.new(tex.outputs["Alpha"], p.inputs["Alpha"])
+    else:
+        nt.nodes.remove(p)
+        d = nt.nodes.new("ShaderNodeBsdfDiffuse")
+        nt.links.new(tex.outputs["Color"], d.inputs["Color"])
+        tr = nt.nodes.new("ShaderNodeBsdfTransparent")
+        mix = nt.nodes.new("ShaderNodeMixShader")
+        nt.links.new(tex.outputs["Alpha"], mix.inputs["Fac"])
+        nt.links.new(tr.outputs[0], mix.inputs[1])
+        nt.links.new(d.outputs[0], mix.inputs[2])
+        nt.links.new(mix.outputs[0], out.inputs["Surface"])
+    return mat
+
+
+def leaf_scene(bpy, pattern, n=24):
+    floor = grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), n, diffuse(bpy, "F", (0.8, 0.8, 0.8)))
+    leaf = grid_mesh(bpy, "Leaf", (-0.6, -0.6, 0.6), (1.2, 0, 0), (0, 1.2, 0), 1, leaf_material(bpy, pattern))
+    planar_uv(leaf, lo=-0.6, size=1.2)
+    sun = add_light(bpy, "SUN", (0, 0, 3), energy=3.0)
+    sun.rotation_euler = (0.25, 0.15, 0.0)
+    world = bpy.data.worlds.new("Sky")
+    bpy.context.scene.world = world
+    if world.node_tree is None:
+        world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.1, 0.12, 0.15, 1.0)
+    bpy.context.view_layer.update()
+    return floor, leaf
+
+
+@pytest.mark.parametrize("pattern", ["principled", "mix_transparent"])
+def test_alpha_cutout_leaf_casts_a_patterned_shadow_like_cycles(bpy_clean, pattern):
+    """A leaf-like alpha-textured quad over a fine floor grid, per floor vertex against
+    Cycles: light passes the holes, half of it the half-transparent vein."""
+    bpy = bpy_clean
+    floor, leaf = leaf_scene(bpy, pattern)
+    r1, r2 = cycles_pair(bpy, [floor], 128)
+    x, report = addon(bpy, [floor])
+    err = corrected_error(x, r1, r2)
+    ratio = x.mean() / (0.5 * (r1 + r2)).mean()
+    ref = 0.5 * (r1 + r2)
+    shadow = ref.mean(axis=1) < 0.5 * ref.mean(axis=1).max()
+    print(f"\n[alpha {pattern}] noise-corrected relative error {err:.4f}, add-on/Cycles {ratio:.4f}, "
+          f"shadowed vertices {shadow.sum()} / {len(shadow)}")
+    assert err < 0.03 and abs(ratio - 1) < 0.01, (err, ratio)
+    # The shadow is patterned (holes and the vein let light through), not the quad's.
+    assert 0 < shadow.sum() < 0.5 * len(shadow)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core import PatchScene
+from ..core import AlphaCutout, PatchScene
 from . import lights as _lights
 from . import materials as _materials
 from .visibility import Visibility
@@ -185,6 +185,60 @@ def _stricter(a, b):
     return a if order[a] >= order[b] else b
 
 
+class _HitAlpha:
+    """The alpha of alpha-tested triangles at ray hits (``AlphaCutout.lookup``), NumPy only:
+    groups of triangles (one material on one object) with their resolved expression."""
+
+    def __init__(self, n_tris):
+        self.group = np.full(n_tris, -1, np.int64)
+        self.local = np.zeros(n_tris, np.int64)
+        self.exprs = []
+
+    def add(self, tris, expr):
+        self.group[tris] = len(self.exprs)
+        self.local[tris] = np.arange(len(tris))
+        self.exprs.append(expr)
+
+    def lookup(self, tri, u, v):
+        tri = np.asarray(tri, np.int64)
+        out = np.ones(len(tri))
+        w = np.column_stack([1.0 - u - v, u, v]).astype(np.float64)
+        g_of = self.group[tri]
+        for g in np.unique(g_of[g_of >= 0]):
+            m = np.flatnonzero(g_of == g)
+            loc = self.local[tri[m]]
+            wm = w[m]
+            n = len(m)
+
+            def at_uv(src):
+                uv = src[4]
+                return None if uv is None else np.einsum("nk,nkc->nc", wm, uv[loc])
+
+            def sample(src):
+                if src[0] == "HIT_IMAGE":
+                    _, pix, mean, _alpha, _uv, interp, ext = src
+                    if pix is None:
+                        return np.ones((n, 3))
+                    uv = at_uv(src)
+                    if uv is None:
+                        return np.broadcast_to(mean, (n, 3))
+                    return _materials.sample_image(pix[0], uv, interp, ext, srgb=pix[1])
+                col = src[1]
+                return np.ones((n, 3)) if col is None else np.einsum("nk,nkc->nc", wm, col[loc])
+
+            def sample_alpha(src):
+                alpha = src[3]
+                if alpha is None:
+                    return np.ones(n)
+                uv = at_uv(src)
+                if uv is None:
+                    return np.full(n, float(alpha.mean()))
+                return _materials.sample_image(alpha, uv, src[5], src[6])[:, 0]
+
+            out[m] = _materials.evaluate_scalar(self.exprs[g], n, sample, sample_alpha)
+        return np.clip(out, 0.0, 1.0)
+
+
 class _MaterialTable:
     """Interprets each material once; hands out global ids for PatchScene.material_index."""
 
@@ -241,6 +295,37 @@ class _Sampler:
         if key not in self._pixels:
             self._pixels[key] = _materials.image_alpha(image)
         return self._pixels[key]
+
+    def resolve(self, expr, mesh: _MeshData, tri_sel, mirrored):
+        """A scalar expression with its image and attribute sources replaced by arrays
+        (pixels; UVs / colors at the corners of the ``tri_sel`` triangles, in the
+        PatchScene's corner order): evaluated later, without bpy, at ray hits."""
+        order = [0, 2, 1] if mirrored else [0, 1, 2]
+
+        def source(src):
+            if src[0] == "IMAGE":
+                _, image, uvname, interp, ext = src
+                pix, mean = self.pixels(image)
+                alpha = self.alpha(image)
+                uv = mesh.uv_corners(uvname)
+                uv = None if uv is None else uv[tri_sel][:, order]
+                return ("HIT_IMAGE", pix, mean, alpha, uv, interp, ext)
+            col = mesh.attribute_colors(src[1], self.exclude, corners=True)
+            return ("HIT_ATTR", None if col is None else col[tri_sel][:, order])
+
+        def terms(ts):
+            return [(c, tuple(source(x) for x in srcs)) for c, srcs in ts]
+
+        def walk(e):
+            kind = e[0]
+            if kind == "CONST":
+                return e
+            if kind == "ALPHA":
+                return ("ALPHA", source(e[1]))
+            if kind == "CHAN":
+                return ("CHAN", terms(e[1]), e[2])
+            return ("MATH", e[1], walk(e[2]), walk(e[3]), e[4])
+        return walk(expr)
 
     def bind(self, mesh: _MeshData, tri_sel, corners=False):
         """``sample(source)``: (n, 3) values per selected triangle, or with ``corners``
@@ -316,6 +401,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     objects = []
     verts, tris, rho_l, le_l, mid_l, rec_l, rhod_l = [], [], [], [], [], [], []
     tri_obj_l, poly_l, loops_l = [], [], []
+    alpha_l = []                # (global triangles, resolved alpha expression)
     n_verts = n_tris = 0
 
     # Curves, text and metaballs also come back as an instance of their own evaluated mesh
@@ -428,6 +514,8 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                         shown, 3 * len(sel), sampler.bind(md, sel, corners=True)).reshape(-1, 3, 3)))
                 le[sel] = _materials.evaluate(info.emission, len(sel), sample)
                 mid[sel] = gid
+                if info.alpha is not None:
+                    alpha_l.append((sel + n_tris, sampler.resolve(info.alpha, md, sel, mirrored)))
             if st is not None and st.override_reflectance:
                 rho[:] = np.asarray(st.reflectance, np.float64)
                 rho_d[:] = rho
@@ -508,11 +596,17 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     scene_bl = getattr(depsgraph, "scene", None)
     sky = _lights.world_radiance(scene_bl.world if scene_bl is not None else None, warnings)
     le = np.concatenate(le_l)
+    alpha = None
+    if alpha_l:
+        hit_alpha = _HitAlpha(n_tris)
+        for tris_a, expr in alpha_l:
+            hit_alpha.add(tris_a, expr)
+        alpha = AlphaCutout(hit_alpha.group >= 0, hit_alpha.lookup)
     scene = PatchScene(np.concatenate(verts), np.concatenate(tris), np.concatenate(rho_l), le,
                        material_index=np.concatenate(mid_l), receives=np.concatenate(rec_l),
                        lights=lights, sky=sky, two_sided_emission=two_sided_emission,
                        two_sided=two_sided,
-                       display_reflectance=_display_reflectance(rhod_l))
+                       display_reflectance=_display_reflectance(rhod_l), alpha=alpha)
     emap = ExportMap(objects=objects, tri_object=np.concatenate(tri_obj_l),
                      tri_polygon=np.concatenate(poly_l), tri_loops=np.concatenate(loops_l),
                      materials=mats.names, warnings=warnings,

@@ -8,7 +8,12 @@ transmission, the specular layer and the coat leave of it, as Cycles bakes it; E
 Color x Emission Strength), Diffuse BSDF (Color), Emission (Color x Strength), Mix Shader and Add Shader of
 these; on color inputs: RGB, Image Texture (optionally through a UV Map node), Color
 Attribute, Attribute (geometry), Mix Color (Mix / Multiply) with a constant factor, and
-Reroutes.  Anything else makes the material *not understood*: it falls back to its
+Reroutes.  On the Principled BSDF's Metallic, Roughness, IOR, Specular IOR Level,
+Transmission and Coat inputs (and Alpha): those color sources' luminance, an Image
+Texture's Alpha, Separate Color channels and Math nodes (scalar expressions, read per
+corner and face; what drives them otherwise is named in ``MaterialInfo.unread``).
+Alpha cut-outs: the Principled BSDF's Alpha and Mix Shaders with a Transparent BSDF
+(``MaterialInfo.alpha``; the exporter makes them a ``core.AlphaCutout``).  Anything else makes the material *not understood*: it falls back to its
 viewport color, and the exporter lists it in one warning.
 """
 
@@ -42,6 +47,9 @@ class MaterialInfo:
     #: inputs driven by nodes the add-on cannot read (their own values stand in): names
     #: like "Principled BSDF: Normal", for the bake's warning
     unread: list = field(default_factory=list)
+    #: scalar expression of the alpha (cut-outs: light passes where it is below 1), or
+    #: None for an opaque material
+    alpha: tuple | None = None
 
     @property
     def emits(self) -> bool:
@@ -381,6 +389,11 @@ def _shader(socket, unread=None):
     if kind == "ShaderNodeEmission":
         return [], [], _scale(_color(_input(node, "Color")), _value(_input(node, "Strength")))
     if kind == "ShaderNodeMixShader":
+        other = _transparent_mix(node)
+        if other is not None:
+            # Mixed with a Transparent BSDF: the mix is the alpha (see _alpha_expr); where
+            # the surface is there, it is the other shader.
+            return _shader(node.inputs[other], unread)
         f = min(max(_value(_input(node, "Fac", "Factor")), 0.0), 1.0)
         a = _shader(node.inputs[1], unread)
         b = _shader(node.inputs[2], unread)
@@ -390,6 +403,42 @@ def _shader(socket, unread=None):
         b = _shader(node.inputs[1], unread)
         return tuple(x + y for x, y in zip(a, b))
     raise _NotUnderstood
+
+
+def _transparent_mix(node):
+    """For a Mix Shader with a (white) Transparent BSDF on one side: the index of the
+    input on the other side (1 or 2); else None."""
+    for t, other in ((1, 2), (2, 1)):
+        src = _linked_from(node.inputs[t])
+        if src is not None and src[0].bl_idname == "ShaderNodeBsdfTransparent":
+            return other
+    return None
+
+
+def _alpha_expr(socket):
+    """Scalar expression of the alpha of the shader feeding ``socket`` (None: opaque):
+    a Principled BSDF's Alpha, and Mix Shaders with a Transparent BSDF (Fac, or 1 - Fac
+    when the Transparent BSDF is the second shader), multiplied along the way."""
+    src = _linked_from(socket)
+    if src is None:
+        return None
+    node = src[0]
+    if node.bl_idname == "ShaderNodeBsdfPrincipled":
+        sock = node.inputs.get("Alpha")
+        if sock is None:
+            return None
+        expr = _scalar_expr(sock)
+        return None if expr == ("CONST", 1.0) or (expr[0] == "CONST" and expr[1] >= 1.0) else expr
+    if node.bl_idname == "ShaderNodeMixShader":
+        other = _transparent_mix(node)
+        if other is None:
+            return None
+        fac = _scalar_expr(_input(node, "Fac", "Factor"))
+        fac = ("MATH", "MINIMUM", ("MATH", "MAXIMUM", fac, ("CONST", 0.0), False), ("CONST", 1.0), False)
+        here = fac if other == 2 else ("MATH", "SUBTRACT", ("CONST", 1.0), fac, False)
+        inner = _alpha_expr(node.inputs[other])
+        return here if inner is None else ("MATH", "MULTIPLY", here, inner, False)
+    return None
 
 
 def _prune(terms):
@@ -422,7 +471,13 @@ def interpret(material) -> MaterialInfo:
     except (_NotUnderstood, KeyError, AttributeError, TypeError, ValueError):
         viewport.understood = False
         return viewport
-    return MaterialInfo(name, _prune(rho), _prune(le), display=_prune(rho_d), unread=unread)
+    try:
+        alpha = _alpha_expr(output.inputs["Surface"])
+    except (_NotUnderstood, KeyError, AttributeError, TypeError, ValueError):
+        alpha = None
+        unread.append("Alpha")
+    return MaterialInfo(name, _prune(rho), _prune(le), display=_prune(rho_d), unread=unread,
+                        alpha=alpha)
 
 
 def evaluate(terms, n, sample) -> np.ndarray:

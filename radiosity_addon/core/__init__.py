@@ -8,9 +8,10 @@ from .solve import solve, Solution, ProgressInfo, NothingEmits, matrix_solve, pr
 from .reconstruct import (corner_values, vertex_values, smooth_corner_values, corner_radiance,
                           vertex_radiance, corners_to_vertices)
 from .lights import PointLight, SpotLight, SunLight, AreaLight
+from .raycast import AlphaCutout
 
 __all__ = ["PatchScene", "solve", "form_factor_matrix", "form_factor_rows", "Solution",
            "ProgressInfo", "NothingEmits", "SceneTooLarge", "matrix_solve",
            "progressive_refinement", "corner_values", "vertex_values", "smooth_corner_values",
            "corner_radiance", "vertex_radiance", "corners_to_vertices",
-           "PointLight", "SpotLight", "SunLight", "AreaLight"]
+           "PointLight", "SpotLight", "SunLight", "AreaLight", "AlphaCutout"]

@@ -34,6 +34,8 @@ class PatchScene:
         reflect nothing, and their radiosity is not needed).
     display_reflectance : optional (T, 3), or (T, 3, 3) per corner, what the baked
         colors show (default: ``reflectance``).
+    alpha : optional :class:`core.raycast.AlphaCutout`: triangles light passes through
+        where their alpha is below 1.
 
     Patches are one-sided: they emit, receive and reflect on the side their normal
     points to; light reaching a back face is absorbed.  Triangles of (numerically)
@@ -44,7 +46,7 @@ class PatchScene:
 
     def __init__(self, vertices, triangles, reflectance, emission, *, material_index=None,
                  receives=None, lights=None, sky=None, two_sided_emission=False,
-                 two_sided=False, display_reflectance=None):
+                 two_sided=False, display_reflectance=None, alpha=None):
         v = _as_array("vertices", vertices, (3,), np.float64)
         try:
             t_raw = np.asarray(triangles)
@@ -123,6 +125,11 @@ class PatchScene:
         #: back is not buried inside a closed object gets a back patch of its own in the
         #: progressive Monte Carlo solve (else light that reaches a back face is absorbed)
         self.two_sided = bool(two_sided)
+        #: alpha cut-outs (:class:`core.raycast.AlphaCutout`) or None: light passes the
+        #: transparent parts of those triangles, in every ray query
+        if alpha is not None and len(np.asarray(alpha.tested)) != T:
+            raise ValueError(f"alpha: {len(alpha.tested)} tested flags but there are {T} triangles")
+        self.alpha = alpha
 
         tri = v[t] if T else np.zeros((0, 3, 3))
         self.tri_vertices = tri                       # (T,3,3)

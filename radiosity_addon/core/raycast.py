@@ -8,9 +8,47 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-__all__ = ["RayCaster", "embree_available"]
+__all__ = ["AlphaCutout", "RayCaster", "embree_available"]
 
 _MIN_RAYS_PER_THREAD = 32768
+#: At most this many transparent surfaces a ray passes through (Cycles' default
+#: transparent bounces: 8; a stack of leaves needs more).
+MAX_ALPHA_PASSES = 64
+
+
+class AlphaCutout:
+    """Alpha-tested triangles of a PatchScene (``PatchScene(..., alpha=...)``).
+
+    ``tested``: (T,) bool, the triangles whose material has an alpha below 1 somewhere;
+    ``lookup(tri, u, v)``: (n,) alpha in [0, 1] at the points (1-u-v) p0 + u p1 + v p2
+    of triangles ``tri`` (PatchScene numbering), NumPy only (it runs on tracer threads).
+    A ray that hits a tested triangle passes it with probability 1 - alpha (Cycles'
+    stochastic transparency), for every query of :class:`RayCaster`; the random number
+    is a hash of the ray and the hit, so the result does not depend on batching or
+    threads.
+    """
+
+    def __init__(self, tested, lookup):
+        self.tested = np.asarray(tested, bool)
+        self.lookup = lookup
+
+
+def _uniform(o, d, prim, k):
+    """(n,) numbers in [0, 1) from a hash of the rays' float32 bits, the primitive hit
+    and the pass number ``k``: the same ray meets the same random number in any batch."""
+    bits = np.concatenate([np.ascontiguousarray(o, np.float32).view(np.uint32),
+                           np.ascontiguousarray(d, np.float32).view(np.uint32),
+                           np.asarray(prim, np.int64).astype(np.uint32)[:, None]], axis=1)
+    h = np.full(len(bits), 0x9E3779B97F4A7C15 ^ (k * 0xD1B54A32D192ED03 & 0xFFFFFFFFFFFFFFFF),
+                np.uint64)
+    for c in range(bits.shape[1]):
+        h ^= bits[:, c].astype(np.uint64)
+        h ^= h >> np.uint64(30)
+        h *= np.uint64(0xBF58476D1CE4E5B9)
+        h ^= h >> np.uint64(27)
+        h *= np.uint64(0x94D049BB133111EB)
+        h ^= h >> np.uint64(31)
+    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
 
 
 def _import_embree():
@@ -99,6 +137,15 @@ class RayCaster:
             self._mesh = None
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self._tracer = None
+        # Alpha cut-outs: Embree primitive -> tested; None when the scene has none (then
+        # every query is the plain Embree call).
+        self._alpha = getattr(scene, "alpha", None)
+        self._prim_tested = None
+        if self._alpha is not None and len(self.prim_to_tri):
+            tested = self._alpha.tested[self.prim_to_tri]
+            if tested.any():
+                self._prim_tested = tested
+                self._eps = float(scene.ray_epsilon())
 
     def close(self):
         for pool in (self._pool, self._tracer):
@@ -136,6 +183,62 @@ class RayCaster:
         return np.asarray(out)
 
     def _traced(self, o, d, dd, query, output=0):
+        """One query on this thread: an embreex call (more where rays pass alpha cut-outs)."""
+        if self._prim_tested is not None:
+            return self._traced_alpha(o, d, dd, query, output)
+        return self._embree_call(o, d, dd, query, output)
+
+    def _traced_alpha(self, o, d, dd, query, output):
+        """A query through alpha-tested triangles: a ray that hits one passes it with
+        probability 1 - alpha and goes on from just behind the hit (``occluded``: within
+        what is left of its distance).  Same results as ``_embree_call``."""
+        res = self._embree_call(o, d, dd, "INTERSECT", output=1)
+        prim = np.array(res["primID"], np.int64)
+        u = np.array(res["u"], np.float32)
+        v = np.array(res["v"], np.float32)
+        tfar = np.array(res["tfar"], np.float64)
+        tested = self._prim_tested
+        active = np.flatnonzero(prim >= 0)
+        active = active[tested[prim[active]]]
+        if len(active):
+            cur = np.array(o, np.float32)
+            d32 = np.ascontiguousarray(d, np.float32)
+            rem = None if dd is None else np.array(dd, np.float64)
+            inv_len = 1.0 / np.maximum(np.linalg.norm(d32.astype(np.float64), axis=1), 1e-30)
+            for k in range(MAX_ALPHA_PASSES):
+                if not len(active):
+                    break
+                alpha = np.clip(self._alpha.lookup(self.prim_to_tri[prim[active]], u[active], v[active]),
+                                0.0, 1.0)
+                passes = _uniform(o[active], d[active], prim[active], k) >= alpha
+                idx = active[passes]
+                if not len(idx):
+                    break
+                step = tfar[idx] + self._eps * inv_len[idx]
+                cur[idx] = (cur[idx] + d32[idx] * step[:, None].astype(np.float32))
+                sub_dd = None
+                if rem is not None:
+                    rem[idx] -= step
+                    left = rem[idx] > 0
+                    prim[idx[~left]] = -1
+                    idx = idx[left]
+                    sub_dd = rem[idx]
+                if not len(idx):
+                    break
+                sub = self._embree_call(cur[idx], d32[idx], sub_dd, "INTERSECT", output=1)
+                prim[idx] = sub["primID"]
+                u[idx] = sub["u"]
+                v[idx] = sub["v"]
+                tfar[idx] = sub["tfar"]
+                hit = idx[prim[idx] >= 0]
+                active = hit[tested[prim[hit]]]
+        if query == "OCCLUDED":
+            return np.where(prim >= 0, 0, -1).astype(np.int32)
+        if output:
+            return {"primID": prim.astype(np.int32), "u": u, "v": v, "tfar": tfar.astype(np.float32)}
+        return prim.astype(np.int32)
+
+    def _embree_call(self, o, d, dd, query, output=0):
         """One embreex call on this thread, its CPU time, wall-clock cover and rays counted."""
         with self._lock:
             if not self._active:

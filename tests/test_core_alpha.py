@@ -1,0 +1,75 @@
+"""Alpha cut-outs in the RayCaster: rays pass where alpha is 0, stop where it is 1, pass
+with probability 1 - alpha in between; for every query; deterministic."""
+
+import numpy as np
+import pytest
+
+from radiosity_addon.core import PatchScene
+from radiosity_addon.core.raycast import AlphaCutout, RayCaster
+
+pytest.importorskip("embreex")
+
+
+def scene_with_leaf(alpha_fn):
+    """Triangle 0-1: a floor (z=0, facing up); 2-3: a 'leaf' quad at z=1 facing down,
+    alpha-tested with alpha_fn(x, y) at the hit point."""
+    V = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0],
+                  [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], float)
+    T = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]])
+    rho = np.full((4, 3), 0.5)
+    sc = PatchScene(V, T, rho, np.zeros((4, 3)))
+    tri_v = sc.tri_vertices
+
+    def lookup(tri, u, v):
+        p = (1 - u - v)[:, None] * tri_v[tri, 0] + u[:, None] * tri_v[tri, 1] + v[:, None] * tri_v[tri, 2]
+        return alpha_fn(p[:, 0], p[:, 1])
+    return PatchScene(V, T, rho, np.zeros((4, 3)), alpha=AlphaCutout([False, False, True, True], lookup))
+
+
+def test_rays_pass_transparent_texels_and_stop_at_opaque_ones():
+    sc = scene_with_leaf(lambda x, y: np.where(x < 0, 0.0, 1.0))
+    n = 4000
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-0.95, 0.95, (n, 2))
+    org = np.column_stack([xy, np.full(n, 0.01)])
+    up = np.tile([0.0, 0.0, 1.0], (n, 1))
+    with RayCaster(sc) as c:
+        blocked = c.occluded(org, up, np.full(n, 10.0))
+        hit = c.intersect(org, up)
+        fut = c.submit(org, up).result()
+        down = c.intersect(np.column_stack([xy, np.full(n, 2.0)]), -up)
+    np.testing.assert_array_equal(blocked, xy[:, 0] >= 0)
+    assert set(hit[xy[:, 0] < 0]) == {-1} and set(hit[xy[:, 0] >= 0]) <= {2, 3}
+    np.testing.assert_array_equal(c.prim_to_tri[fut[fut >= 0]], hit[hit >= 0])
+    # From above: through the hole onto the floor (triangles 0, 1).
+    assert set(down[xy[:, 0] < 0]) <= {0, 1} and set(down[xy[:, 0] >= 0]) <= {2, 3}
+    # A shadow ray that ends before the leaf is never blocked.
+    with RayCaster(sc) as c:
+        assert not c.occluded(org, up, np.full(n, 0.5)).any()
+
+
+def test_partial_alpha_transmits_partially_and_deterministically():
+    sc = scene_with_leaf(lambda x, y: np.full(len(x), 0.3))
+    n = 200000
+    rng = np.random.default_rng(2)
+    xy = rng.uniform(-0.95, 0.95, (n, 2))
+    org = np.column_stack([xy, np.full(n, 0.01)])
+    d = np.tile([0.0, 0.0, 1.0], (n, 1)) + rng.normal(0, 0.05, (n, 3)) * [1, 1, 0]
+    with RayCaster(sc, threads=2) as c:
+        a = c.occluded(org, d, np.full(n, 10.0))
+    with RayCaster(sc, threads=1) as c:
+        b = c.occluded(org, d, np.full(n, 10.0))
+        part = c.occluded(org[:1000], d[:1000], np.full(1000, 10.0))
+    assert abs(a.mean() - 0.3) < 0.005
+    np.testing.assert_array_equal(a, b)            # threads do not change it
+    np.testing.assert_array_equal(part, a[:1000])   # nor the batch
+
+
+def test_no_alpha_no_change():
+    sc = scene_with_leaf(lambda x, y: np.zeros(len(x)))
+    plain = PatchScene(sc.vertices, sc.triangles, sc.reflectance, sc.emission)
+    n = 1000
+    org = np.column_stack([np.random.default_rng(3).uniform(-0.9, 0.9, (n, 2)), np.full(n, 0.01)])
+    up = np.tile([0.0, 0.0, 1.0], (n, 1))
+    with RayCaster(plain) as c:
+        assert c._prim_tested is None and c.occluded(org, up, np.full(n, 10.0)).all()
