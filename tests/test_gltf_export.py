@@ -179,3 +179,24 @@ def test_cli_export_gltf(bpy_clean, tmp_path):
                           "8bit", "--export-gltf", str(tmp_path / "x.gltf")], cwd=REPO,
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 2 and ".glb" in res.stderr
+
+
+def test_light_only_export_keeps_alpha_cutouts(bpy_clean, tmp_path):
+    bpy = bpy_clean
+    from radiosity_addon.blender.gltf import export_gltf, read_glb
+    from test_textured_scenes import leaf_scene
+    floor, leaf = leaf_scene(bpy, "mix_transparent", n=4)
+    bake(bpy, content="LIGHT", rays_per_patch=32, gather_samples=32, direct_samples=8)
+    path = str(tmp_path / "leaf.glb")
+    res = export_gltf(path, content="LIGHT")
+    assert not res["warnings"], res["warnings"]
+    js, binary = read_glb(path)
+    nodes = gltf_nodes(js, binary)
+    m = nodes["Leaf"][2][0]
+    assert m["alphaMode"] == "BLEND" and "KHR_materials_unlit" in m["extensions"]
+    tex = m["pbrMetallicRoughness"]["baseColorTexture"]["index"]
+    assert js["images"][js["textures"][tex]["source"]]["name"] == "Leaf"
+    pos, col = corner_table(leaf, "Radiosity")
+    check_colors_match(nodes["Leaf"][0], nodes["Leaf"][1], pos, col)
+    res = export_gltf(str(tmp_path / "leaf_full.glb"), content="FULL")
+    assert any("alpha" in w and "Leaf" in w for w in res["warnings"])

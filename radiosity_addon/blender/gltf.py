@@ -188,6 +188,22 @@ def _base_color(material):
     return np.asarray(coef, np.float64), node
 
 
+def _alpha_image(material):
+    """(image, uv map, interpolation, extension) of a material's alpha cut-out when it is
+    an Image Texture's Alpha (through clamps); "other" for another alpha; None: opaque."""
+    if material is None:
+        return None
+    info = _materials.interpret(material)
+    e = info.alpha
+    while e is not None and e[0] == "MATH" and e[1] in ("MINIMUM", "MAXIMUM") and e[3][0] == "CONST":
+        e = e[2]
+    if e is None:
+        return None
+    if e[0] == "ALPHA" and e[1][0] == "IMAGE":
+        return e[1][1:]
+    return "other"
+
+
 def _has_bsdf(tree):
     return any(n.bl_idname.startswith("ShaderNodeBsdf") for n in tree.nodes)
 
@@ -196,9 +212,11 @@ def _image_nodes(tree):
     return [n for n in tree.nodes if n.bl_idname == "ShaderNodeTexImage"]
 
 
-def _unlit_material(name, attribute, base=None):
+def _unlit_material(name, attribute, base=None, alpha=None):
     """A temporary unlit material: Background <- [factor x] [texture x] Color Attribute
-    (the glTF exporter writes it as KHR_materials_unlit with COLOR_0)."""
+    (the glTF exporter writes it as KHR_materials_unlit with COLOR_0); with ``alpha``
+    (image, uv map, interpolation, extension), an Emission mixed with a Transparent BSDF
+    by that image's alpha instead (the exporter's alpha pattern: alphaMode BLEND)."""
     mat = bpy.data.materials.new(name)
     mat[_TAG] = True
     if mat.node_tree is None:
@@ -227,8 +245,34 @@ def _unlit_material(name, attribute, base=None):
             rgb = nt.nodes.new("ShaderNodeRGB")
             rgb.outputs[0].default_value = (*np.clip(coef, 0.0, None)[:3], 1.0)
             color = _multiply(nt, color, rgb.outputs[0])
-    nt.links.new(color, bg.inputs["Color"])
-    nt.links.new(bg.outputs["Background"], out.inputs["Surface"])
+    if alpha is None:
+        nt.links.new(color, bg.inputs["Color"])
+        nt.links.new(bg.outputs["Background"], out.inputs["Surface"])
+    else:
+        nt.nodes.remove(bg)
+        image, uvname, interp, ext = alpha
+        tex = next((n for n in _image_nodes(nt) if n.image == image), None)
+        if tex is None:
+            tex = nt.nodes.new("ShaderNodeTexImage")
+            tex.image, tex.interpolation, tex.extension = image, interp, ext
+            if uvname:
+                uv = nt.nodes.new("ShaderNodeUVMap")
+                uv.uv_map = uvname
+                nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])
+        # Output <- Mix(alpha, Transparent, Mix(Is Camera Ray, Transparent, Emission(color))):
+        # the exporter's alpha and "light path" unlit patterns, which it reads together.
+        emit = nt.nodes.new("ShaderNodeEmission")
+        nt.links.new(color, emit.inputs["Color"])
+        path = nt.nodes.new("ShaderNodeLightPath")
+        camera = nt.nodes.new("ShaderNodeMixShader")
+        nt.links.new(path.outputs["Is Camera Ray"], camera.inputs[0])
+        nt.links.new(nt.nodes.new("ShaderNodeBsdfTransparent").outputs[0], camera.inputs[1])
+        nt.links.new(emit.outputs[0], camera.inputs[2])
+        mix = nt.nodes.new("ShaderNodeMixShader")
+        nt.links.new(tex.outputs["Alpha"], mix.inputs[0])
+        nt.links.new(nt.nodes.new("ShaderNodeBsdfTransparent").outputs[0], mix.inputs[1])
+        nt.links.new(camera.outputs[0], mix.inputs[2])
+        nt.links.new(mix.outputs[0], out.inputs["Surface"])
     out.is_active_output = True
     return mat
 
@@ -301,6 +345,7 @@ def export_gltf(filepath, scene=None, view_layer=None, *, attribute_name="Radios
     sel_saved = [(ob, ob.select_get(view_layer=view_layer)) for ob in view_layer.objects if ob is not None]
     active_saved = view_layer.objects.active
     simplified = []
+    no_alpha = []
 
     def temp_for(mat):
         key = None if mat is None else mat.as_pointer()
@@ -311,8 +356,12 @@ def export_gltf(filepath, scene=None, view_layer=None, *, attribute_name="Radios
                 if base is None:
                     base = (np.ones(3), None)
                     simplified.append(mat.name)
+            alpha = _alpha_image(mat)
+            if alpha is not None and (content != "LIGHT" or alpha == "other"):
+                no_alpha.append(mat.name)
+                alpha = None
             name = f"{mat.name if mat is not None else 'Baked'} ({_TAG})"
-            temp[key] = _unlit_material(name, attribute_name, base)
+            temp[key] = _unlit_material(name, attribute_name, base, alpha)
         return temp[key]
 
     # Every slot as it is now, before any is changed (meshes may be shared).
@@ -365,6 +414,9 @@ def export_gltf(filepath, scene=None, view_layer=None, *, attribute_name="Radios
     if simplified:
         warnings.append("glTF: base color not a constant or one image texture, exported as white "
                         "(the baked light alone): " + ", ".join(sorted(set(simplified))))
+    if no_alpha:
+        warnings.append("glTF: alpha cut-outs are exported with Light Only bakes (as the base "
+                        "color texture's alpha) only; opaque here: " + ", ".join(sorted(set(no_alpha))))
     result = {"path": os.path.abspath(filepath), "objects": [ob.name for ob in targets],
               "materials": len(temp), "colors": colors, "exposure": 0.0, "warnings": warnings}
     if filepath.lower().endswith(".glb"):

@@ -61,7 +61,7 @@ def _has_preview(mat):
 
 def base_color_socket(tree, output):
     """The base color input (Principled Base Color, Diffuse Color) of the BSDF feeding
-    ``output``'s Surface, or None."""
+    ``output``'s Surface (through a mix with a Transparent BSDF), or None."""
     if output is None:
         return None
     try:
@@ -71,6 +71,17 @@ def base_color_socket(tree, output):
     if src is None:
         return None
     node = src[0]
+    for _ in range(16):             # through Mix Shaders with a Transparent BSDF (cut-outs)
+        if node.bl_idname != "ShaderNodeMixShader":
+            break
+        try:
+            other = _materials._transparent_mix(node)
+            nxt = None if other is None else _materials._linked_from(node.inputs[other])
+        except _materials._NotUnderstood:
+            return None
+        if nxt is None:
+            return None
+        node = nxt[0]
     if node.bl_idname == "ShaderNodeBsdfPrincipled":
         return node.inputs.get("Base Color")
     if node.bl_idname == "ShaderNodeBsdfDiffuse":
