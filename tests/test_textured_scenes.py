@@ -338,3 +338,34 @@ def test_alpha_cutout_leaf_casts_a_patterned_shadow_like_cycles(bpy_clean, patte
     assert err < 0.03 and abs(ratio - 1) < 0.01, (err, ratio)
     # The shadow is patterned (holes and the vein let light through), not the quad's.
     assert 0 < shadow.sum() < 0.5 * len(shadow)
+
+
+def test_fully_transparent_cutout_is_as_if_absent_for_bounced_light(bpy_clean):
+    """A quad whose alpha is 0 everywhere inside a closed, lamp-lit box: the light the
+    walls bounce and the lamp's shadows pass it, and it reflects nothing -- the box's
+    colors are those of the box without it (within the bakes' noise)."""
+    bpy = bpy_clean
+    from conftest import cornell_box
+    obs = cornell_box(bpy, n=6)
+    kw = dict(rays_per_patch=256, tolerance=0.005, gather_samples=128, direct_samples=32)
+    receivers = [obs[n] for n in ("Floor", "Left", "Back", "Ceiling")]
+    without, _ = addon(bpy, receivers, **kw)
+    other_seed, _ = addon(bpy, receivers, seed=1, **kw)
+    noise = np.sqrt(np.mean((other_seed - without) ** 2)) / without.mean()
+    pix = np.ones((4, 4, 4))
+    pix[..., 3] = 0.0
+    mat = new_material(bpy, "Invisible")
+    nt = mat.node_tree
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = image(bpy, "Clear", pix)
+    nt.links.new(tex.outputs["Alpha"], nt.nodes["Principled BSDF"].inputs["Alpha"])
+    nt.nodes["Principled BSDF"].inputs["Base Color"].default_value = (0.9, 0.9, 0.9, 1.0)
+    q = grid_mesh(bpy, "Sheet", (-0.8, -0.8, 1.2), (1.6, 0, 0), (0, 1.6, 0), 2, mat)
+    planar_uv(q, lo=-0.8, size=1.6)
+    bpy.context.view_layer.update()
+    with_sheet, _ = addon(bpy, receivers, **kw)
+    diff = np.sqrt(np.mean((with_sheet - without) ** 2)) / without.mean()
+    ratio = with_sheet.mean() / without.mean()
+    print(f"\n[transparent sheet] relative RMS difference {diff:.4f} (two seeds without it: "
+          f"{noise:.4f}), mean ratio {ratio:.4f}")
+    assert diff < 1.3 * noise and abs(ratio - 1) < 0.01, (diff, noise, ratio)

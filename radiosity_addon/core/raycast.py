@@ -31,6 +31,27 @@ class AlphaCutout:
     def __init__(self, tested, lookup):
         self.tested = np.asarray(tested, bool)
         self.lookup = lookup
+        self._coverage = None
+
+    def coverage(self, k: int = 8) -> np.ndarray:
+        """(T,) the mean alpha over each triangle (1 where not tested), from k*k points
+        spread evenly over it: the share of a patch that is there to reflect light."""
+        if self._coverage is None:
+            cov = np.ones(len(self.tested))
+            tris = np.flatnonzero(self.tested)
+            if len(tris):
+                i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+                up = (i + j) < k
+                down = (i + j) < k - 1
+                u = np.r_[(i[up] + 1 / 3), (i[down] + 2 / 3)] / k
+                v = np.r_[(j[up] + 1 / 3), (j[down] + 2 / 3)] / k
+                m = len(u)
+                for a in range(0, len(tris), 4096):
+                    t = tris[a:a + 4096]
+                    al = self.lookup(np.repeat(t, m), np.tile(u, len(t)), np.tile(v, len(t)))
+                    cov[t] = np.clip(al, 0.0, 1.0).reshape(len(t), m).mean(axis=1)
+            self._coverage = cov
+        return self._coverage
 
 
 def _uniform(o, d, prim, k):

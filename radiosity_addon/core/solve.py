@@ -451,6 +451,11 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         if sources:
             E_lights = _patch_direct(scene, caster, compact.index, sources, options,
                                      (seed + 7919, seed + 104729))
+        # Alpha cut-outs: only the part of a patch that is there reflects the light falling
+        # on it (light that reaches it through rays already counts only that part).
+        cov = scene.alpha.coverage() if getattr(scene, "alpha", None) is not None else None
+        if cov is not None:
+            E_lights = E_lights * cov[compact.index][:, None]
         reflected = compact.rho * E_lights
         # Two-sided reflection: back patches after the fronts (progressive ray casting).
         n_front = len(compact.index)
@@ -464,6 +469,8 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         if nb and sources:
             E_lights_b = _patch_direct(scene, caster, compact.index[backs], sources, options,
                                        (seed + 7927, seed + 104743), side=-1.0)
+            if cov is not None:
+                E_lights_b = E_lights_b * cov[compact.index[backs]][:, None]
         # Per patch, fronts then backs (no copies without backs: 100 MB at 1M triangles).
         s_area, s_rho, s_E, s_refl = compact.area, compact.rho, compact.E, reflected
         s_row = s_tri = compact.index                   # Shooter rows; scene triangles
