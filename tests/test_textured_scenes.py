@@ -163,12 +163,22 @@ def test_light_only_preview_multiplies_base_color_by_the_bake(bpy_clean):
     wmix = [n for n in wall.active_material.node_tree.nodes if n.bl_idname == "ShaderNodeMix"][0]
     wa = next(s for s in wmix.inputs if s.identifier == "A_Color")
     assert tuple(wa.default_value)[:3] == pytest.approx((0.85, 0.6, 0.4))
+    # A glowing material keeps its glow beside the light it receives.
+    glow = bpy.data.materials["Glow"].node_tree
+    add = glow.get_output_node("ALL").inputs["Surface"].links[0].from_node
+    assert add.bl_idname == "ShaderNodeAddShader"
+    own = add.inputs[1].links[0].from_node
+    assert own.inputs["Strength"].default_value == pytest.approx(3.0)
     # A bake reads the material under the preview, not the preview itself.
     x, _ = addon(bpy, [floor], content="FULL", rays_per_patch=32, gather_samples=32, direct_samples=8)
     assert x[:, 0].std() > 0.05
+    panel = bpy.data.objects["Panel"]
+    x_emit, _ = addon(bpy, [panel], content="FULL", rays_per_patch=32, gather_samples=32, direct_samples=8)
+    assert x_emit.min() > 2.9                       # still glows: the preview is not read
     with bpy.context.temp_override(selected_objects=[floor, wall], active_object=floor):
         bpy.ops.radiosity.preview_material(action="REMOVE")
     assert not any(n.name.startswith("Radiosity Preview") for n in nt.nodes)
+    assert not any(n.name.startswith("Radiosity Preview") for n in glow.nodes)
 
 
 def test_cli_content_option():

@@ -8,7 +8,8 @@
   custom property ``radiosity_preview_output``; removing the preview deletes exactly the
   nodes it added (their names start with ``Radiosity Preview``) and re-activates it.
   For a *Light Only* bake the Emission color is the material's own base color (its
-  texture included) times the attribute: textures lit by the bake.
+  texture included) times the attribute: textures lit by the bake; a glowing material
+  keeps its own emission beside it (the bake holds only the light it receives).
 """
 
 from __future__ import annotations
@@ -89,6 +90,44 @@ def base_color_socket(tree, output):
     return None
 
 
+def emission_sockets(tree, output):
+    """(color socket, strength socket) of the glow of the shader feeding ``output``: a
+    Principled BSDF's Emission Color and Strength (when the strength is above 0), or an
+    Emission shader's (through a mix with a Transparent BSDF); None when it does not glow."""
+    if output is None:
+        return None
+    try:
+        src = _materials._linked_from(output.inputs["Surface"])
+        for _ in range(16):
+            if src is None or src[0].bl_idname != "ShaderNodeMixShader":
+                break
+            other = _materials._transparent_mix(src[0])
+            src = None if other is None else _materials._linked_from(src[0].inputs[other])
+    except (_materials._NotUnderstood, KeyError):
+        return None
+    if src is None:
+        return None
+    node = src[0]
+    if node.bl_idname == "ShaderNodeBsdfPrincipled":
+        color = node.inputs.get("Emission Color") or node.inputs.get("Emission")
+        strength = node.inputs.get("Emission Strength")
+    elif node.bl_idname == "ShaderNodeEmission":
+        color, strength = node.inputs.get("Color"), node.inputs.get("Strength")
+    else:
+        return None
+    if color is None or strength is None or (not strength.is_linked and strength.default_value <= 0):
+        return None
+    return color, strength
+
+
+def _copy_input(tree, src, dst):
+    """``dst`` takes what feeds ``src`` (its link, or its value)."""
+    if src.is_linked:
+        tree.links.new(src.links[0].from_socket, dst)
+    else:
+        dst.default_value = src.default_value
+
+
 def _socket(sockets, identifier):
     return next(s for s in sockets if s.identifier == identifier)
 
@@ -136,7 +175,22 @@ def add_preview(material, attribute_name, light_only=False):
         tree.links.new(_socket(mix.outputs, "Result_Color"), emit.inputs["Color"])
     else:
         tree.links.new(attr.outputs["Color"], emit.inputs["Color"])
-    tree.links.new(emit.outputs["Emission"], out.inputs["Surface"])
+    shader = emit.outputs["Emission"]
+    glow = emission_sockets(tree, prev) if light_only else None
+    if glow is not None:
+        # A Light Only bake holds no glow: the material's own emission is added.
+        own = tree.nodes.new("ShaderNodeEmission")
+        own.name = own.label = PREVIEW_TAG + " Glow"
+        own.location = (x - 200, y - 150)
+        _copy_input(tree, glow[0], own.inputs["Color"])
+        _copy_input(tree, glow[1], own.inputs["Strength"])
+        add = tree.nodes.new("ShaderNodeAddShader")
+        add.name = add.label = PREVIEW_TAG + " Add"
+        add.location = (x - 100, y)
+        tree.links.new(shader, add.inputs[0])
+        tree.links.new(own.outputs["Emission"], add.inputs[1])
+        shader = add.outputs[0]
+    tree.links.new(shader, out.inputs["Surface"])
     for node in tree.nodes:
         if node.bl_idname == "ShaderNodeOutputMaterial":
             node.is_active_output = node is out
