@@ -311,7 +311,11 @@ def _exporter_options(filepath):
                 export_active_vertex_color_when_no_material=True, export_colors=True,
                 export_lights=False, export_cameras=True, export_apply=False, export_attributes=False,
                 export_extras=False)
-    props = bpy.ops.export_scene.gltf.get_rna_type().properties.keys()
+    try:
+        props = bpy.ops.export_scene.gltf.get_rna_type().properties.keys()
+    except (KeyError, AttributeError, RuntimeError):
+        raise GltfError("Blender's glTF exporter is not available: enable the 'glTF 2.0 format' "
+                        "add-on (Preferences > Add-ons)") from None
     return {k: v for k, v in want.items() if k in props}
 
 
@@ -364,6 +368,7 @@ def export_gltf(filepath, scene=None, view_layer=None, *, attribute_name="Radios
             temp[key] = _unlit_material(name, attribute_name, base, alpha)
         return temp[key]
 
+    opts = _exporter_options(filepath)
     # Every slot as it is now, before any is changed (meshes may be shared).
     for ob in targets:
         for i, slot in enumerate(ob.material_slots):
@@ -389,7 +394,6 @@ def export_gltf(filepath, scene=None, view_layer=None, *, attribute_name="Radios
         if cam is not None and cam.name in view_layer.objects:
             cam.select_set(True)                     # engines and viewers like a camera
         view_layer.objects.active = targets[0]
-        opts = _exporter_options(filepath)
         try:
             with bpy.context.temp_override(scene=scene, view_layer=view_layer):
                 bpy.ops.export_scene.gltf(**opts)
