@@ -219,40 +219,44 @@ class RayCaster:
         v = np.array(res["v"], np.float32)
         tfar = np.array(res["tfar"], np.float64)
         tested = self._prim_tested
-        active = np.flatnonzero(prim >= 0)
-        active = active[tested[prim[active]]]
-        if len(active):
-            cur = np.array(o, np.float32)
-            d32 = np.ascontiguousarray(d, np.float32)
-            rem = None if dd is None else np.array(dd, np.float64)
-            inv_len = 1.0 / np.maximum(np.linalg.norm(d32.astype(np.float64), axis=1), 1e-30)
+        hit = np.flatnonzero(prim >= 0)
+        sel = hit[tested[prim[hit]]]               # rays whose first hit is alpha-tested
+        if len(sel):
+            # Work on those rays only: their origins move past each transparent hit.
+            o_sel = np.ascontiguousarray(o[sel], np.float32)
+            d_sel = np.ascontiguousarray(d[sel], np.float32)
+            cur = o_sel.copy()
+            rem = None if dd is None else np.asarray(dd, np.float64)[sel]
+            inv_len = 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->i", d_sel, d_sel, dtype=np.float64)), 1e-30)
+            p_s, u_s, v_s, t_s = prim[sel], u[sel], v[sel], tfar[sel]
+            active = np.arange(len(sel))
             for k in range(MAX_ALPHA_PASSES):
-                if not len(active):
-                    break
-                alpha = np.clip(self._alpha.lookup(self.prim_to_tri[prim[active]], u[active], v[active]),
+                alpha = np.clip(self._alpha.lookup(self.prim_to_tri[p_s[active]], u_s[active], v_s[active]),
                                 0.0, 1.0)
-                passes = _uniform(o[active], d[active], prim[active], k) >= alpha
-                idx = active[passes]
+                idx = active[_uniform(o_sel[active], d_sel[active], p_s[active], k) >= alpha]
                 if not len(idx):
                     break
-                step = tfar[idx] + self._eps * inv_len[idx]
-                cur[idx] = (cur[idx] + d32[idx] * step[:, None].astype(np.float32))
+                step = t_s[idx] + self._eps * inv_len[idx]
+                cur[idx] += d_sel[idx] * step[:, None].astype(np.float32)
                 sub_dd = None
                 if rem is not None:
                     rem[idx] -= step
                     left = rem[idx] > 0
-                    prim[idx[~left]] = -1
+                    p_s[idx[~left]] = -1
                     idx = idx[left]
                     sub_dd = rem[idx]
-                if not len(idx):
+                    if not len(idx):
+                        break
+                sub = self._embree_call(cur[idx], d_sel[idx], sub_dd, "INTERSECT", output=1)
+                p_s[idx] = sub["primID"]
+                u_s[idx] = sub["u"]
+                v_s[idx] = sub["v"]
+                t_s[idx] = sub["tfar"]
+                h = idx[p_s[idx] >= 0]
+                active = h[tested[p_s[h]]]
+                if not len(active):
                     break
-                sub = self._embree_call(cur[idx], d32[idx], sub_dd, "INTERSECT", output=1)
-                prim[idx] = sub["primID"]
-                u[idx] = sub["u"]
-                v[idx] = sub["v"]
-                tfar[idx] = sub["tfar"]
-                hit = idx[prim[idx] >= 0]
-                active = hit[tested[prim[hit]]]
+            prim[sel], u[sel], v[sel], tfar[sel] = p_s, u_s, v_s, t_s
         if query == "OCCLUDED":
             return np.where(prim >= 0, 0, -1).astype(np.int32)
         if output:
