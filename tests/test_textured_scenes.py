@@ -379,3 +379,26 @@ def test_fully_transparent_cutout_is_as_if_absent_for_bounced_light(bpy_clean):
     print(f"\n[transparent sheet] relative RMS difference {diff:.4f} (two seeds without it: "
           f"{noise:.4f}), mean ratio {ratio:.4f}")
     assert diff < 1.3 * noise and abs(ratio - 1) < 0.01, (diff, noise, ratio)
+
+
+def test_alpha_cutout_in_a_closed_box_matches_cycles_bounced_light(bpy_clean):
+    """The leaf cut-out hung under the lamp of a closed box: its patterned shadow and the
+    light the walls bounce through its holes, per vertex on every wall against Cycles."""
+    bpy = bpy_clean
+    from conftest import cornell_box
+    obs = cornell_box(bpy, n=8)
+    # An area lamp instead of the glowing panel a hair under the ceiling (whose hot spot
+    # on the coarse ceiling is a known limitation, not what this test is about).
+    bpy.data.objects.remove(obs.pop("Light"))
+    add_light(bpy, "AREA", (0, 0, 1.9), energy=60.0, shape="SQUARE", size=0.5)
+    leaf = grid_mesh(bpy, "Leaf", (-0.6, -0.6, 1.4), (1.2, 0, 0), (0, 1.2, 0), 1,
+                     leaf_material(bpy, "principled"))
+    planar_uv(leaf, lo=-0.6, size=1.2)
+    bpy.context.view_layer.update()
+    walls = [obs[n] for n in ("Floor", "Ceiling", "Left", "Right", "Back")]
+    r1, r2 = cycles_pair(bpy, walls, 256)
+    x, _ = addon(bpy, walls)
+    err = corrected_error(x, r1, r2)
+    ratio = x.mean() / (0.5 * (r1 + r2)).mean()
+    print(f"\n[alpha in a box] noise-corrected relative error {err:.4f}, add-on/Cycles {ratio:.4f}")
+    assert err < 0.04 and abs(ratio - 1) < 0.02, (err, ratio)

@@ -717,6 +717,16 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
             caster.close()
     stats["seconds"] = time.perf_counter() - t0
     stats["hit_fraction"] = hit
+    if cov is not None:
+        # Alpha cut-outs: the patch values above are per whole patch (its transparent part
+        # receives nothing); the irradiance handed on is that of the part that is there,
+        # as at its corners (what the gather and the coarse-face test compare it with).
+        inv = 1.0 / np.maximum(cov, 1e-3)
+        H_direct = H_direct * inv[compact.index][:, None]
+        H_indirect = H_indirect * inv[compact.index][:, None]
+        if len(backs):
+            H_back = H_back * inv[compact.index[backs]][:, None]
+            H_back_dir = H_back_dir * inv[compact.index[backs]][:, None]
     back_radiosity = back_direct = back_indirect = back_tris = None
     if scene.two_sided and method == "progressive" and matrix is None:
         back_tris = compact.index[backs]
