@@ -1,7 +1,6 @@
 """Export glTF (issue 14): the .glb read back with NumPy (JSON chunk and binary buffer),
 COLOR_0 against the baked attribute, the unlit materials, and Blender's importer."""
 
-import os
 import subprocess
 import sys
 
