@@ -73,6 +73,7 @@ class VIEW3D_PT_radiosity_output(bpy.types.Panel):
         col.use_property_split = True
         col.use_property_decorate = False
         col.prop(st, "attribute_name")
+        col.prop(st, "content")
         col.prop(st, "domain")
         col.prop(st, "data_type")
         col.prop(st, "exposure")
@@ -87,6 +88,7 @@ class VIEW3D_PT_radiosity_output(bpy.types.Panel):
         op.action = "ADD"
         op = row.operator("radiosity.preview_material", text="", icon="X")
         op.action = "REMOVE"
+        layout.operator("radiosity.export_gltf", icon="EXPORT")
 
 
 class VIEW3D_PT_radiosity_refine(bpy.types.Panel):

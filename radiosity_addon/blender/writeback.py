@@ -29,12 +29,14 @@ def local_object(name):
 
 
 def object_colors(scene, emap, tri_radiance=None, *, domain="CORNER", exposure=0.0,
-                  angle_deg=30.0, data_type="FLOAT_COLOR", corners=None):
+                  angle_deg=30.0, data_type="FLOAT_COLOR", corners=None, light_only=False):
     """{object name: (N, 4) float32 RGBA} for every object the map says to write.
 
     ``corners`` (T,3,3): the final colors' radiance per triangle corner (the shade stage,
     :func:`core.corner_radiance`); with only ``tri_radiance`` (previews) the per-patch
     radiance is reconstructed at the corners.  NumPy only: no shading happens here.
+    ``light_only``: the light arriving, as a white surface shows it (the scene's display
+    reflectance is 1 then, see ``export_scene(light_only=True)``): the emission is left out.
     """
     if domain not in DOMAINS:
         raise WriteError(f"domain must be one of {DOMAINS}, got {domain!r}")
@@ -44,6 +46,13 @@ def object_colors(scene, emap, tri_radiance=None, *, domain="CORNER", exposure=0
     scale = 2.0 ** float(exposure)
     out = {}
     cv = corners
+    if cv is not None and light_only:
+        cv = np.maximum(cv - scene.emission[:, None, :], 0.0)
+    elif light_only and tri_radiance is not None:
+        # Preview: the patch radiance L = Le + rho E / pi, as the light E / pi.
+        rho = scene.reflectance
+        tri_radiance = np.where(rho > 0, np.maximum(tri_radiance - scene.emission, 0.0)
+                                / np.maximum(rho, 1e-12), 0.0)
     if domain == "CORNER" or cv is not None:
         if cv is None:
             cv = corner_values(scene, tri_radiance, angle_deg)      # (T,3,3)

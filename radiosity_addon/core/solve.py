@@ -451,6 +451,11 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         if sources:
             E_lights = _patch_direct(scene, caster, compact.index, sources, options,
                                      (seed + 7919, seed + 104729))
+        # Alpha cut-outs: only the part of a patch that is there reflects the light falling
+        # on it (light that reaches it through rays already counts only that part).
+        cov = scene.alpha.coverage() if getattr(scene, "alpha", None) is not None else None
+        if cov is not None:
+            E_lights = E_lights * cov[compact.index][:, None]
         reflected = compact.rho * E_lights
         # Two-sided reflection: back patches after the fronts (progressive ray casting).
         n_front = len(compact.index)
@@ -464,6 +469,8 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         if nb and sources:
             E_lights_b = _patch_direct(scene, caster, compact.index[backs], sources, options,
                                        (seed + 7927, seed + 104743), side=-1.0)
+            if cov is not None:
+                E_lights_b = E_lights_b * cov[compact.index[backs]][:, None]
         # Per patch, fronts then backs (no copies without backs: 100 MB at 1M triangles).
         s_area, s_rho, s_E, s_refl = compact.area, compact.rho, compact.E, reflected
         s_row = s_tri = compact.index                   # Shooter rows; scene triangles
@@ -710,6 +717,16 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
             caster.close()
     stats["seconds"] = time.perf_counter() - t0
     stats["hit_fraction"] = hit
+    if cov is not None:
+        # Alpha cut-outs: the patch values above are per whole patch (its transparent part
+        # receives nothing); the irradiance handed on is that of the part that is there,
+        # as at its corners (what the gather and the coarse-face test compare it with).
+        inv = 1.0 / np.maximum(cov, 1e-3)
+        H_direct = H_direct * inv[compact.index][:, None]
+        H_indirect = H_indirect * inv[compact.index][:, None]
+        if len(backs):
+            H_back = H_back * inv[compact.index[backs]][:, None]
+            H_back_dir = H_back_dir * inv[compact.index[backs]][:, None]
     back_radiosity = back_direct = back_indirect = back_tris = None
     if scene.two_sided and method == "progressive" and matrix is None:
         back_tris = compact.index[backs]

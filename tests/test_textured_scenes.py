@@ -1,0 +1,404 @@
+"""Textured scenes (issue 14): light-only bakes, textured material inputs, alpha
+cut-outs, against Cycles' own bake (tests/cycles_ref.py).
+
+Errors are noise-corrected: with two Cycles bakes R1, R2 of different seeds,
+sqrt(mean((X - R1)(X - R2))) / mean(R) estimates the add-on's own error without the
+reference's noise.
+"""
+
+import numpy as np
+import pytest
+
+from conftest import color_array, diffuse, grid_mesh, new_material
+
+pytest.importorskip("bpy")
+pytestmark = pytest.mark.blender
+
+from cycles_ref import cycles_bake  # noqa: E402
+
+LIGHT_PASS = dict(bake_type="DIFFUSE", pass_filter={"DIRECT", "INDIRECT"})
+
+
+def corrected_error(x, r1, r2):
+    """sqrt(mean((x - r1)(x - r2))) / mean(r): the error of x without the reference noise."""
+    m = float(np.mean((x - r1) * (x - r2)))
+    return float(np.sqrt(max(m, 0.0)) / np.mean(0.5 * (r1 + r2)))
+
+
+def cycles_pair(bpy, objects, samples, **kw):
+    a = cycles_bake(bpy, objects, samples=samples, seed=1, **kw)
+    b = cycles_bake(bpy, objects, samples=samples, seed=2, **kw)
+    return (np.concatenate([a[o.name] for o in objects]),
+            np.concatenate([b[o.name] for o in objects]))
+
+
+def addon(bpy, objects, **kw):
+    from radiosity_addon.blender.pipeline import BakeSettings, bake
+
+    kw.setdefault("domain", "POINT")
+    kw.setdefault("show_in_viewport", False)
+    st = BakeSettings.from_scene(bpy.context.scene, **kw)
+    report = bake(bpy.context.scene, settings=st)
+    return np.concatenate([color_array(o.data, st.attribute_name)[:, :3] for o in objects]
+                          ).astype(np.float64), report
+
+
+def planar_uv(ob, lo=-1.0, size=2.0, axes=(0, 1)):
+    me = ob.data
+    uv = me.uv_layers.new(name="UVMap")
+    lv = np.empty(len(me.loops), np.int64)
+    me.loops.foreach_get("vertex_index", lv)
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3)[lv][:, list(axes)]
+    uv.uv.foreach_set("vector", ((co - lo) / size).astype(np.float32).ravel())
+
+
+def image(bpy, name, rgba):
+    h, w = rgba.shape[:2]
+    img = bpy.data.images.new(name, w, h, alpha=rgba.shape[2] == 4)
+    img.pixels.foreach_set(np.ascontiguousarray(rgba, np.float32).ravel())
+    img.pack()
+    return img
+
+
+def stripes(bpy, n=16):
+    c = (np.arange(n) + 0.5) / n
+    U, V = np.meshgrid(c, c, indexing="xy")
+    pix = np.ones((n, n, 4))
+    pix[..., 0] = 0.1 + 0.85 * U
+    pix[..., 1] = 0.1 + 0.3 * (np.sin(6 * np.pi * V) > 0)
+    pix[..., 2] = 0.9 - 0.8 * V
+    return image(bpy, "Stripes", pix)
+
+
+def textured_material(bpy, img, bsdf="ShaderNodeBsdfDiffuse"):
+    mat = new_material(bpy, "Textured")
+    nt = mat.node_tree
+    nt.nodes.remove(nt.nodes["Principled BSDF"])
+    b = nt.nodes.new(bsdf)
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    nt.links.new(tex.outputs["Color"], b.inputs["Color" if "Diffuse" in bsdf else "Base Color"])
+    nt.links.new(b.outputs[0], nt.nodes["Material Output"].inputs["Surface"])
+    return mat
+
+
+def add_light(bpy, kind, loc, **props):
+    ld = bpy.data.lights.new("Lamp", kind)
+    for k, v in props.items():
+        setattr(ld, k, v)
+    ob = bpy.data.objects.new("Lamp", ld)
+    ob.location = loc
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def textured_room(bpy, n=12):
+    """A stripe-textured floor, a white wall and a glowing panel (its light only goes
+    into a light-only bake as light arriving), under an area light."""
+    floor = grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), n, textured_material(bpy, stripes(bpy)))
+    planar_uv(floor)
+    wall = grid_mesh(bpy, "Wall", (-1, 1, 0), (2, 0, 0), (0, 0, 1.5), n, diffuse(bpy, "W", (0.85, 0.6, 0.4)))
+    from conftest import emission
+    grid_mesh(bpy, "Panel", (0.6, -0.9, 0.9), (0, 0.3, 0), (0.3, 0, 0), 1, emission(bpy, "Glow", (1, 1, 1), 3.0))
+    add_light(bpy, "AREA", (0, -0.3, 1.2), energy=60.0, shape="SQUARE", size=0.5)
+    bpy.context.view_layer.update()
+    return floor, wall
+
+
+# ---------------------------------------------------------------- light only
+def test_light_only_matches_cycles_diffuse_bake_without_color(bpy_clean):
+    """Content = Light Only against Cycles' Diffuse bake with Color off (direct +
+    indirect), per vertex on a textured floor and a colored wall."""
+    bpy = bpy_clean
+    floor, wall = textured_room(bpy)
+    r1, r2 = cycles_pair(bpy, [floor, wall], 256, **LIGHT_PASS)
+    x, _ = addon(bpy, [floor, wall], content="LIGHT")
+    full, _ = addon(bpy, [floor, wall], content="FULL")
+    err = corrected_error(x, r1, r2)
+    ratio = x.mean() / (0.5 * (r1 + r2)).mean()
+    print(f"\n[light only] noise-corrected relative error {err:.4f}, add-on/Cycles {ratio:.4f}; "
+          f"full/light mean {full.mean() / x.mean():.3f}")
+    assert err < 0.03 and abs(ratio - 1) < 0.02, (err, ratio)
+    # The full bake is darker (albedo < 1): light only is not the full colors.
+    assert full.mean() < 0.8 * x.mean()
+
+
+def test_full_is_albedo_times_light_only_per_corner(bpy_clean):
+    """On diffuse surfaces Full = albedo (the texture at each corner) x Light Only."""
+    bpy = bpy_clean
+    floor, wall = textured_room(bpy, n=6)
+    kw = dict(domain="CORNER", rays_per_patch=64, gather_samples=64, direct_samples=16)
+    light, _ = addon(bpy, [floor], content="LIGHT", **kw)
+    full, _ = addon(bpy, [floor], content="FULL", **kw)
+    from radiosity_addon.blender.export import export_scene
+    ps, emap = export_scene(bpy.context.evaluated_depsgraph_get(), view_layer=bpy.context.view_layer)
+    o = next(o for o in emap.objects if o.name == "Floor")
+    s = slice(o.tri_start, o.tri_stop)
+    rho = np.zeros((o.corners, 3))
+    rho[emap.tri_loops[s].ravel()] = ps.display_reflectance[s].reshape(-1, 3)
+    assert np.ptp(rho[:, 0]) > 0.5                                     # textured
+    np.testing.assert_allclose(full, rho * light, rtol=1e-4, atol=1e-6)
+
+
+def test_light_only_preview_multiplies_base_color_by_the_bake(bpy_clean):
+    bpy = bpy_clean
+    floor, wall = textured_room(bpy, n=4)
+    st = bpy.context.scene.radiosity
+    st.content = "LIGHT"
+    with bpy.context.temp_override(selected_objects=[floor, wall], active_object=floor):
+        bpy.ops.radiosity.preview_material(action="ADD")
+    nt = floor.active_material.node_tree
+    out = nt.get_output_node("ALL")
+    assert out.name.startswith("Radiosity Preview")
+    emit = out.inputs["Surface"].links[0].from_node
+    mix = emit.inputs["Color"].links[0].from_node
+    assert mix.bl_idname == "ShaderNodeMix" and mix.blend_type == "MULTIPLY"
+    a = next(s for s in mix.inputs if s.identifier == "A_Color")
+    b = next(s for s in mix.inputs if s.identifier == "B_Color")
+    assert a.links[0].from_node.bl_idname == "ShaderNodeTexImage"     # the texture
+    assert b.links[0].from_node.layer_name == st.attribute_name        # times the bake
+    # The unlinked base color of the wall's Diffuse BSDF is copied.
+    wmix = [n for n in wall.active_material.node_tree.nodes if n.bl_idname == "ShaderNodeMix"][0]
+    wa = next(s for s in wmix.inputs if s.identifier == "A_Color")
+    assert tuple(wa.default_value)[:3] == pytest.approx((0.85, 0.6, 0.4))
+    # A glowing material keeps its glow beside the light it receives.
+    glow = bpy.data.materials["Glow"].node_tree
+    add = glow.get_output_node("ALL").inputs["Surface"].links[0].from_node
+    assert add.bl_idname == "ShaderNodeAddShader"
+    own = add.inputs[1].links[0].from_node
+    assert own.inputs["Strength"].default_value == pytest.approx(3.0)
+    # A bake reads the material under the preview, not the preview itself.
+    x, _ = addon(bpy, [floor], content="FULL", rays_per_patch=32, gather_samples=32, direct_samples=8)
+    assert x[:, 0].std() > 0.05
+    panel = bpy.data.objects["Panel"]
+    x_emit, _ = addon(bpy, [panel], content="FULL", rays_per_patch=32, gather_samples=32, direct_samples=8)
+    assert x_emit.min() > 2.9                       # still glows: the preview is not read
+    with bpy.context.temp_override(selected_objects=[floor, wall], active_object=floor):
+        bpy.ops.radiosity.preview_material(action="REMOVE")
+    assert not any(n.name.startswith("Radiosity Preview") for n in nt.nodes)
+    assert not any(n.name.startswith("Radiosity Preview") for n in glow.nodes)
+
+
+def test_cli_content_option():
+    from radiosity_addon import cli
+    p = cli.build_parser()
+    assert cli.settings_overrides(p.parse_args(["x.blend", "--content", "light"]), {})["content"] == "LIGHT"
+    assert cli.settings_overrides(p.parse_args(["x.blend", "--content", "full"]), {})["content"] == "FULL"
+    assert "content" not in cli.settings_overrides(p.parse_args(["x.blend"]), {})
+
+
+# ---------------------------------------------------------------- textured material inputs
+def data_image(bpy, name, rgba):
+    img = image(bpy, name, rgba)
+    img.colorspace_settings.name = "Non-Color"
+    return img
+
+
+def metal_rough_material(bpy, variant):
+    """A Principled BSDF whose inputs are driven by textures, as glTF's importer builds them
+    (metallicRoughness texture -> Separate Color: Green -> Roughness (x factor), Blue ->
+    Metallic), or a grey map into Specular IOR Level and its alpha into Coat Weight."""
+    n = 8
+    c = (np.arange(n) + 0.5) / n
+    U, V = np.meshgrid(c, c, indexing="xy")
+    mat = new_material(bpy, "MetalRough")
+    nt = mat.node_tree
+    p = nt.nodes["Principled BSDF"]
+    p.inputs["Base Color"].default_value = (0.8, 0.6, 0.4, 1.0)
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    uvn = nt.nodes.new("ShaderNodeUVMap")
+    uvn.uv_map = "UVMap"
+    nt.links.new(uvn.outputs["UV"], tex.inputs["Vector"])
+    pix = np.ones((n, n, 4))
+    if variant == "gltf":
+        pix[..., 0] = 0.0
+        pix[..., 1] = 0.1 + 0.8 * V                              # roughness
+        pix[..., 2] = (np.floor(U * n / 2) % 2 == 0) * 1.0       # metallic stripes
+        tex.image = data_image(bpy, "MR", pix)
+        sep = nt.nodes.new("ShaderNodeSeparateColor")
+        nt.links.new(tex.outputs["Color"], sep.inputs[0])
+        nt.links.new(sep.outputs["Blue"], p.inputs["Metallic"])
+        mul = nt.nodes.new("ShaderNodeMath")
+        mul.operation = "MULTIPLY"
+        mul.inputs[1].default_value = 0.9
+        nt.links.new(sep.outputs["Green"], mul.inputs[0])
+        nt.links.new(mul.outputs[0], p.inputs["Roughness"])
+    else:
+        pix[..., :3] = (0.2 + 0.8 * U)[..., None]                 # specular level 0.2..1
+        pix[..., 3] = (np.floor(V * n / 2) % 2 == 0) * 0.8        # coat 0 / 0.8
+        tex.image = data_image(bpy, "SpecCoat", pix)
+        p.inputs["Roughness"].default_value = 0.2
+        p.inputs["IOR"].default_value = 2.0
+        nt.links.new(tex.outputs["Color"], p.inputs["Specular IOR Level"])
+        nt.links.new(tex.outputs["Alpha"], p.inputs["Coat Weight"])
+        tr = nt.nodes.new("ShaderNodeMath")
+        tr.operation = "MULTIPLY"
+        tr.inputs[1].default_value = 0.5
+        nt.links.new(tex.outputs["Alpha"], tr.inputs[0])
+        nt.links.new(tr.outputs[0], p.inputs["Transmission Weight"])
+    return mat
+
+
+@pytest.mark.parametrize("variant", ["gltf", "spec_coat_transmission"])
+def test_textured_principled_inputs_match_cycles(bpy_clean, variant):
+    """Metallic / Roughness (glTF's split through Separate Color) or Specular IOR Level,
+    Coat and Transmission driven by textures: read per corner, as Cycles bakes them."""
+    bpy = bpy_clean
+    plane = grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), 16, metal_rough_material(bpy, variant))
+    planar_uv(plane)
+    ld = add_light(bpy, "SUN", (0, 0, 2), energy=3.0)
+    ld.rotation_euler = (0.5, 0.2, 0.0)
+    bpy.context.view_layer.update()
+    r1, r2 = cycles_pair(bpy, [plane], 64)
+    x, report = addon(bpy, [plane])
+    err = corrected_error(x, r1, r2)
+    ratio = x.mean() / (0.5 * (r1 + r2)).mean()
+    print(f"\n[{variant}] noise-corrected relative error {err:.4f}, add-on/Cycles {ratio:.4f}, "
+          f"min/max {x.min():.3f}/{x.max():.3f}")
+    assert err < 0.02 and abs(ratio - 1) < 0.01, (err, ratio)
+    assert not any("not read" in w or "does not read" in w for w in report.warnings), report.warnings
+
+
+def test_unread_texture_inputs_are_named_in_a_warning(bpy_clean):
+    bpy = bpy_clean
+    mat = new_material(bpy, "Bumpy")
+    nt = mat.node_tree
+    p = nt.nodes["Principled BSDF"]
+    noise = nt.nodes.new("ShaderNodeTexNoise")
+    nt.links.new(noise.outputs["Fac"], p.inputs["Roughness"])
+    bump = nt.nodes.new("ShaderNodeBump")
+    nt.links.new(bump.outputs["Normal"], p.inputs["Normal"])
+    grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), 2, mat)
+    add_light(bpy, "SUN", (0, 0, 2), energy=3.0)
+    from radiosity_addon.blender.export import export_scene
+    _, emap = export_scene(bpy.context.evaluated_depsgraph_get(), view_layer=bpy.context.view_layer)
+    w = [m for m in emap.warnings if "does not read" in m]
+    assert len(w) == 1 and "'Bumpy'" in w[0] and "Roughness" in w[0] and "Normal" in w[0], emap.warnings
+
+
+# ---------------------------------------------------------------- alpha cut-outs
+def leaf_material(bpy, pattern):
+    """A leaf-like cut-out: an RGBA image, opaque where the leaf is, with round holes and
+    a half-transparent band; through a Principled BSDF's Alpha or mixed with a
+    Transparent BSDF."""
+    n = 32
+    c = (np.arange(n) + 0.5) / n
+    U, V = np.meshgrid(c, c, indexing="xy")
+    pix = np.ones((n, n, 4))
+    pix[..., 0], pix[..., 1], pix[..., 2] = 0.2, 0.5, 0.1
+    leaf = ((U - 0.5) / 0.48) ** 2 + ((V - 0.5) / 0.3) ** 2 < 1.0        # an ellipse
+    holes = ((U - 0.3) ** 2 + (V - 0.5) ** 2 < 0.1 ** 2) | ((U - 0.7) ** 2 + (V - 0.45) ** 2 < 0.07 ** 2)
+    alpha = np.where(leaf & ~holes, 1.0, 0.0)
+    alpha[(np.abs(U - 0.5) < 0.06) & leaf] = 0.5                           # a half-transparent vein
+    pix[..., 3] = alpha
+    img = image(bpy, "Leaf", pix)
+    mat = new_material(bpy, "Leaf")
+    nt = mat.node_tree
+    out = nt.nodes["Material Output"]
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    p = nt.nodes["Principled BSDF"]
+    nt.links.new(tex.outputs["Color"], p.inputs["Base Color"])
+    if pattern == "principled":
+        nt.links.new(tex.outputs["Alpha"], p.inputs["Alpha"])
+    else:
+        nt.nodes.remove(p)
+        d = nt.nodes.new("ShaderNodeBsdfDiffuse")
+        nt.links.new(tex.outputs["Color"], d.inputs["Color"])
+        tr = nt.nodes.new("ShaderNodeBsdfTransparent")
+        mix = nt.nodes.new("ShaderNodeMixShader")
+        nt.links.new(tex.outputs["Alpha"], mix.inputs["Fac"])
+        nt.links.new(tr.outputs[0], mix.inputs[1])
+        nt.links.new(d.outputs[0], mix.inputs[2])
+        nt.links.new(mix.outputs[0], out.inputs["Surface"])
+    return mat
+
+
+def leaf_scene(bpy, pattern, n=24):
+    floor = grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), n, diffuse(bpy, "F", (0.8, 0.8, 0.8)))
+    leaf = grid_mesh(bpy, "Leaf", (-0.6, -0.6, 0.6), (1.2, 0, 0), (0, 1.2, 0), 1, leaf_material(bpy, pattern))
+    planar_uv(leaf, lo=-0.6, size=1.2)
+    sun = add_light(bpy, "SUN", (0, 0, 3), energy=3.0)
+    sun.rotation_euler = (0.25, 0.15, 0.0)
+    world = bpy.data.worlds.new("Sky")
+    bpy.context.scene.world = world
+    if world.node_tree is None:
+        world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.1, 0.12, 0.15, 1.0)
+    bpy.context.view_layer.update()
+    return floor, leaf
+
+
+@pytest.mark.parametrize("pattern", ["principled", "mix_transparent"])
+def test_alpha_cutout_leaf_casts_a_patterned_shadow_like_cycles(bpy_clean, pattern):
+    """A leaf-like alpha-textured quad over a fine floor grid, per floor vertex against
+    Cycles: light passes the holes, half of it the half-transparent vein."""
+    bpy = bpy_clean
+    floor, leaf = leaf_scene(bpy, pattern)
+    r1, r2 = cycles_pair(bpy, [floor], 128)
+    x, report = addon(bpy, [floor])
+    err = corrected_error(x, r1, r2)
+    ratio = x.mean() / (0.5 * (r1 + r2)).mean()
+    ref = 0.5 * (r1 + r2)
+    shadow = ref.mean(axis=1) < 0.5 * ref.mean(axis=1).max()
+    print(f"\n[alpha {pattern}] noise-corrected relative error {err:.4f}, add-on/Cycles {ratio:.4f}, "
+          f"shadowed vertices {shadow.sum()} / {len(shadow)}")
+    assert err < 0.03 and abs(ratio - 1) < 0.01, (err, ratio)
+    # The shadow is patterned (holes and the vein let light through), not the quad's.
+    assert 0 < shadow.sum() < 0.5 * len(shadow)
+
+
+def test_fully_transparent_cutout_is_as_if_absent_for_bounced_light(bpy_clean):
+    """A quad whose alpha is 0 everywhere inside a closed, lamp-lit box: the light the
+    walls bounce and the lamp's shadows pass it, and it reflects nothing -- the box's
+    colors are those of the box without it (within the bakes' noise)."""
+    bpy = bpy_clean
+    from conftest import cornell_box
+    obs = cornell_box(bpy, n=6)
+    kw = dict(rays_per_patch=256, tolerance=0.005, gather_samples=128, direct_samples=32)
+    receivers = [obs[n] for n in ("Floor", "Left", "Back", "Ceiling")]
+    without, _ = addon(bpy, receivers, **kw)
+    other_seed, _ = addon(bpy, receivers, seed=1, **kw)
+    noise = np.sqrt(np.mean((other_seed - without) ** 2)) / without.mean()
+    pix = np.ones((4, 4, 4))
+    pix[..., 3] = 0.0
+    mat = new_material(bpy, "Invisible")
+    nt = mat.node_tree
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = image(bpy, "Clear", pix)
+    nt.links.new(tex.outputs["Alpha"], nt.nodes["Principled BSDF"].inputs["Alpha"])
+    nt.nodes["Principled BSDF"].inputs["Base Color"].default_value = (0.9, 0.9, 0.9, 1.0)
+    q = grid_mesh(bpy, "Sheet", (-0.8, -0.8, 1.2), (1.6, 0, 0), (0, 1.6, 0), 2, mat)
+    planar_uv(q, lo=-0.8, size=1.6)
+    bpy.context.view_layer.update()
+    with_sheet, _ = addon(bpy, receivers, **kw)
+    diff = np.sqrt(np.mean((with_sheet - without) ** 2)) / without.mean()
+    ratio = with_sheet.mean() / without.mean()
+    print(f"\n[transparent sheet] relative RMS difference {diff:.4f} (two seeds without it: "
+          f"{noise:.4f}), mean ratio {ratio:.4f}")
+    assert diff < 1.3 * noise and abs(ratio - 1) < 0.01, (diff, noise, ratio)
+
+
+def test_alpha_cutout_in_a_closed_box_matches_cycles_bounced_light(bpy_clean):
+    """The leaf cut-out hung under the lamp of a closed box: its patterned shadow and the
+    light the walls bounce through its holes, per vertex on every wall against Cycles."""
+    bpy = bpy_clean
+    from conftest import cornell_box
+    obs = cornell_box(bpy, n=8)
+    # An area lamp instead of the glowing panel a hair under the ceiling (whose hot spot
+    # on the coarse ceiling is a known limitation, not what this test is about).
+    bpy.data.objects.remove(obs.pop("Light"))
+    add_light(bpy, "AREA", (0, 0, 1.9), energy=60.0, shape="SQUARE", size=0.5)
+    leaf = grid_mesh(bpy, "Leaf", (-0.6, -0.6, 1.4), (1.2, 0, 0), (0, 1.2, 0), 1,
+                     leaf_material(bpy, "principled"))
+    planar_uv(leaf, lo=-0.6, size=1.2)
+    bpy.context.view_layer.update()
+    walls = [obs[n] for n in ("Floor", "Ceiling", "Left", "Right", "Back")]
+    r1, r2 = cycles_pair(bpy, walls, 256)
+    x, _ = addon(bpy, walls)
+    err = corrected_error(x, r1, r2)
+    ratio = x.mean() / (0.5 * (r1 + r2)).mean()
+    print(f"\n[alpha in a box] noise-corrected relative error {err:.4f}, add-on/Cycles {ratio:.4f}")
+    assert err < 0.04 and abs(ratio - 1) < 0.02, (err, ratio)
