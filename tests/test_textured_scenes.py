@@ -374,8 +374,10 @@ def test_fully_transparent_cutout_is_as_if_absent_for_bounced_light(bpy_clean):
     planar_uv(q, lo=-0.8, size=1.6)
     bpy.context.view_layer.update()
     with_sheet, _ = addon(bpy, receivers, **kw)
+    with_other, _ = addon(bpy, receivers, seed=1, **kw)
     diff = np.sqrt(np.mean((with_sheet - without) ** 2)) / without.mean()
-    ratio = with_sheet.mean() / without.mean()
+    # The means of two seeds each: one seed's mean moves by up to 1 % with the sample set.
+    ratio = (with_sheet.mean() + with_other.mean()) / (without.mean() + other_seed.mean())
     print(f"\n[transparent sheet] relative RMS difference {diff:.4f} (two seeds without it: "
           f"{noise:.4f}), mean ratio {ratio:.4f}")
     assert diff < 1.3 * noise and abs(ratio - 1) < 0.01, (diff, noise, ratio)

@@ -331,6 +331,11 @@ class AreaLight:
         return d, dist, np.where(front, cos_x * S, 0.0), self.radiance
 
 
+#: The largest value of one light sample of a glowing face (cos / solid-angle density),
+#: as a multiple of its radiance: 4 pi, four times a whole hemisphere of it.
+_G_MAX = 4 * np.pi
+
+
 class EmitterLight:
     """The scene's emissive triangles as one light: a triangle is chosen in proportion
     to its emitted power, then a uniform point on it.  ``side``: "front" (toward the
@@ -384,7 +389,12 @@ class EmitterLight:
                 p_b = self.mis_ratio * cos_x / np.pi
                 g = np.where(cos_y > 0, cos_x * p_l / (p_l * p_l + p_b * p_b), 0.0)
             else:
-                g = np.where(cos_y > 0, cos_x / p_l, 0.0)
+                # At most _G_MAX: a sample of a point a hair from the emitter (a wall
+                # beside a panel, the gap over a panel hung under a ceiling) has a density
+                # near 0 and a value without bound -- single vertices 14x too bright.  The
+                # mean is at most pi (a hemisphere of the emitter), so the cap only cuts
+                # that tail.
+                g = np.minimum(np.where(cos_y > 0, cos_x / p_l, 0.0), _G_MAX)
         return d, dist, sc.emission[t] * g[:, None]
 
 

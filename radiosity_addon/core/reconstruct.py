@@ -267,7 +267,11 @@ class ShadingPoints:
 
 
 def _first_pass_samples(gather_samples):
-    return max(16, int(gather_samples) // 4)
+    """Rays per point of a gather pass before the last.  It only feeds the next pass's
+    hits, whose rays average its noise over many points; a quarter of the rays left
+    outliers (a vertex 2.6x its median over 8 seeds in a glowing Cornell box), half did
+    not."""
+    return max(16, int(gather_samples) // 2)
 
 
 def _luminance(x):
@@ -643,10 +647,16 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
             if emitters is not None:
                 # The other half of the MIS pair: mis_rays cosine rays.
                 meter.step("glowing faces")
-                ge, _, back = corner_gather(scene, caster, pts, nrm, None, emitters,
-                                            samples=mis_rays, seed=seed + 32452843,
-                                            back_fraction=True, meter=meter, tris=sp.tri)
-                e += ge
+                # As many per point as the corners it stands for (at most _CORNERS_MAX),
+                # the light samples' count alike: the pair's ratio stays mis_rays / samples.
+                sets = np.minimum(sp.count, _CORNERS_MAX)
+                back = np.zeros(P)
+                for c in np.unique(sets):
+                    q = np.flatnonzero(sets == c)
+                    ge, _, back[q] = corner_gather(scene, caster, pts[q], nrm[q], None, emitters,
+                                                   samples=mis_rays * int(c), seed=seed + 32452843 + int(c),
+                                                   back_fraction=True, meter=meter, tris=sp.tri[q])
+                    e[q] += ge
             E_dir[tri_ok] = sp.to_corners(e)
             # What the gather rays read where they land: every corner's own estimate (not
             # the vertex average, which would mix in triangles the box on the floor
@@ -730,8 +740,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                 if meter is not None:
                     meter.step(f"gather {bounce + 1}/{int(final_gather)}")
                 if not last:
-                    # An earlier pass only feeds the next one's hits, whose rays average
-                    # its noise over many points: a quarter of the rays.
+                    # An earlier pass only feeds the next one's hits: fewer rays.
                     _, gr = corner_gather(scene, caster, pts, nrm, refl, None,
                                           samples=_first_pass_samples(gather_samples),
                                           seed=seed + 49979687 + bounce, **kw)
