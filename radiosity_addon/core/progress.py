@@ -44,13 +44,16 @@ class Meter:
     """Counts a stage's rays against its plan and calls ``progress`` at most every
     ``interval`` seconds; thread-safe.  ``phases`` collects {name, seconds, rays} per step.
 
-    ``planned``: the stage's expected ray count (the fraction and time left come from it);
-    :meth:`step` starts a named part; :meth:`add` counts finished rays and raises
-    :class:`Cancelled` once the callback returned a falsy value other than None."""
+    ``plan``: the stage's parts in order, {name: expected rays} (the fraction and time
+    left come from it: the parts done count with their real rays, the others with their
+    estimates); :meth:`step` starts a named part (``expected``: a better estimate of its
+    rays, known now); :meth:`expect` revises the current part's estimate; :meth:`add`
+    counts finished rays and raises :class:`Cancelled` once the callback returned a falsy
+    value other than None."""
 
-    def __init__(self, progress=None, planned=1, stage="shade", interval=0.25):
+    def __init__(self, progress=None, plan=None, stage="shade", interval=0.25):
         self.progress = progress
-        self.planned = max(int(planned), 1)
+        self.plan = dict(plan or {})
         self.stage = stage
         self.interval = float(interval)
         self.t0 = time.perf_counter()
@@ -63,19 +66,31 @@ class Meter:
         self._last = -1e30
         self._lock = threading.Lock()
 
-    def step(self, name):
+    @property
+    def planned(self):
+        return max(int(sum(self.plan.values())), 1)
+
+    def step(self, name, expected=None):
         """Close the current part (its seconds and rays go to ``phases``), open ``name``."""
         self.close()
         self._name = name
+        if expected is not None or name not in self.plan:
+            self.plan[name] = int(expected or 0)
         self._t_step = time.perf_counter()
         self._rays_step = self.rays
         self._report(force=True)
 
+    def expect(self, rays):
+        """The current part will take ``rays`` rays in all (a revised estimate)."""
+        if self._name is not None:
+            self.plan[self._name] = int(rays)
+
     def close(self):
         if self._name is not None:
+            done = int(self.rays - self._rays_step)
             self.phases.append({"name": self._name,
-                                "seconds": time.perf_counter() - self._t_step,
-                                "rays": int(self.rays - self._rays_step)})
+                                "seconds": time.perf_counter() - self._t_step, "rays": done})
+            self.plan[self._name] = done
             self._name = None
 
     def check(self):
@@ -90,7 +105,7 @@ class Meter:
 
     def info(self):
         now = time.perf_counter()
-        f = min(self.rays / self.planned, 1.0)
+        f = min(self.rays / max(self.planned, self.rays + 1), 1.0)
         sec = now - self.t0
         eta = sec * (1 - f) / f if f > 0.02 and sec > 0.5 else None
         return StageProgress(self.stage, self._name or "", f, sec, eta, self.rays)

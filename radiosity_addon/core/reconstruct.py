@@ -42,7 +42,7 @@ def smooth_corner_values(scene, corner_vals, angle_deg: float = 30.0) -> np.ndar
 
 #: Smoothing plans (the compatible corner pairs and their weights) are kept on the scene
 #: for reuse by the next call when they have at most this many pairs (20 bytes a pair).
-_CACHED_PAIRS = 1 << 21
+_CACHED_PAIRS = 1 << 25
 
 
 def _smooth_plan(scene, angle_deg):
@@ -328,6 +328,8 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, *
     share = 1 + 3 * deg                                       # two rings of a mesh
     want = np.maximum(aim / share, n0)
     level = np.clip(np.ceil(np.log2(want / n0) - 1e-9), 0, _MAX_LEVEL).astype(np.int64)
+    if meter is not None:
+        meter.expect(int((n0 * 2 ** level).sum()))
     n = np.full(P, n0, np.int64)
     acc = E * n0
     acc2 = m2 * n0
@@ -634,9 +636,13 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
             P = len(sp)
             G = int(gather_samples)
             fg = int(final_gather)
-            planned = P * (samples * len(sources) + (mis_rays if emitters is not None else 16 * (fg > 0))
-                           + (max(fg - 1, 0) * _first_pass_samples(G) + G if fg else 0)) // 2
-            meter = Meter(progress, planned)
+            sets = np.minimum(sp.count, _CORNERS_MAX)
+            plan = {"direct light": int(sets.sum()) * samples * len(sources) // 2}
+            if emitters is not None:
+                plan["glowing faces"] = int(sets.sum()) * mis_rays
+            for b in range(fg):
+                plan[f"gather {b + 1}/{fg}"] = P * (_first_pass_samples(G) if b < fg - 1 else G)
+            meter = Meter(progress, plan)
             meter.step("direct light")
             # A point's samples: one set per corner it stands for (at most _CORNERS_MAX);
             # the rest of a set only where its shadow rays disagree (a penumbra).
@@ -649,7 +655,6 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                 meter.step("glowing faces")
                 # As many per point as the corners it stands for (at most _CORNERS_MAX),
                 # the light samples' count alike: the pair's ratio stays mis_rays / samples.
-                sets = np.minimum(sp.count, _CORNERS_MAX)
                 back = np.zeros(P)
                 for c in np.unique(sets):
                     q = np.flatnonzero(sets == c)

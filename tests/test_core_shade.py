@@ -1,0 +1,109 @@
+"""The shade stage (core, no bpy): shading points, the filtered gather, progress and cancel."""
+import numpy as np
+import pytest
+
+from radiosity_addon.core import (Cancelled, PatchScene, PointLight, StageProgress, corner_radiance,
+                                  corners_to_vertices, scenes, solve)
+from radiosity_addon.core.raycast import RayCaster
+from radiosity_addon.core.reconstruct import ShadingPoints, neighbour_filter
+
+
+def _lit_room(n=6):
+    """A closed box (inward faces) with a point lamp: every vertex of a wall grid has up
+    to six triangle corners."""
+    sc = scenes.closed_box(n=n, rho=0.6, emission=0.0)
+    return PatchScene(sc.vertices, sc.triangles, sc.reflectance, sc.emission,
+                      lights=[PointLight([0.3, 0.4, 0.6], [20.0, 20.0, 20.0], radius=0.05)])
+
+
+def test_shading_points_merge_the_corners_of_a_vertex_and_part_them_at_a_wall_foot():
+    sc = _lit_room(4)
+    tris = np.flatnonzero(sc.valid)
+    with RayCaster(sc) as caster:
+        sp = ShadingPoints(sc, tris, 30.0, caster)
+    # One point per vertex and wall: a box of 6 faces with 5x5 vertices each.
+    assert len(sp) == 6 * 25
+    assert sp.count.sum() == 3 * len(tris)
+    assert np.allclose(np.linalg.norm(sp.N, axis=1), 1.0)
+    # A wall standing on a floor vertex line: the floor's corners on either side of it
+    # keep points of their own (each side sees other light).
+    fv, ft = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 4, 4)          # floor, lines at x=0
+    wv, wt = scenes.grid([0, -1, 0], [0, 2, 0], [0, 0, 1], 4, 2)            # wall on x = 0
+    T = len(ft) + len(wt)
+    sc2 = PatchScene(np.vstack([fv, wv]), np.vstack([ft, wt + len(fv)]), np.full((T, 3), 0.5),
+                     np.zeros((T, 3)), lights=[PointLight([0.5, 0, 0.5], [10, 10, 10])])
+    tris2 = np.arange(len(ft))
+    with RayCaster(sc2) as caster:
+        parted = ShadingPoints(sc2, tris2, 30.0, caster)
+    merged = ShadingPoints(sc2, tris2, 30.0)                              # no probe rays
+    assert len(merged) == 25
+    assert len(parted) > len(merged)
+    on_line = np.abs(parted.X[:, 0]) < 1e-6
+    assert not on_line.any()          # every point on the wall's line moved to its side
+
+
+def test_neighbour_filter_keeps_a_step_and_averages_noise():
+    """Neighbours that agree within their noise are averaged; a step larger than the
+    noise (a contact shadow) is kept."""
+    rng = np.random.default_rng(0)
+    v, t = scenes.grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 30, 30)
+    sc = PatchScene(v, t, np.full((len(t), 3), 0.5), np.zeros((len(t), 3)))
+    sp = ShadingPoints(sc, np.arange(len(t)))
+    step = np.where(sp.X[:, 0] < 0.5, 1.0, 0.2)
+    E = step[:, None] + rng.normal(0, 0.02, (len(sp), 1)) * np.ones((1, 3))
+    se = np.full(len(sp), 0.02)
+    out = neighbour_filter(sp, neighbour_filter(sp, E, se), se)
+    far = np.abs(sp.X[:, 0] - 0.5) > 0.1
+    assert np.std(out[far, 0] - step[far]) < 0.5 * np.std(E[far, 0] - step[far])
+    assert np.abs(out[:, 0] - step).max() < 0.1       # the step is not smeared
+
+
+def test_shade_stage_reports_progress_by_step_and_phases():
+    sc = _lit_room(6)
+    sol = solve(sc, tolerance=0.01, seed=0)
+    seen = []
+
+    def progress(info):
+        seen.append(info)
+
+    stats = {}
+    L = corner_radiance(sc, sol, samples=16, seed=0, final_gather=2, gather_samples=64,
+                        progress=progress, stats=stats)
+    assert np.all(np.isfinite(L)) and L.mean() > 0
+    assert seen and all(isinstance(i, StageProgress) for i in seen)
+    steps = [i.step for i in seen]
+    assert steps[0] == "direct light" and "gather 1/2" in steps and "gather 2/2" in steps
+    fr = [i.fraction for i in seen]
+    assert all(0.0 <= f <= 1.0 for f in fr)
+    names = [p["name"] for p in stats["phases"]]
+    assert names == ["direct light", "gather 1/2", "gather 2/2"]
+    assert all(p["rays"] > 0 and p["seconds"] >= 0 for p in stats["phases"])
+    assert stats["rays"] == sum(p["rays"] for p in stats["phases"])
+    assert stats["points"] == 6 * 49
+
+
+def test_shade_stage_cancels_when_progress_returns_false():
+    sc = _lit_room(6)
+    sol = solve(sc, tolerance=0.01, seed=0)
+    calls = []
+
+    def progress(info):
+        calls.append(info.step)
+        return info.step != "gather 1/2"          # stop once the gather starts
+
+    with pytest.raises(Cancelled):
+        corner_radiance(sc, sol, samples=16, seed=0, final_gather=2, gather_samples=64,
+                        progress=progress)
+    assert "gather 2/2" not in calls
+
+
+def test_shade_noise_per_vertex_is_that_of_its_corners_samples():
+    """Two seeds differ per vertex by no more than when every triangle corner took its
+    own samples at the same settings (measured: 0.338 % then, 0.335 % with the shading
+    points, which cast 0.29M rays here where the corners cast 0.70M)."""
+    sc = _lit_room(8)
+    sol = solve(sc, tolerance=0.01, seed=0)
+    V = [corners_to_vertices(sc, corner_radiance(sc, sol, samples=32, seed=s, final_gather=2,
+                                                  gather_samples=128)) for s in (0, 1)]
+    noise = np.sqrt(np.mean((V[0] - V[1]) ** 2) / 2) / V[0].mean()
+    assert noise < 0.004, noise
