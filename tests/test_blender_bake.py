@@ -246,6 +246,43 @@ def test_modal_worker_completes(bpy_clean, cornell):
     np.testing.assert_array_equal(ref, color_array(cornell["Floor"].data, "Radiosity"))
 
 
+def test_modal_worker_cancelled_in_the_shade_stage_restores(bpy_clean, cornell):
+    """Esc while the corners are shaded (after the solve): the bake stops there and the
+    previous colors come back, as Esc during the solve does."""
+    from radiosity_addon.blender import operators, pipeline
+
+    bpy = bpy_clean
+    floor = cornell["Floor"].data
+    bpy.ops.radiosity.bake()
+    before = raw_bits(floor, "Radiosity")
+    bpy.context.scene.radiosity.seed = 3
+    job = pipeline.BakeJob(bpy.context.scene, bpy.context.view_layer).prepare()
+    runner = operators._Runner(job)
+    inner = runner._progress
+    steps = []
+
+    def progress(info):
+        ok = inner(info)
+        if hasattr(info, "step"):
+            steps.append(info.step)
+            runner.cancel()
+            return False
+        return ok
+
+    runner._progress = progress
+    runner.start()
+    assert runner.done.wait(60) and runner.error is None
+    assert steps and steps[0] == "direct light" and runner.colors is None
+    item, _ = runner.drain()
+    assert item["step"] == "direct light"
+    text = operators.status_text(item, 0.02)
+    assert "shading (direct light)" in text and "Esc" in text
+    assert operators.SOLVE_SHARE <= operators.bar_fraction(item, 0.02) <= 1.0
+    report = job.finish(runner.solution)
+    assert report.cancelled
+    np.testing.assert_array_equal(raw_bits(floor, "Radiosity")[2], before[2])
+
+
 def test_eta_and_progress_fraction():
     from radiosity_addon.blender.operators import eta_seconds, progress_fraction
 

@@ -65,6 +65,15 @@ def test_cli_output_equals_in_process_bake(bpy_clean, tmp_path):
     per = {o["name"]: o for o in data["objects"]}
     assert per["Floor"]["triangles"] == 32 and per["Floor"]["written"]
     assert data["settings"]["seed"] == 7 and data["settings"]["rays_per_patch"] == 48
+    # Where the time went: every stage, with its seconds and rays, in the report and in
+    # the final line; and a progress line as each part of the shade stage begins.
+    names = [p["name"] for p in data["phases"]]
+    assert names[:2] == ["export", "solve"] and names[-1] == "write"
+    assert "direct light" in names and any(n.startswith("gather") for n in names)
+    assert data["rays"] == data["solve_rays"] + data["shade_rays"] and data["shade_rays"] > 0
+    assert data["shade_seconds"] > 0 and data["shading_points"] > 0
+    assert "shade (direct light)" in res.stderr and "shade (gather 2/2)" in res.stderr
+    assert "shade " in res.stderr.strip().splitlines()[-1] and "solve " in res.stderr.strip().splitlines()[-1]
 
 
 def test_cli_options_override_saved_settings_and_in_place(bpy_clean, tmp_path):
