@@ -107,3 +107,18 @@ def test_shade_noise_per_vertex_is_that_of_its_corners_samples():
                                                   gather_samples=128)) for s in (0, 1)]
     noise = np.sqrt(np.mean((V[0] - V[1]) ** 2) / 2) / V[0].mean()
     assert noise < 0.004, noise
+
+
+def test_coarse_face_warning_names_the_light_of_the_scene():
+    """The 'faces too large for the light on them' warning says which kind of light does
+    it: a scene lit by sun and sky only has no lamp to blame."""
+    from radiosity_addon.core import SunLight
+    from radiosity_addon.core.direct import coarse_cause
+
+    v, t = scenes.grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 2, 2)
+    rho, em = np.full((len(t), 3), 0.5), np.zeros((len(t), 3))
+    outdoor = PatchScene(v, t, rho, em, lights=[SunLight([0, 0, -1], [3, 3, 3])], sky=[0.2, 0.3, 0.5])
+    cause = coarse_cause(outdoor)
+    assert "lamp" not in cause and "sun" in cause and "sky" in cause
+    lamp = PatchScene(v, t, rho, em, lights=[PointLight([0.5, 0.5, 0.2], [10, 10, 10])])
+    assert coarse_cause(lamp) == "a lamp close to a big face"

@@ -584,8 +584,9 @@ class BakeJob:
         objs = self.emap.objects
         names = sorted({objs[i].name for i in np.unique(self.emap.tri_object[tris]) if objs[i].write})
         if names:
+            from ..core.direct import coarse_cause
             self.warnings.append(
-                f"{len(tris)} faces are large for the light on them (a lamp close to a big face): "
+                f"{len(tris)} faces are large for the light on them ({coarse_cause(self.patch_scene)}): "
                 "vertex colors cannot hold their light, and the colors around them are approximate; "
                 "turn on Refine Mesh or subdivide them: " + ", ".join(names))
 

@@ -8,7 +8,7 @@ import numpy as np
 from .lights import EmitterLight, SkyLight
 from .sampling import R4_STARTS, frames_of, r4_windows, r_sequence
 
-__all__ = ["light_sources", "direct_irradiance", "patch_points", "points_per_patch", "corner_gather",
+__all__ = ["light_sources", "coarse_cause", "direct_irradiance", "patch_points", "points_per_patch", "corner_gather",
            "HitLight"]
 
 _RAYS_PER_CHUNK = 1 << 17
@@ -39,6 +39,24 @@ def light_sources(scene, emitters=True):
         if em.emits():
             out.append(em)
     return out
+
+
+def coarse_cause(scene):
+    """What makes a face too large for the light on it in this scene, in words, from the
+    kinds of source it has (for the bake's warning): a lamp beside it, a glowing face,
+    sun shadows or the sky's light changing across it."""
+    from .lights import AreaLight, PointLight, SunLight
+    kinds = []
+    lights = [lt for lt in scene.lights if lt.emits()]
+    if any(isinstance(lt, (PointLight, AreaLight)) for lt in lights):
+        kinds.append("a lamp close to a big face")
+    if EmitterLight(scene).emits():
+        kinds.append("a glowing face close to a big face")
+    if any(isinstance(lt, SunLight) for lt in lights):
+        kinds.append("sun shadows crossing big faces")
+    if scene.sky is not None and np.any(scene.sky > 0):
+        kinds.append("the sky's light changing across big faces")
+    return " or ".join(kinds) or "the light changing across big faces"
 
 
 def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
