@@ -7,7 +7,7 @@ PYTHON ?= $(shell command -v python3.11 2>/dev/null || echo python3)
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 
-.PHONY: venv test test-compat bench bench-formfactors bench-accuracy bench-refine clean
+.PHONY: venv test test-compat bench bench-formfactors bench-accuracy bench-refine bench-real bench-scale bench-scenes clean
 
 $(VENV)/.installed: requirements.txt
 	$(PYTHON) -m venv $(VENV)
@@ -41,6 +41,25 @@ bench-accuracy: venv
 
 bench-refine: venv
 	$(PY) tests/benchmarks/bench_refine.py
+
+# Realistic scenes (tests/benchmarks/scenes.py, built into $(RSCENES)) baked with the CLI at
+# default settings vs two Cycles seeds, noise-corrected per vertex (references cached in
+# ~/.cache/radiosity-bench/). SCENES=a,b,c,d (or scene names); JSON=out.json to diff runs.
+RSCENES ?= /tmp/rscenes
+SCENES  ?= a,b,c,d
+JSON    ?=
+bench-real: venv
+	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_real.py --scenes $(SCENES) $(if $(JSON),--json $(JSON))
+
+# Production scale: the procedural atrium at ~250k and ~1M triangles baked with the CLI;
+# per-phase seconds, rays, rays/s, wall time and peak memory. SCALE=atrium_250k to run one.
+SCALE ?= atrium_250k,atrium_1m
+bench-scale: venv
+	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_scale.py --scenes $(SCALE) $(if $(JSON),--json $(JSON))
+
+# (Re)build every benchmark scene into $(RSCENES) (the benches build missing ones themselves).
+bench-scenes: venv
+	nice -n 10 $(PY) tests/benchmarks/scenes.py --out $(RSCENES)
 
 clean:
 	rm -rf dist demo_blend/out .pytest_cache
