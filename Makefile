@@ -52,10 +52,11 @@ bench-real: venv
 	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_real.py --scenes $(SCENES) $(if $(JSON),--json $(JSON))
 
 # Production scale: the procedural atrium at ~250k and ~1M triangles baked with the CLI;
-# per-phase seconds, rays, rays/s, wall time and peak memory. SCALE=atrium_250k to run one.
+# per-phase seconds, rays, rays/s, wall time and peak memory. SCALE=atrium_250k to run one;
+# CLI_ARGS="--quality draft" passes options to the CLI; BENCH_SCALE_TIMEOUT=600 kills slow bakes.
 SCALE ?= atrium_250k,atrium_1m
 bench-scale: venv
-	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_scale.py --scenes $(SCALE) $(if $(JSON),--json $(JSON))
+	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_scale.py --scenes $(SCALE) $(if $(JSON),--json $(JSON)) $(if $(CLI_ARGS),-- $(CLI_ARGS))
 
 # (Re)build every benchmark scene into $(RSCENES) (the benches build missing ones themselves).
 bench-scenes: venv
