@@ -60,6 +60,9 @@ SCENES = {"a": "cornell_blocks_n16", "b": "interior", "c": "statue", "d": "corne
 SAMPLES = {"cornell_blocks_n16": 2048, "cornell_blocks_n16_welded": 2048, "interior": 1024,
            "statue": 1024, "cornell_coarse": 8192}
 SEEDS = (1, 2)
+#: part of every reference's cache key (with the geometry, lights, samples, seed and
+#: Blender version): bump it to drop every cached reference
+REF_KEY = 3
 
 
 def targets():
@@ -80,7 +83,7 @@ def targets():
 
 def geometry_key(obs, samples, seed):
     h = hashlib.sha1()
-    h.update(f"v{scenes.VERSION} s{samples} seed{seed} {bpy.app.version_string}".encode())
+    h.update(f"v{REF_KEY} s{samples} seed{seed} {bpy.app.version_string}".encode())
     for ob in sorted(obs, key=lambda o: o.name):
         co = np.empty(len(ob.data.vertices) * 3, np.float32)
         ob.data.vertices.foreach_get("co", co)
@@ -220,6 +223,11 @@ def print_scene(r):
     worst = sorted(r["objects_measures"].items(), key=lambda kv: -(kv[1]["rmse"] if kv[1]["rmse"] == kv[1]["rmse"]
                                                                    else 1e9))[:3]
     print("   worst objects: " + "; ".join(f"{n} {fmt_pct(m['rmse'])} (ratio {m['ratio']:.3f})" for n, m in worst))
+    tot = t["cross_sum"]
+    if tot > 0:
+        most = sorted(r["objects_measures"].items(), key=lambda kv: -kv[1]["cross_sum"])[:3]
+        print("   most of the error: " + "; ".join(f"{n} {m['cross_sum'] / tot:.0%} of it ({fmt_pct(m['rmse']).strip()}, "
+                                                   f"ratio {m['ratio']:.3f})" for n, m in most))
     if r["classes"]:
         print(f"   {'vertex class':<32} {'verts':>6} {'RMSE':>7} {'ratio':>6} {'mean X':>8} {'mean R':>8} "
               f"{'share':>6} {'max dev':>7}")
@@ -241,7 +249,8 @@ def main(argv=None):
     a = ap.parse_args(argv)
     keys = [k.strip() for k in a.scenes.split(",") if k.strip()]
     print(f"bench-real: add-on CLI at default settings vs two Cycles seeds, per vertex; Blender "
-          f"{bpy.app.version_string}, {os.cpu_count()} cores; scenes in {scenes.DEFAULT_OUT}", flush=True)
+          f"{bpy.app.version_string}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; "
+          f"scenes in {scenes.DEFAULT_OUT}", flush=True)
     results = []
     workdir = a.keep or tempfile.mkdtemp(prefix="bench_real_")
     os.makedirs(workdir, exist_ok=True)
@@ -250,7 +259,7 @@ def main(argv=None):
         r = run_scene(k, name, workdir, a.samples)
         print_scene(r)
         results.append(r)
-    print("\nsummary")
+    print(f"\nsummary (load average {os.getloadavg()[0]:.1f})")
     print(f"  {'scene':<28} {'RMSE':>7} {'ratio':>6} {'add-on s':>9} {'Cycles s':>9}")
     for r in results:
         print(f"  {r['scene']:<28} {fmt_pct(r['total']['rmse']):>7} {r['total']['ratio']:>6.3f} "

@@ -15,8 +15,10 @@ Scenes (NAME):
     follow the furniture; 1.5 cm baseboards and 2.5 cm crown mouldings; a sofa whose
     closed base box encloses a point lamp (its back cushion and arms cut into the base);
     a table; a sideboard with a coplanar paper decal on its top (and one on the table);
-    a floor lamp whose open shade is 2.5 cm around a small point light; a ceiling point
-    lamp.  (Two room lamps + the enclosed one.)
+    a floor lamp whose open shade is 2.5 cm around a small point light (its stand ends
+    15 cm below the bulb); a ceiling point lamp.  (Two room lamps + the enclosed one.)
+    The table's paper label lies 0.1 mm above its top, the sideboard's exactly in the
+    plane of its top (Cycles bakes that one black: its rays start inside the top).
 ``statue``  (c) One closed, noisy displaced icosphere (20,480 triangles) under a sun and
     a uniform sky; nothing else.
 ``cornell_coarse``  (d) The Cornell box as commonly distributed as an OBJ: one quad per
@@ -43,7 +45,7 @@ import numpy as np
 
 import bpy
 
-VERSION = 3
+VERSION = 4
 DEFAULT_OUT = os.environ.get("RSCENES", "/tmp/rscenes")
 
 # ------------------------------------------------------------------ Cornell Box Data (mm, Y up)
@@ -576,17 +578,21 @@ def make_interior(path):
                               transform(box((x - 0.025, y - 0.025, 0), (x + 0.025, y + 0.025, 0.72), 0.12), R, tc),
                               wood))
     # Decals: paper quads coplanar with the table top and the sideboard top.
-    dec1 = add_mesh(sc, "Decal Table", transform(grid(np.array([[-0.2, -0.1, 0.76], [0.1, -0.1, 0.76],
-                                                               [0.1, 0.12, 0.76], [-0.2, 0.12, 0.76]]), 2, 2),
+    # The table's label lies 0.1 mm above the top (as decals usually are), the sideboard's
+    # exactly in the plane of its top.
+    zt = 0.76 + 1e-4
+    dec1 = add_mesh(sc, "Decal Table", transform(grid(np.array([[-0.2, -0.1, zt], [0.1, -0.1, zt],
+                                                               [0.1, 0.12, zt], [-0.2, 0.12, zt]]), 2, 2),
                                                   R, tc), paper)
     add_mesh(sc, "Sideboard", box((3.3, 3.5, 0.0), (4.6, 3.95, 0.8), 0.15), wood)
     dec2 = add_mesh(sc, "Decal Sideboard", grid(np.array([[3.6, 3.6, 0.8], [3.9, 3.6, 0.8],
                                                           [3.9, 3.82, 0.8], [3.6, 3.82, 0.8]]), 2, 2), paper)
-    lab("decal", dec1)
-    lab("decal", dec2)
+    lab("decal 0.1 mm above a top", dec1)
+    lab("decal coplanar with a top", dec2)
     # Floor lamp: a stand, and an open shade 2.5 cm around a small bulb.
     lx, ly, lz = 4.55, 0.45, 1.5
-    add_mesh(sc, "Lamp Stand", transform(cylinder(0.012, 0.0, lz - 0.05, 8, 6), t=(lx, ly, 0)), metal)
+    stand = add_mesh(sc, "Lamp Stand", transform(cylinder(0.012, 0.0, lz - 0.15, 8, 6), t=(lx, ly, 0)), metal)
+    lab("lamp stand (top 15 cm below the bulb)", stand)
     add_mesh(sc, "Lamp Base", transform(cylinder(0.12, 0.0, 0.02, 24, 1), t=(lx, ly, 0)), metal)
     shade = add_mesh(sc, "Lamp Shade", transform(cylinder(0.025, lz - 0.04, lz + 0.05, 20, 4, caps=False),
                                                  t=(lx, ly, 0)), shade_m)
