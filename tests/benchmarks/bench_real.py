@@ -9,6 +9,7 @@ Scenes (tests/benchmarks/scenes.py, built into $RSCENES, default /tmp/rscenes):
   b  interior             room: baseboards, mouldings, sofa enclosing a lamp, decals, lamp shade
   c  statue               one closed noisy sphere under sun + sky
   d  cornell_coarse       one quad per wall, light quad just below the ceiling
+  aw cornell_blocks_n16_welded  as a, each block welded into one mesh
   (any other scene name of scenes.py works too, e.g. cornell_blocks_n16_welded)
 
 For each scene:
@@ -54,7 +55,8 @@ import scenes  # noqa: E402
 from cycles_ref import cycles_bake  # noqa: E402
 
 CACHE = os.path.expanduser(os.environ.get("BENCH_CACHE", "~/.cache/radiosity-bench"))
-SCENES = {"a": "cornell_blocks_n16", "b": "interior", "c": "statue", "d": "cornell_coarse"}
+SCENES = {"a": "cornell_blocks_n16", "b": "interior", "c": "statue", "d": "cornell_coarse",
+          "aw": "cornell_blocks_n16_welded"}
 #: Cycles samples per reference bake (each of the two seeds), chosen so that one bake
 #: takes one to two minutes on 2 cores; BENCH_REAL_SAMPLES overrides them all.
 SAMPLES = {"cornell_blocks_n16": 2048, "cornell_blocks_n16_welded": 2048, "interior": 1024,

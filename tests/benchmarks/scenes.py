@@ -400,10 +400,10 @@ def sun_lamp(sc, strength, elevation_deg, azimuth_deg, angle_deg=1.0, color=(1.0
 
 def save(path, labels, info=None):
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    for p in (path, path + "1"):
-        if os.path.exists(p):
-            os.remove(p)
+    # Blender writes PATH@ and renames it over PATH: a reader never sees a half file.
     bpy.ops.wm.save_as_mainfile(filepath=path, compress=True, relative_remap=False)
+    if os.path.exists(path + "1"):
+        os.remove(path + "1")             # the backup of the previous build
     meshes = [o for o in bpy.context.scene.objects if o.type == "MESH"]
     tris = 0
     for o in meshes:
