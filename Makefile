@@ -29,7 +29,7 @@ REQUIREMENTS ?= $(if $(filter 3.13,$(PYTHON_VERSION)),requirements-bpy53.txt,req
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 
-.PHONY: venv which-python test test-compat bench bench-formfactors bench-accuracy bench-refine clean fuzz
+.PHONY: venv which-python test test-compat bench bench-formfactors bench-accuracy bench-refine bench-real bench-scale bench-scenes clean fuzz
 
 NO_PYTHON = no Python 3.11 or 3.13 found$(if $(PYTHON), ($(PYTHON) $(if $(PYTHON_VERSION),is \
   Python $(PYTHON_VERSION),does not run))): install \
@@ -85,6 +85,26 @@ FUZZ_COUNT ?= 24
 FUZZ_SEED  ?= 0
 fuzz: venv
 	$(PY) tools/fuzz.py --count $(FUZZ_COUNT) --seed $(FUZZ_SEED)
+
+# Realistic scenes (tests/benchmarks/scenes.py, built into $(RSCENES)) baked with the CLI at
+# default settings vs two Cycles seeds, noise-corrected per vertex (references cached in
+# ~/.cache/radiosity-bench/). SCENES=a,b,c,d (or scene names); JSON=out.json to diff runs.
+RSCENES ?= /tmp/rscenes
+SCENES  ?= a,b,c,d
+JSON    ?=
+bench-real: venv
+	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_real.py --scenes $(SCENES) $(if $(JSON),--json $(JSON))
+
+# Production scale: the procedural atrium at ~250k and ~1M triangles baked with the CLI;
+# per-phase seconds, rays, rays/s, wall time and peak memory. SCALE=atrium_250k to run one;
+# CLI_ARGS="--quality draft" passes options to the CLI; BENCH_SCALE_TIMEOUT=600 kills slow bakes.
+SCALE ?= atrium_250k,atrium_1m
+bench-scale: venv
+	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_scale.py --scenes $(SCALE) $(if $(JSON),--json $(JSON)) $(if $(CLI_ARGS),-- $(CLI_ARGS))
+
+# (Re)build every benchmark scene into $(RSCENES) (the benches build missing ones themselves).
+bench-scenes: venv
+	nice -n 10 $(PY) tests/benchmarks/scenes.py --out $(RSCENES)
 
 clean:
 	rm -rf dist demo_blend/out .pytest_cache
