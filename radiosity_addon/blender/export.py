@@ -113,6 +113,24 @@ class _MeshData:
     def n_tris(self):
         return len(self.tris)
 
+    def corner_normals(self):
+        """(corners, 3) the mesh's corner normals (object space): the vertex normal on
+        smooth faces, the face normal on flat ones and across sharp edges, custom normals
+        included -- the normals Cycles shades with.  None when the mesh has none."""
+        me, nl = self.me, self.n_corners
+        out = np.empty(nl * 3, np.float32)
+        cn = getattr(me, "corner_normals", None)          # Blender 4.1+
+        try:
+            if cn is not None and len(cn) == nl:
+                cn.foreach_get("vector", out)
+            else:  # pragma: no cover - older Blender
+                if hasattr(me, "calc_normals_split"):
+                    me.calc_normals_split()
+                me.loops.foreach_get("normal", out)
+        except (RuntimeError, AttributeError):  # pragma: no cover
+            return None
+        return out.reshape(nl, 3).astype(np.float64)
+
     def uv_corners(self, name):
         """(T, 3, 2) UV per triangle corner, or None when the mesh has no such UV map."""
         if name not in self._uv:
@@ -400,7 +418,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     cache = {}
     objects = []
     verts, tris, rho_l, le_l, mid_l, rec_l, rhod_l = [], [], [], [], [], [], []
-    tri_obj_l, poly_l, loops_l = [], [], []
+    tri_obj_l, poly_l, loops_l, cn_l = [], [], [], []
     alpha_l = []                # (global triangles, resolved alpha expression)
     n_verts = n_tris = 0
 
@@ -566,6 +584,7 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
             tri_obj_l.append(np.full(nt, len(objects) - 1, np.int32))
             poly_l.append(md.polys)
             loops_l.append(loops)
+            cn_l.append(_world_corner_normals(md, loops, M, nt))
             n_verts += md.n_verts
             n_tris += nt
         finally:
@@ -606,13 +625,29 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                        material_index=np.concatenate(mid_l), receives=np.concatenate(rec_l),
                        lights=lights, sky=sky, two_sided_emission=two_sided_emission,
                        two_sided=two_sided,
-                       display_reflectance=_display_reflectance(rhod_l), alpha=alpha)
+                       display_reflectance=_display_reflectance(rhod_l), alpha=alpha,
+                       corner_normal=np.concatenate(cn_l))
     emap = ExportMap(objects=objects, tri_object=np.concatenate(tri_obj_l),
                      tri_polygon=np.concatenate(poly_l), tri_loops=np.concatenate(loops_l),
                      materials=mats.names, warnings=warnings,
                      emissive_triangles=int(np.count_nonzero(le.max(axis=1) > 0)),
                      lights=len(lights), sky=sky)
     return scene, emap
+
+
+def _world_corner_normals(md, loops, M, nt):
+    """(nt, 3, 3) world-space unit corner normals of the triangles (corners ``loops``),
+    or zeros (then the face normal is used) where the mesh has none or the transform
+    cannot carry normals (a zero scale)."""
+    cn = md.corner_normals()
+    M3 = M[:3, :3]
+    if cn is None or abs(np.linalg.det(M3)) < 1e-300:
+        return np.zeros((nt, 3, 3))
+    w = cn[loops.ravel()] @ np.linalg.inv(M3)         # normals: by the inverse transpose
+    ln = np.linalg.norm(w, axis=1, keepdims=True)
+    w = np.where(ln > 0, w / np.maximum(ln, 1e-300), 0.0)
+    w[~np.isfinite(w).all(axis=1)] = 0.0
+    return w.reshape(nt, 3, 3)
 
 
 def _display_reflectance(parts):

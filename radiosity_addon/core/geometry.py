@@ -48,6 +48,10 @@ class PatchScene:
         colors show (default: ``reflectance``).
     alpha : optional :class:`core.raycast.AlphaCutout`: triangles light passes through
         where their alpha is below 1.
+    corner_normal : optional (T, 3, 3) unit shading normal at each corner (Blender's
+        corner normals: the vertex normal on smooth faces, the face normal on flat ones),
+        which the light at the corners is evaluated for, as Cycles shades them; default
+        the face normal.  A corner normal facing away from its face is not used.
 
     Patches are one-sided: they emit, receive and reflect on the side their normal
     points to; light reaching a back face is absorbed.  Triangles of (numerically)
@@ -58,7 +62,7 @@ class PatchScene:
 
     def __init__(self, vertices, triangles, reflectance, emission, *, material_index=None,
                  receives=None, lights=None, sky=None, two_sided_emission=False,
-                 two_sided=False, display_reflectance=None, alpha=None):
+                 two_sided=False, display_reflectance=None, alpha=None, corner_normal=None):
         v = _as_array("vertices", vertices, (3,), np.float64)
         try:
             t_raw = np.asarray(triangles)
@@ -100,6 +104,13 @@ class PatchScene:
                 raise ValueError(f"display_reflectance: has {len(rho_d)} rows but there are {T} triangles")
             if not np.all(np.isfinite(rho_d)) or np.any(rho_d < 0.0) or np.any(rho_d > 1.0):
                 raise ValueError("display_reflectance: values must be finite and lie in [0, 1]")
+        if corner_normal is not None:
+            cn = _as_array("corner_normal", corner_normal, (3, 3), np.float64)
+            if len(cn) != T:
+                raise ValueError(f"corner_normal: has {len(cn)} rows but there are {T} triangles")
+            if not np.all(np.isfinite(cn)):
+                raise ValueError("corner_normal: contains NaN or inf")
+            corner_normal = cn
         if material_index is None:
             mat = np.zeros(T, np.int64)
         else:
@@ -126,6 +137,7 @@ class PatchScene:
         #: (T,3), or (T,3,3) per corner: a texture read at each corner's UV, as Cycles'
         #: bake reads it at each vertex.
         self.display_reflectance = rho_d
+        self.corner_normal = corner_normal
         self.emission = le
         self.material_index = mat
         self.receives = rec

@@ -156,6 +156,23 @@ def _corner_points(scene, tris):
     return _nudged_corners(scene, tris).reshape(-1, 3)
 
 
+def shading_normals(scene, tris):
+    """(3 len(tris), 3) the normal each corner of ``tris`` is shaded with: the scene's
+    corner normal (a smooth face's vertex normal) where it has one that faces its own
+    face's side (more than 5 degrees off its plane), else the face normal.  On a welded,
+    smooth-shaded box the corners of an edge then share the edge's normal, as in Cycles'
+    bake (the top row of a welded block was 30 % off when each corner took its face's)."""
+    fn = np.repeat(scene.normal[tris], 3, axis=0)
+    cn = getattr(scene, "corner_normal", None)
+    if cn is None:
+        return fn
+    c = np.asarray(cn[tris], np.float64).reshape(-1, 3)
+    ln = np.linalg.norm(c, axis=1)
+    c = c / np.maximum(ln, 1e-30)[:, None]
+    ok = (ln > 1e-6) & (np.einsum("ij,ij->i", c, fn) > 0.09)
+    return np.where(ok[:, None], c, fn)
+
+
 class ShadingPoints:
     """The points where the shade stage evaluates light: one per vertex position and
     orientation, shared by the corners there (the faces around a vertex of a flat or
@@ -168,7 +185,8 @@ class ShadingPoints:
     normals fall in one cell of a grid over the unit sphere fine enough (an eighth of the
     smoothing angle) that no two corners the smoothing keeps apart can meet.  The point
     is the mean of its corners' nudged points (:func:`_nudged_corners`: a vertex on a
-    concave edge stays on its faces' side) and faces the area-weighted mean normal.
+    concave edge stays on its faces' side) and faces the area-weighted mean of its corners'
+    shading normals (:func:`shading_normals`).
 
     ``corner`` (3F,) the point of each corner of ``tris`` (row-major: triangle, corner);
     ``X``, ``N`` (P,3) positions and unit normals; ``count`` (P,) corners per point; ``tri``
@@ -179,7 +197,7 @@ class ShadingPoints:
     def __init__(self, scene, tris, angle_deg=30.0, caster=None):
         tris = np.asarray(tris, np.int64)
         pts = _nudged_corners(scene, tris).reshape(-1, 3)
-        nrm = np.repeat(scene.normal[tris], 3, axis=0)
+        nrm = shading_normals(scene, tris)
         if len(tris) == 0:
             self.corner = np.zeros(0, np.int64)
             self.count = np.zeros(0, np.int64)
@@ -235,6 +253,21 @@ class ShadingPoints:
         first = np.zeros(P, np.int64)
         first[corner[::-1]] = np.arange(len(corner))[::-1]
         self.tri = np.repeat(tris, 3)[first]              # a triangle each point lies on
+        # A point whose corners lie on faces of different planes (the edge of a welded,
+        # smooth-shaded box: one shading normal for the top and the sides): the mean of
+        # their nudged points lies inside the solid; such a point sits on the vertex
+        # itself, and its rays start off it along the shading normal.
+        fn = np.repeat(scene.normal[tris], 3, axis=0)
+        Fm = np.zeros((P, 3))
+        for c in range(3):
+            Fm[:, c] = np.bincount(corner, weights=fn[:, c], minlength=P)
+        Fm /= np.maximum(np.linalg.norm(Fm, axis=1, keepdims=True), 1e-300)
+        bent = np.zeros(P, bool)
+        np.logical_or.at(bent, corner, np.einsum("ij,ij->i", fn, Fm[corner]) < 0.999)
+        if bent.any():
+            X = X.copy()
+            vpos = scene.vertices[scene.triangles[tris].ravel()]
+            X[bent] = vpos[first[bent]]
         self.X = X
         self.N = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[np.unique(corner, return_index=True)[1]])
 
