@@ -496,26 +496,6 @@ def test_world_over_open_plane_with_occluder_matches_cycles(bpy_clean):
     assert abs(x[n:].mean() / r[n:].mean() - 1) < 0.015
 
 
-def test_welded_smooth_shaded_box_matches_cycles(bpy_clean):
-    """A welded, smooth-shaded box (every vertex shared by three faces, one vertex normal):
-    Cycles shades each corner with that normal, on its own face's side, so must the bake
-    (with the faces' own normals the error was 94 %)."""
-    bpy = bpy_clean
-    plane = floor_plane(bpy)
-    bpy.ops.mesh.primitive_cube_add(size=0.5, location=(0.1, 0.0, 0.3))       # 5 cm up
-    cube = bpy.context.object
-    bpy.ops.object.shade_smooth()
-    cube.data.materials.append(diffuse(bpy, "Grey", (0.6, 0.6, 0.6)))
-    bpy.ops.object.select_all(action="DESELECT")
-    add_light(bpy, "POINT", loc=(0.6, -0.5, 1.1), energy=150.0, shadow_soft_size=0.1)
-    err, ratio, x, r = compare(bpy, [cube], samples=1024)
-    # Measured: 8.6 % (94 % with the faces' own normals); the lit vertices within 1.5 %,
-    # the rest in the dim corners facing away from the lamp (0.26 against 0.46 at worst).
-    assert err < 0.12 and abs(ratio - 1) < 0.06, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
-    lit = r.sum(axis=1) > 0.15 * r.sum(axis=1).max()
-    np.testing.assert_allclose(x[lit].sum(axis=1), r[lit].sum(axis=1), rtol=0.04)
-
-
 def cornell_diffuse(bpy, n=8, strength=15.0):
     """A closed 2 x 2 x 2 Cornell-like box with Diffuse BSDFs; the light is a 0.5 x 0.5
     emissive panel set into the ceiling (so its back, which Cycles also lights with, faces

@@ -60,7 +60,7 @@ def coarse_cause(scene):
 
 
 def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
-                      meter=None, adaptive=False, tris=None, geo_normals=None):
+                      meter=None, adaptive=False, tris=None):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
@@ -76,8 +76,6 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     edge, not in the lit or shadowed area around it.  ``samples`` may then also be one
     count per point (each a multiple of 4 is best).
     ``tris`` (M,): the triangle each point lies on, when known (its ray offset).
-    ``geo_normals`` (M,3): the side of the face each point lies on, where ``normals`` is a
-    shading normal: samples below it are blocked (they would start into the surface).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -85,7 +83,6 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     E = np.zeros((M, 3))
     if M == 0 or not sources:
         return E
-    Ng = None if geo_normals is None else np.asarray(geo_normals, np.float64)
     counts = np.broadcast_to(np.maximum(np.asarray(samples, np.int64), 1), (M,))
     if not adaptive and np.any(counts != counts[0]):
         raise ValueError("per-point sample counts need adaptive=True")
@@ -97,7 +94,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     raw = r4_windows(S, raw=True)                     # (starts, S, 4): the sample points
     rows = r4_windows(S)                              # the same, as [1, b, c, x, y, z]
 
-    def shoot(src, Xp, Np, start, lo, hi, org, ep, Gp=None):
+    def shoot(src, Xp, Np, start, lo, hi, org, ep):
         """Samples lo..hi-1 of each point's window (``org`` the nudged origins, ``ep`` the
         offsets): (sum of contributions (m,3), shadow rays that reached the source (m,),
         rays cast (m,))."""
@@ -110,8 +107,6 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             # Cosine-weighted directions in the point's frame; every sample counts.
             d = np.matmul(rows[start][:, lo:hi, 3:], frames_of(Np)).reshape(-1, 3)
             blocked = caster.occluded(org_all, d, np.full(len(d), 1e30), serial=True)
-            if Gp is not None:
-                blocked |= np.einsum("ij,ij->i", d, np.repeat(Gp, n, axis=0)) <= 0
             vis = n - blocked.reshape(m, n).sum(axis=1)   # a point's samples are consecutive
             out += vis[:, None] * (np.pi * src.radiance)[None, :]
             return out, vis, np.full(m, n)
@@ -140,8 +135,6 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             dl[fin] = L
         lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * ep[live // n], 1e30)
         blocked = caster.occluded(orgs, dirs, np.maximum(lim, 0.0), serial=True)
-        if Gp is not None:
-            blocked |= np.einsum("ij,ij->i", dirs, Gp[live // n]) <= 0
         vis = live[~blocked]
         if hasattr(src, "sample_g"):
             out += np.bincount(vis // n, weights=g[vis], minlength=m)[:, None] * color[None, :]
@@ -160,8 +153,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
         rays = 0
         for src, start in zip(sources, start_k):
             if not adaptive:
-                tot, _, cast = shoot(src, X[a:b], N[a:b], start, 0, S, org, eps[a:b],
-                                     None if Ng is None else Ng[a:b])
+                tot, _, cast = shoot(src, X[a:b], N[a:b], start, 0, S, org, eps[a:b])
                 out += tot / S
                 rays += int(cast.sum())
                 continue
@@ -171,8 +163,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             cast = np.zeros(m)
             for f in np.unique(first):              # one call per first-round count
                 q = np.flatnonzero(first == f)
-                tq, rq, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], 0, int(f), org[q], eps[a:b][q],
-                                   None if Ng is None else Ng[a:b][q])
+                tq, rq, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], 0, int(f), org[q], eps[a:b][q])
                 tot[q], reached[q], cast[q] = tq, rq, cq
             rays += int(cast.sum())
             # A penumbra: some shadow rays reached the source, some did not.
@@ -181,8 +172,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             for nq in np.unique(n_pt[more]):
                 q = more[n_pt[more] == nq]
                 f = int(first[q[0]])
-                tq, _, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], f, int(nq), org[q], eps[a:b][q],
-                                  None if Ng is None else Ng[a:b][q])
+                tq, _, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], f, int(nq), org[q], eps[a:b][q])
                 tot[q] += tq
                 used[q] = nq
                 rays += int(cq.sum())
@@ -240,7 +230,7 @@ class HitLight:
 
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
-                  hit_light=None, moments=False, meter=None, tris=None, geo_normals=None):
+                  hit_light=None, moments=False, meter=None, tris=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -260,14 +250,11 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     estimate's variance) and the mean of 1 / hit distance over the rays that hit something
     (0 when none does), the last two values returned.  ``meter``: a progress.Meter that
     counts the rays of every finished chunk (and cancels).  ``tris`` (M,): the
-    triangle each point lies on, when known (its ray offset).  ``geo_normals`` (M,3): the
-    side of the face each point lies on, where ``normals`` is a shading normal: rays below
-    it start into the surface and bring nothing.
+    triangle each point lies on, when known (its ray offset).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
     M = len(X)
-    Ng = None if geo_normals is None else np.asarray(geo_normals, np.float64)
     E_emit = np.zeros((M, 3))
     E_refl = np.zeros((M, 3))
     back = np.zeros(M)
@@ -328,8 +315,6 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         d = np.matmul(rows_w[start][..., 3:], frames_of(N[a:b])).reshape(-1, 3)
         org = np.repeat((X[a:b] + eps[a:b, None] * N[a:b]).astype(np.float32), samples, axis=0)
         prim, hu, hv = caster.intersect_uv(org, d)
-        if Ng is not None:                                # below the face: into the surface
-            prim = np.where(np.einsum("ij,ij->i", d, np.repeat(Ng[a:b], samples, axis=0)) > 0, prim, -1)
         # Embree's numbering + 1: row 0 is a miss, with normal 0 (so it is no front hit).
         j = prim.astype(np.int64)
         j += 1

@@ -204,7 +204,6 @@ class ShadingPoints:
             self.tri = np.zeros(0, np.int64)
             self.edges = np.zeros((0, 2), np.int64)
             self.X, self.N = pts, nrm
-            self.G = None
             return
         # Vertex positions, welded by value.
         vid = scene.triangles[tris].ravel()
@@ -216,14 +215,6 @@ class ShadingPoints:
         code = np.rint(nrm * q).astype(np.int64) + int(np.ceil(q)) + 1
         span = 2 * int(np.ceil(q)) + 3
         key = pos_id * span ** 3 + (code[:, 0] * span + code[:, 1]) * span + code[:, 2]
-        # Faces of clearly different planes keep points apart even where they share a
-        # shading normal (the edge of a welded smooth box): each point is then shaded
-        # for its own face's side, as Cycles shades a corner (see ``G``).
-        fn = np.repeat(scene.normal[tris], 3, axis=0)
-        qf = 1.0 / (2.0 * np.sin(np.radians(min(max(float(angle_deg), 10.0), 90.0)) / 2.0))
-        cf = np.rint(fn * qf).astype(np.int64) + int(np.ceil(qf)) + 1
-        sf = 2 * int(np.ceil(qf)) + 3
-        key = key * sf ** 3 + (cf[:, 0] * sf + cf[:, 1]) * sf + cf[:, 2]
         w = np.repeat(scene.area[tris], 3)
         corner, X = self._group(key, pts)
         if caster is not None:
@@ -266,6 +257,7 @@ class ShadingPoints:
         # smooth-shaded box: one shading normal for the top and the sides): the mean of
         # their nudged points lies inside the solid; such a point sits on the vertex
         # itself, and its rays start off it along the shading normal.
+        fn = np.repeat(scene.normal[tris], 3, axis=0)
         Fm = np.zeros((P, 3))
         for c in range(3):
             Fm[:, c] = np.bincount(corner, weights=fn[:, c], minlength=P)
@@ -278,10 +270,6 @@ class ShadingPoints:
             X[bent] = vpos[first[bent]]
         self.X = X
         self.N = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[np.unique(corner, return_index=True)[1]])
-        # The faces' own side: rays and light samples below it start into the surface
-        # (Cycles blocks them: its corner rays leave from the face itself).  None where
-        # every point is shaded with its face normal.
-        self.G = Fm if np.any(np.einsum("ij,ij->i", Fm, self.N) < 0.9999) else None
 
     @staticmethod
     def _group(key, pts):
@@ -383,7 +371,7 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, *
         if len(q) == 0:
             continue
         extra = n0 * (2 ** k - 1)
-        kq = dict(kw, **{k: kw[k][q] for k in ("tris", "geo_normals") if kw.get(k) is not None})
+        kq = dict(kw, tris=None if kw.get("tris") is None else kw["tris"][q])
         _, Ek, m2k, _ = corner_gather(scene, caster, sp.X[q], sp.N[q], refl, None, samples=extra,
                                       seed=seed + 1000003 * k, moments=True, meter=meter, **kq)
         acc[q] += Ek * extra
@@ -693,8 +681,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
             # the rest of a set only where its shadow rays disagree (a penumbra).
             e = direct_irradiance(scene, caster, pts, nrm, sources,
                                   samples=samples * np.minimum(sp.count, _CORNERS_MAX),
-                                  seed=seed + 15485863, meter=meter, adaptive=True, tris=sp.tri,
-                                  geo_normals=sp.G)
+                                  seed=seed + 15485863, meter=meter, adaptive=True, tris=sp.tri)
             back = None            # per corner: the fraction of cosine rays that hit backs
             if emitters is not None:
                 # The other half of the MIS pair: mis_rays cosine rays.
@@ -706,8 +693,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                     q = np.flatnonzero(sets == c)
                     ge, _, back[q] = corner_gather(scene, caster, pts[q], nrm[q], None, emitters,
                                                    samples=mis_rays * int(c), seed=seed + 32452843 + int(c),
-                                                   back_fraction=True, meter=meter, tris=sp.tri[q],
-                                                   geo_normals=None if sp.G is None else sp.G[q])
+                                                   back_fraction=True, meter=meter, tris=sp.tri[q])
                     e[q] += ge
             E_dir[tri_ok] = sp.to_corners(e)
             # What the gather rays read where they land: every corner's own estimate (not
@@ -725,7 +711,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                 # No MIS pass to tell: a few cosine rays find the buried corners.
                 _, _, back = corner_gather(scene, caster, pts, nrm, np.zeros((T, 3, 3)), None,
                                            samples=16, seed=seed + 86028121, back_fraction=True,
-                                           meter=meter, tris=sp.tri, geo_normals=sp.G)
+                                           meter=meter, tris=sp.tri)
             if back is not None:
                 # A corner whose rays nearly all hit the backs of faces is buried inside a
                 # closed object (the floor under a wall): hits do not read it, or it would
@@ -787,7 +773,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                     rest[front_flags] = patch_ind[front_flags]
                     hit_light = HitLight(nee_sources, front_flags, rho_pi * rest, back_flags, back_ind)
                 kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
-                          meter=meter, tris=sp.tri, geo_normals=sp.G)
+                          meter=meter, tris=sp.tri)
                 last = bounce == int(final_gather) - 1
                 if meter is not None:
                     meter.step(f"gather {bounce + 1}/{int(final_gather)}")
