@@ -496,6 +496,23 @@ def test_world_over_open_plane_with_occluder_matches_cycles(bpy_clean):
     assert abs(x[n:].mean() / r[n:].mean() - 1) < 0.015
 
 
+def test_welded_smooth_shaded_box_matches_cycles(bpy_clean):
+    """A welded, smooth-shaded box (every vertex shared by three faces, one vertex normal):
+    Cycles shades each corner with that normal, so must the bake.  Measured: 13.3 % (94 %
+    with the faces' own normals); the bright top vertex +5 %, the dim bottom ones facing
+    away from the lamp up to 33 % off (a difference with Cycles the README lists)."""
+    bpy = bpy_clean
+    floor_plane(bpy)
+    bpy.ops.mesh.primitive_cube_add(size=0.5, location=(0.1, 0.0, 0.3))       # 5 cm up
+    cube = bpy.context.object
+    bpy.ops.object.shade_smooth()
+    cube.data.materials.append(diffuse(bpy, "Grey", (0.6, 0.6, 0.6)))
+    bpy.ops.object.select_all(action="DESELECT")
+    add_light(bpy, "POINT", loc=(0.6, -0.5, 1.1), energy=150.0, shadow_soft_size=0.1)
+    err, ratio, x, r = compare(bpy, [cube], samples=1024)
+    assert err < 0.2 and abs(ratio - 1) < 0.06, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+
+
 def cornell_diffuse(bpy, n=8, strength=15.0):
     """A closed 2 x 2 x 2 Cornell-like box with Diffuse BSDFs; the light is a 0.5 x 0.5
     emissive panel set into the ceiling (so its back, which Cycles also lights with, faces
