@@ -237,6 +237,37 @@ class ShadingPoints:
                 key = key.copy()
                 key[own] = -1 - own
                 corner, X = self._group(key, pts)
+        fn = np.repeat(scene.normal[tris], 3, axis=0)
+        self._finish(scene, tris, corner, X, nrm, fn, w)
+        if caster is not None and self._bent.any():
+            # A point on the vertex of faces of different planes whose rays would start
+            # behind another surface (the top edge of a baseboard pressed against a wall:
+            # its shading normal leans into the wall) parts into its corners, each nudged
+            # into its own face and shaded with the face's normal.  Found by a short ray
+            # from each corner's own side of its face to the point's ray origin.
+            q = np.flatnonzero(self._bent[corner])              # corners of bent points
+            ep = scene.ray_epsilon(pts[q], fn[q], np.repeat(tris, 3)[q])
+            a = pts[q] + 2 * ep[:, None] * fn[q]
+            pc = corner[q]
+            to = self.X[pc] + ep[:, None] * self.N[pc]
+            d = to - a
+            L = np.linalg.norm(d, axis=1)
+            ok = L > 0
+            blocked = np.zeros(len(q), bool)
+            if ok.any():
+                blocked[ok] = caster.occluded(a[ok].astype(np.float32),
+                                              (d[ok] / L[ok, None]).astype(np.float32), L[ok])
+            buried = np.unique(pc[blocked])
+            if len(buried):
+                own = np.flatnonzero(np.isin(corner, buried))
+                key = key.copy()
+                key[own] = -1 - own
+                nrm = nrm.copy()
+                nrm[own] = fn[own]
+                corner, X = self._group(key, pts)
+                self._finish(scene, tris, corner, X, nrm, fn, w)
+
+    def _finish(self, scene, tris, corner, X, nrm, fn, w):
         P = len(X)
         Nn = np.empty((P, 3))
         for c in range(3):
@@ -257,7 +288,6 @@ class ShadingPoints:
         # smooth-shaded box: one shading normal for the top and the sides): the mean of
         # their nudged points lies inside the solid; such a point sits on the vertex
         # itself, and its rays start off it along the shading normal.
-        fn = np.repeat(scene.normal[tris], 3, axis=0)
         Fm = np.zeros((P, 3))
         for c in range(3):
             Fm[:, c] = np.bincount(corner, weights=fn[:, c], minlength=P)
@@ -268,8 +298,9 @@ class ShadingPoints:
             X = X.copy()
             vpos = scene.vertices[scene.triangles[tris].ravel()]
             X[bent] = vpos[first[bent]]
+        self._bent = bent
         self.X = X
-        self.N = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[np.unique(corner, return_index=True)[1]])
+        self.N = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[first])
 
     @staticmethod
     def _group(key, pts):
