@@ -122,3 +122,44 @@ def test_coarse_face_warning_names_the_light_of_the_scene():
     assert "lamp" not in cause and "sun" in cause and "sky" in cause
     lamp = PatchScene(v, t, rho, em, lights=[PointLight([0.5, 0.5, 0.2], [10, 10, 10])])
     assert coarse_cause(lamp) == "a lamp close to a big face"
+
+
+def _welded_box(lo, hi):
+    """A closed box (outward faces, welded corners) with the smooth normals of a long
+    welded strip along x (vertex normals leaning out of both long edges, as on a baseboard
+    cut into segments) as corner normals: (vertices, triangles, corner normals (T,3,3))."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    v = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    t = np.array([[a, b, c] for a, b, c, d in quads] + [[a, c, d] for a, b, c, d in quads])
+    vn = np.sign(v - 0.5 * (lo + hi))
+    vn[:, 0] = 0.0
+    vn /= np.linalg.norm(vn, axis=1, keepdims=True)
+    return v, t, vn[t]
+
+
+def test_smooth_box_pressed_against_a_wall_keeps_its_top_edge_lit():
+    """A welded smooth-shaded baseboard against a wall: the shading normal of its top back
+    edge leans into the wall.  Its top face's corners there must see the lamp (they baked
+    0: their rays started behind the wall)."""
+    wv, wt = scenes.grid([-1, 0, 0], [2, 0, 0], [0, 0, 1], 4, 4)           # wall y=0, faces -y
+    fv, ft = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 1, 0], 4, 4)           # floor, faces +z
+    bv, bt, bn = _welded_box([-0.5, -0.02, 0.0], [0.5, 0.0, 0.08])          # back on the wall
+    V = np.vstack([wv, fv, bv])
+    T = np.vstack([wt, ft + len(wv), bt + len(wv) + len(fv)])
+    n_plain = len(wt) + len(ft)
+    cn = np.zeros((len(T), 3, 3))
+    cn[n_plain:] = bn
+    sc = PatchScene(V, T, np.full((len(T), 3), 0.7), np.zeros((len(T), 3)), corner_normal=cn,
+                    lights=[PointLight([0.0, -0.6, 0.6], [30.0, 30.0, 30.0])])
+    # The box's faces face out (their winding).
+    out = sc.tri_vertices[n_plain:].mean(axis=1) - np.array([0.0, -0.01, 0.04])
+    assert np.all(np.einsum("ij,ij->i", sc.normal[n_plain:], out) > 0)
+    L = corner_radiance(sc, solve(sc, tolerance=0.01, seed=0), samples=32, final_gather=1,
+                        gather_samples=64)
+    box_t = np.arange(n_plain, len(T))
+    top = box_t[sc.normal[box_t, 2] > 0.9]
+    on_wall = np.abs(sc.vertices[sc.triangles[top], 1]) < 1e-9               # (top, 3)
+    vals = L[top][on_wall].sum(axis=1)
+    front = L[top][~on_wall].sum(axis=1)
+    assert vals.min() > 0.3 * front.mean(), (vals, front.mean())
