@@ -135,7 +135,7 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
                            batch_rays=1 << 20, max_batch_patches=None, report=None):
     """The seed's progressive-refinement loop, shooting many patches per batch.
 
-    Selecte patch i; compute F_ij for every patch j; for every j:
+    Select patch i; compute F_ij for every patch j; for every j:
     dRad = rho_j dB_i F_ij A_i / A_j;  dB_j += dRad;  B_j += dRad;  then dB_i = 0.
 
     ``E`` (N,3): emitted radiosity; ``reflected`` (N,3): radiosity already reflected from
@@ -149,101 +149,182 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
     patches (their first shot) and ``H_refl`` from reflected light, so that direct light
     can later be evaluated more precisely at mesh corners.
     """
-    N = len(area)
-    refl = np.zeros_like(E) if reflected is None else reflected
-    B = (E + refl).astype(np.float64)
-    dB = B.copy()
-    dE = E.astype(np.float64).copy()                  # unshot part that is still emission
-    emitting = bool(dE.any())
-    H_emit = np.zeros((N, 3))
-    H_refl = np.zeros((N, 3))
-    total = _power(dB, area)
-    t0 = time.perf_counter()
-    shots = it = 0
-    residual = 1.0 if total > 0 else 0.0
+    energy = _Energy(E, reflected, rho, area)
+    select = _ShooterSelection(ray_counts, batch_rays, max_batch_patches)
+    limits = _Limits(max_seconds, max_shots)
     reason = "converged"
-    cancelled = False
-    last_take = 0
-    inv_area = 1.0 / area[:, None]
-    sent = arrived = 0.0
-    while residual > tolerance:
-        if max_seconds is not None and time.perf_counter() - t0 >= max_seconds:
-            reason = "time limit"
+    while energy.residual > tolerance:
+        reason = limits.reached(energy.shots)
+        if reason:
             break
-        if max_shots is not None and shots >= max_shots:
-            reason = "shot limit"
+        # Select the patches with the most unshot power dB_i A_i (about batch_rays rays).
+        shooters, counts = select(energy.unshot_power(), limits.shots_left(energy.shots))
+        if len(shooters) == 0:
+            reason = "converged"
             break
-        # Select the patches with the most unshot power: dB_i * A_i.
-        unshot = (dB[:, 0] + dB[:, 1] + dB[:, 2]) * area   # (no BLAS call: see Shooter)
-        cand_n = N if max_batch_patches is None else min(N, max_batch_patches)
-        if max_shots is not None:
-            cand_n = min(cand_n, max_shots - shots)
-        # Sort only about twice as many candidates as the last batch took (all of them if
-        # that turns out too few): the batch is the head of the sorted list either way.
-        guess = cand_n if ray_counts is None else min(cand_n, max(256, 2 * last_take))
-        if ray_counts is not None:
-            # Late in the solve every patch with unshot power fits in one batch: then the
-            # batch is all of them and needs no sorting.
-            cand = np.flatnonzero(unshot > 0)
-            if len(cand) <= cand_n:
-                counts = ray_counts(unshot[cand])
-                if counts.sum() <= batch_rays:
-                    guess = 0
-        while guess:
-            cand = np.argpartition(-unshot, guess - 1)[:guess] if guess < N else np.arange(N)
-            cand = cand[np.argsort(-unshot[cand], kind="stable")]
-            cand = cand[unshot[cand] > 0]
-            if ray_counts is None:
-                counts = np.zeros(len(cand), np.int64)
-                take = len(cand)
-                break
-            counts = ray_counts(unshot[cand])
-            csum = np.cumsum(counts)
-            take = max(1, int(np.searchsorted(csum, batch_rays, side="right")))
-            if take < len(cand) or guess >= cand_n or len(cand) < guess:
-                break
-            guess = cand_n
-        if not guess:
-            take = len(cand)
-        if len(cand) == 0:
+        power = energy.shoot(shooters)                    # dB_i A_i; then dB_i = 0
+        h = energy.receive(transport, shooters, counts, power)   # sum_i dB_i A_i F_ij / A_j
+        energy.update(h)                                  # dB_j, B_j += rho_j h_j
+        if report is not None and report(energy.iterations, energy.shots, energy.B, energy.dB,
+                                         energy.residual) is False:
+            reason = "cancelled"
             break
-        last_take = take
-        shooters, counts = cand[:take], counts[:take]
-        a_s = area[shooters, None]
-        if emitting:                                       # dB_i A_i, split by origin
-            p_emit = dE[shooters] * a_s
-            p_refl = dB[shooters] * a_s - p_emit
-            dE[shooters] = 0.0
-            emitting = bool(dE.any())
+    return energy.result(reason)
+
+
+class _Limits:
+    """The solve's time and shot budgets."""
+
+    def __init__(self, max_seconds, max_shots):
+        self.t0 = time.perf_counter()
+        self.max_seconds, self.max_shots = max_seconds, max_shots
+
+    def reached(self, shots):
+        """'time limit', 'shot limit' or '' (go on)."""
+        if self.max_seconds is not None and time.perf_counter() - self.t0 >= self.max_seconds:
+            return "time limit"
+        if self.max_shots is not None and shots >= self.max_shots:
+            return "shot limit"
+        return ""
+
+    def shots_left(self, shots):
+        return None if self.max_shots is None else self.max_shots - shots
+
+
+class _Energy:
+    """B, the unshot dB (and the part of it that is still emission), and the irradiance
+    that has arrived, split into ``H_emit`` (straight from emitters) and ``H_refl``."""
+
+    def __init__(self, E, reflected, rho, area):
+        N = len(area)
+        refl = np.zeros_like(E) if reflected is None else reflected
+        self.rho, self.area = rho, area
+        self.B = (E + refl).astype(np.float64)
+        self.dB = self.B.copy()
+        self.dE = E.astype(np.float64).copy()            # unshot part that is still emission
+        self.emitting = bool(self.dE.any())
+        self.H_emit = np.zeros((N, 3))
+        self.H_refl = np.zeros((N, 3))
+        self.total = _power(self.dB, area)
+        self.residual = 1.0 if self.total > 0 else 0.0
+        self.shots = self.iterations = 0
+        self.inv_area = 1.0 / area[:, None]
+        self.sent = self.arrived = 0.0
+
+    def unshot_power(self):
+        """(N,) dB_i A_i summed over the channels."""
+        dB = self.dB
+        return (dB[:, 0] + dB[:, 1] + dB[:, 2]) * self.area   # (no BLAS call: see Shooter)
+
+    def shoot(self, shooters):
+        """The shooters' unshot power dB_i A_i, split by origin (emission, reflection);
+        their dB becomes 0."""
+        a_s = self.area[shooters, None]
+        if self.emitting:
+            p_emit = self.dE[shooters] * a_s
+            p_refl = self.dB[shooters] * a_s - p_emit
+            self.dE[shooters] = 0.0
+            self.emitting = bool(self.dE.any())
         else:                                              # all emission has been shot
-            p_refl = dB[shooters] * a_s
+            p_refl = self.dB[shooters] * a_s
             p_emit = np.zeros_like(p_refl)
-        dB[shooters] = 0.0
+        self.dB[shooters] = 0.0
+        return p_emit, p_refl
+
+    def receive(self, transport, shooters, counts, power):
+        """Irradiance h_j = sum_i dB_i A_i F_ij / A_j from the shot ``power`` (one
+        transport of 3 channels, or of 6 when both parts are non-zero)."""
+        p_emit, p_refl = power
         if not np.any(p_refl > 0):                         # only emission: 3 channels
-            h = transport(shooters, counts, p_emit) * inv_area
-            H_emit += h
+            h = transport(shooters, counts, p_emit) * self.inv_area
+            self.H_emit += h
         elif np.any(p_emit > 0):
-            rec = transport(shooters, counts, np.hstack([p_emit, p_refl])) * inv_area
-            H_emit += rec[:, :3]
-            H_refl += rec[:, 3:]
-            h = rec[:, :3] + rec[:, 3:]                    # sum_i dB_i A_i F_ij / A_j
+            rec = transport(shooters, counts, np.hstack([p_emit, p_refl])) * self.inv_area
+            self.H_emit += rec[:, :3]
+            self.H_refl += rec[:, 3:]
+            h = rec[:, :3] + rec[:, 3:]
         else:
-            h = transport(shooters, counts, p_refl) * inv_area
-            H_refl += h
-        sent += float(p_emit.sum() + p_refl.sum())
-        arrived += float((h * area[:, None]).sum())
-        d_rad = np.multiply(rho, h, out=h)                 # rho_j dB_i F_ij A_i / A_j
-        dB += d_rad
-        B += d_rad
-        shots += len(shooters)
-        it += 1
-        residual = _power(dB, area) / total
-        if report is not None and report(it, shots, B, dB, residual) is False:
-            cancelled, reason = True, "cancelled"
-            break
-    return dict(B=B, dB=dB, H_emit=H_emit, H_refl=H_refl, shots=shots, iterations=it,
-                residual=residual, cancelled=cancelled, reason=reason,
-                hit_fraction=min(arrived / sent, 1.0) if sent > 0 else 1.0)
+            h = transport(shooters, counts, p_refl) * self.inv_area
+            self.H_refl += h
+        self.sent += float(p_emit.sum() + p_refl.sum())
+        self.arrived += float((h * self.area[:, None]).sum())
+        self.shots += len(shooters)
+        return h
+
+    def update(self, h):
+        """dRad_j = rho_j h_j (rho_j dB_i F_ij A_i / A_j): added to dB_j and B_j (``h``
+        is overwritten)."""
+        d_rad = np.multiply(self.rho, h, out=h)
+        self.dB += d_rad
+        self.B += d_rad
+        self.iterations += 1
+        self.residual = _power(self.dB, self.area) / self.total
+
+    def result(self, reason):
+        sent, arrived = self.sent, self.arrived
+        return dict(B=self.B, dB=self.dB, H_emit=self.H_emit, H_refl=self.H_refl,
+                    shots=self.shots, iterations=self.iterations, residual=self.residual,
+                    cancelled=reason == "cancelled", reason=reason,
+                    hit_fraction=min(arrived / sent, 1.0) if sent > 0 else 1.0)
+
+
+class _ShooterSelection:
+    """Which patches shoot in the next batch: those with the most unshot power, in
+    order, until about ``batch_rays`` rays are planned (matrix transport: all of them,
+    at most ``max_batch_patches``).  Sorts only about twice as many candidates as the
+    last batch took (all of them if that turns out too few)."""
+
+    def __init__(self, ray_counts, batch_rays, max_batch_patches):
+        self.ray_counts, self.batch_rays = ray_counts, batch_rays
+        self.max_patches = max_batch_patches
+        self.last_take = 0
+
+    def __call__(self, unshot, shots_left=None):
+        """(shooters, ray counts), most unshot power first."""
+        N = len(unshot)
+        cand_n = N if self.max_patches is None else min(N, self.max_patches)
+        if shots_left is not None:
+            cand_n = min(cand_n, shots_left)
+        if self.ray_counts is None:
+            cand = self._head(unshot, cand_n)
+            return cand, np.zeros(len(cand), np.int64)
+        cand, counts = self._all_fit(unshot, cand_n)
+        if cand is not None:
+            take = len(cand)
+        else:
+            cand, counts, take = self._sorted(unshot, cand_n)
+        if len(cand):
+            self.last_take = take
+        return cand[:take], counts[:take]
+
+    def _all_fit(self, unshot, cand_n):
+        """Late in the solve every patch with unshot power fits in one batch: then the
+        batch is all of them and needs no sorting.  (None, None) otherwise."""
+        cand = np.flatnonzero(unshot > 0)
+        if len(cand) <= cand_n:
+            counts = self.ray_counts(unshot[cand])
+            if counts.sum() <= self.batch_rays:
+                return cand, counts
+        return None, None
+
+    def _sorted(self, unshot, cand_n):
+        guess = min(cand_n, max(256, 2 * self.last_take))
+        while True:
+            cand = self._head(unshot, guess)
+            counts = self.ray_counts(unshot[cand])
+            csum = np.cumsum(counts)
+            take = max(1, int(np.searchsorted(csum, self.batch_rays, side="right")))
+            if take < len(cand) or guess >= cand_n or len(cand) < guess:
+                return cand, counts, take
+            guess = cand_n
+
+    @staticmethod
+    def _head(unshot, guess):
+        """The ``guess`` patches of most unshot power (only those with some), sorted."""
+        N = len(unshot)
+        cand = np.argpartition(-unshot, guess - 1)[:guess] if guess < N else np.arange(N)
+        cand = cand[np.argsort(-unshot[cand], kind="stable")]
+        return cand[unshot[cand] > 0]
 
 
 def _progress_adapter(progress, compact, t0, rays_fn):
@@ -380,6 +461,9 @@ def _behind_any(scene, emitters, limit=2 * 10 ** 8):
 # ---------------------------------------------------------------- entry point
 _PROGRESSIVE_DEFAULTS = dict(rays_per_patch=256, batch_rays=1 << 20, min_rays=16,
                              max_rays_per_call=1 << 20)
+_OPTIONS = {"rays_per_patch", "batch_rays", "min_rays", "max_shots", "hemicube_resolution",
+            "threads", "omega", "max_iterations", "max_rays_per_call", "light_samples",
+            "element_size"}
 
 
 def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01,
@@ -410,6 +494,38 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                                   progress, **options)
     options.pop("element_size", None)
     t0 = time.perf_counter()
+    matrix = _check_arguments(scene, method, form_factors, tolerance, options)
+    compact = _Compact(scene)
+    if len(compact.index) == 0:
+        raise ValueError("every triangle is degenerate (zero area): nothing to solve")
+    stats = {"patches": int(len(compact.index)), "degenerate": scene.n_degenerate,
+             "method": method, "form_factors": "matrix" if matrix is not None else form_factors}
+    run = _Run(scene, compact, method, form_factors, matrix, tolerance, max_seconds, seed,
+               options, stats, t0)
+    sources = _patch_light_sources(scene)
+    caster = None
+    try:
+        if sources or matrix is None:
+            caster = RayCaster(scene, options.get("threads"))
+        patches = _ShootingPatches(run, caster, sources)
+        if method == "progressive":
+            res = _solve_progressive(run, caster, patches, progress)
+        else:
+            res = _solve_matrix(run, caster, patches, progress)
+        stats["rays"] = caster.rays if caster else 0
+        stats["embree_seconds"] = caster.seconds if caster else 0.0
+        stats["embree_wall_seconds"] = caster.wall_seconds if caster else 0.0
+    finally:
+        if caster is not None:
+            caster.close()
+    stats["seconds"] = time.perf_counter() - t0
+    stats["hit_fraction"] = res["hit"]
+    return _solution(run, patches, res)
+
+
+def _check_arguments(scene, method, form_factors, tolerance, options):
+    """Raise on bad arguments (and on a scene that emits nothing); the stored form-factor
+    matrix, if one was given."""
     if method not in SOLVERS:
         raise ValueError(f"method must be one of {SOLVERS}, got {method!r}")
     matrix = None
@@ -420,22 +536,39 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
                              f"expected {(scene.n_triangles,) * 2}")
     elif form_factors not in FF_METHODS:
         raise ValueError(f"form_factors must be one of {FF_METHODS} or a matrix, got {form_factors!r}")
-    known = {"rays_per_patch", "batch_rays", "min_rays", "max_shots", "hemicube_resolution",
-             "threads", "omega", "max_iterations", "max_rays_per_call", "light_samples",
-             "element_size"}
-    unknown = set(options) - known
+    unknown = set(options) - _OPTIONS
     if unknown:
         raise TypeError(f"unknown solve option(s): {', '.join(sorted(unknown))}")
     if not (tolerance >= 0):
         raise ValueError(f"tolerance must be >= 0, got {tolerance}")
     if not scene.emits():
         raise NothingEmits()
-    compact = _Compact(scene)
-    if len(compact.index) == 0:
-        raise ValueError("every triangle is degenerate (zero area): nothing to solve")
-    stats = {"patches": int(len(compact.index)), "degenerate": scene.n_degenerate,
-             "method": method, "form_factors": "matrix" if matrix is not None else form_factors}
-    caster = None
+    return matrix
+
+
+@dataclass
+class _Run:
+    """One solve's arguments, as ``solve`` checked them."""
+    scene: object
+    compact: _Compact
+    method: str
+    form_factors: object
+    matrix: np.ndarray | None
+    tolerance: float
+    max_seconds: float | None
+    seed: int
+    options: dict
+    stats: dict
+    t0: float
+
+    @property
+    def with_backs(self):
+        """Two-sided reflection: back patches (progressive ray casting only)."""
+        return self.scene.two_sided and self.method == "progressive" and self.matrix is None
+
+
+def _patch_light_sources(scene):
+    """Lights and sky whose direct light is computed at patch level (not shot)."""
     sources = light_sources(scene, emitters=False)
     if scene.two_sided_emission:
         # The patches shoot toward their normal; what emitters send out of their backs
@@ -443,290 +576,365 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
         back = EmitterLight(scene, side="back")
         if back.emits() and _behind_any(scene, back.index):
             sources.append(back)
-    try:
-        if sources or matrix is None:
-            caster = RayCaster(scene, options.get("threads"))
-        # Direct light of lights and sky at patch level: its reflection is unshot radiosity.
-        E_lights = np.zeros_like(compact.E)
+    return sources
+
+
+class _ShootingPatches:
+    """The patches that shoot and receive: the valid triangles' fronts, then the backs
+    that get patches of their own (two-sided).  ``area``, ``rho``, ``E``, ``reflected``
+    (radiosity reflected from the lights' direct light ``E_lights``), ``row`` (Shooter
+    rows) and ``tri`` (scene triangles) cover both; no copies without backs."""
+
+    def __init__(self, run, caster, sources):
+        scene, compact, stats = run.scene, run.compact, run.stats
+        self.n_front = len(compact.index)
+        self.E_lights = np.zeros_like(compact.E)
         if sources:
-            E_lights = _patch_direct(scene, caster, compact.index, sources, options,
-                                     (seed + 7919, seed + 104729))
-        reflected = compact.rho * E_lights
-        # Two-sided reflection: back patches after the fronts (progressive ray casting).
-        n_front = len(compact.index)
-        backs = np.zeros(0, np.int64)
-        if scene.two_sided and method == "progressive" and matrix is None:
-            backs = _exposed_backs(scene, caster, compact, seed)
+            self.E_lights = _patch_direct(scene, caster, compact.index, sources, run.options,
+                                          (run.seed + 7919, run.seed + 104729))
+        reflected = compact.rho * self.E_lights
+        self.backs = np.zeros(0, np.int64)
+        if run.with_backs:
+            self.backs = _exposed_backs(scene, caster, compact, run.seed)
         elif scene.two_sided:
             stats["two_sided"] = "ignored: back sides need the progressive ray-cast solve"
-        nb = len(backs)
-        E_lights_b = np.zeros((nb, 3))
+        nb = self.n_backs = len(self.backs)
+        self.E_lights_back = np.zeros((nb, 3))
         if nb and sources:
-            E_lights_b = _patch_direct(scene, caster, compact.index[backs], sources, options,
-                                       (seed + 7927, seed + 104743), side=-1.0)
-        # Per patch, fronts then backs (no copies without backs: 100 MB at 1M triangles).
-        s_area, s_rho, s_E, s_refl = compact.area, compact.rho, compact.E, reflected
-        s_row = s_tri = compact.index                   # Shooter rows; scene triangles
+            self.E_lights_back = _patch_direct(scene, caster, compact.index[self.backs], sources,
+                                               run.options, (run.seed + 7927, run.seed + 104743),
+                                               side=-1.0)
+        self.area, self.rho, self.E, self.reflected = compact.area, compact.rho, compact.E, reflected
+        self.row = self.tri = compact.index
         if nb:
-            s_area = np.r_[compact.area, compact.area[backs]]
-            s_rho = np.vstack([compact.rho, compact.rho[backs]])
-            s_E = np.vstack([compact.E, np.zeros((nb, 3))])
-            s_refl = np.vstack([reflected, compact.rho[backs] * E_lights_b])
-            s_row = np.r_[compact.index, scene.n_triangles + np.arange(nb)]
-            s_tri = np.r_[compact.index, compact.index[backs]]
+            backs = self.backs
+            self.area = np.r_[compact.area, compact.area[backs]]
+            self.rho = np.vstack([compact.rho, compact.rho[backs]])
+            self.E = np.vstack([compact.E, np.zeros((nb, 3))])
+            self.reflected = np.vstack([reflected, compact.rho[backs] * self.E_lights_back])
+            self.row = np.r_[compact.index, scene.n_triangles + np.arange(nb)]
+            self.tri = np.r_[compact.index, compact.index[backs]]
         stats["back_patches"] = int(nb)
-        if method == "progressive":
-            opts = dict(_PROGRESSIVE_DEFAULTS, **options)
-            if matrix is not None:
-                Fc = matrix[np.ix_(compact.index, compact.index)]
 
-                def transport(shooters, counts, power):
-                    # The seed's dRad_j = rho_j dB_i F_ij A_i / A_j, with the reciprocity
-                    # F_ij A_i / A_j = F_ji read from the stored matrix: this is Southwell
-                    # relaxation of exactly the system (I - rho F) B = E the matrix solvers
-                    # solve, even when a ray-cast F is not perfectly reciprocal.
-                    dB_s = power / compact.area[shooters, None]
-                    return compact.area[:, None] * (Fc[:, shooters] @ dB_s)
-                ray_counts = None
-                min_rays = 1
-                rays_fn = lambda: 0  # noqa: E731
-            else:
-                rng = np.random.default_rng(seed)
-                total = _power(s_E + s_refl, s_area)
-                p_ray = total / (opts["rays_per_patch"] * n_front)
-                min_rays = int(opts["min_rays"])
-                per_call = int(opts["max_rays_per_call"])
-                hres = opts.get("hemicube_resolution")
-                if form_factors == "hemicube":
-                    from .formfactors import default_hemicube_resolution
-                    from .sampling import hemicube_cells
-                    hres = hres or default_hemicube_resolution(4096)
-                    min_rays = max(min_rays, len(hemicube_cells(hres)[0]))
 
-                def ray_counts(P):
-                    return Shooter.round_counts(np.maximum(np.ceil(P / p_ray), min_rays))
+def _solve_progressive(run, caster, patches, progress):
+    """Progressive refinement on the shooting patches, by ray casting or from the stored
+    matrix; the fronts' and backs' results."""
+    opts = dict(_PROGRESSIVE_DEFAULTS, **run.options)
+    if run.matrix is not None:
+        transport, ray_counts, min_rays = _MatrixTransport(run), None, 1
+        rays_fn = lambda: 0  # noqa: E731
+    else:
+        transport = _RayTransport(run, caster, patches, opts)
+        ray_counts, min_rays = transport.ray_counts, transport.min_rays
+        rays_fn = lambda: caster.rays  # noqa: E731
+    report = _progress_adapter(progress, run.compact, run.t0, rays_fn)
+    # Large scenes get proportionally larger batches, so the O(N) bookkeeping of a batch
+    # stays small beside its rays.
+    batch_rays = int(opts["batch_rays"]) if "batch_rays" in run.options else \
+        max(int(opts["batch_rays"]), 16 * len(run.compact.index))
+    max_batch = None if ray_counts is None else batch_rays // max(min_rays, 1) + 1
+    r = progressive_refinement(
+        patches.E, patches.rho, patches.area, transport, reflected=patches.reflected,
+        tolerance=run.tolerance, max_seconds=run.max_seconds, max_shots=run.options.get("max_shots"),
+        ray_counts=ray_counts, batch_rays=batch_rays, max_batch_patches=max_batch, report=report)
+    n = patches.n_front
+    run.stats.update(shots=r["shots"], iterations=r["iterations"], residual=r["residual"],
+                     cancelled=r["cancelled"], stop_reason=r["reason"])
+    return dict(B=r["B"][:n], dB=r["dB"][:n],
+                H_direct=r["H_emit"][:n] + patches.E_lights, H_indirect=r["H_refl"][:n],
+                B_back=r["B"][n:], H_back=r["H_refl"][n:],
+                H_back_direct=r["H_emit"][n:] + patches.E_lights_back, hit=r["hit_fraction"])
 
-                shooter = Shooter(scene)
-                if nb:
-                    shooter.add_backs(compact.index[backs])
-                n_patches = len(s_tri)
-                # Rank of every patch along a Morton (Z-order) curve: unique sort keys.
-                spatial = np.empty(n_patches, np.int64)
-                spatial[np.argsort(morton_keys(scene.centroid[s_tri]), kind="stable")] = \
-                    np.arange(n_patches)
-                slice_rays = min(1 << 15, per_call)
-                # Hits are reduced once this many are held (O(N) output per flush); small
-                # buffers stay in the core's cache.
-                flush_rays = max(1 << 16, 2 * n_patches)
-                cap = flush_rays + slice_rays
-                jbuf, wbuf = np.empty(cap, np.int64), np.empty((6, cap))
-                acc = np.zeros((6, n_patches + 1))
-                # Row 0 is a dummy patch with normal 0; patch k is row k + 1.
-                normal_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
-                # Two-sided: row of the back patch of patch k (k + 1), 0 (the dummy) for none.
-                back_ext = None
-                if nb:
-                    back_ext = np.zeros(n_front + 1, np.int64)
-                    back_ext[1 + backs] = 1 + n_front + np.arange(nb)
-                # Rays queued per tracer, relative to a slice this thread traces itself.
-                backlog_factor = 3.0 * (caster.threads - 1) if caster.threads > 1 else 0.0
 
-                def transport(shooters, counts, power):
-                    """Power (N,C) arriving on the front of every patch from the shooters.
+class _MatrixTransport:
+    """Progressive transport from the stored matrix.
 
-                    Shooters of equal ray count are taken in spatial (Morton) order, so
-                    consecutive rays start close together; a bright shooter is split into
-                    pieces of at most one slice (each with its own random start: an
-                    independent stratified set).  The batch is cut into slices of about
-                    32k rays.  This thread makes each slice's rays and reduces its hits --
-                    all the NumPy work, so no two threads take turns at the GIL -- and
-                    keeps the other cores' tracer threads (``caster.submit``) fed with
-                    slices; while they are busy it traces slices itself.  Every ray's
-                    power is a whole multiple of a power-of-two unit per channel, so all
-                    sums are exact and the order in which slices come back does not
-                    matter: a seed gives bit-identical results with any number of threads.
-                    """
-                    # Largest counts first (equal counts: one block, in Morton order).
-                    order = np.argsort(spatial[shooters] - counts * n_patches)
-                    shooters, counts, power = shooters[order], counts[order], power[order]
-                    # A small batch is cut finer (down to 4k rays), so every worker gets work.
-                    cut = int(min(slice_rays, max(1 << 12, int(counts.sum()) // 8)))
-                    pieces = -(-counts // cut)
-                    pat = np.repeat(s_row[shooters], pieces)
-                    split = pieces > 1                    # counts are already rounded
-                    sub = counts.copy()
-                    if split.any():
-                        sub[split] = Shooter.round_counts(-(-counts[split] // pieces[split]))
-                    sub = np.repeat(sub, pieces)
-                    shift = rng.random((len(pat), 4 if form_factors == "hemicube" else 1))
-                    # Slices of ``cut`` rays, but the first (so that the tracers start at
-                    # once) and the last ones (the small shots, so that all threads run out
-                    # of work at about the same time) of 4k.
-                    start = np.cumsum(sub) - sub
-                    head = max(int(start[-1] + sub[-1]) - 2 * cut * caster.threads, 0)
-                    first = min(1 << 12, head)
-                    group = np.where(start < head, 1 + (start - first) // cut,
-                                     head // cut + 2 + (start - head) // (1 << 12))
-                    group[start < first] = 0
-                    bounds = np.r_[0, np.flatnonzero(np.diff(group)) + 1, len(pat)]
-                    n_slices = len(bounds) - 1
+    The seed's dRad_j = rho_j dB_i F_ij A_i / A_j, with the reciprocity F_ij A_i / A_j =
+    F_ji read from the stored matrix: this is Southwell relaxation of exactly the system
+    (I - rho F) B = E the matrix solvers solve, even when a ray-cast F is not perfectly
+    reciprocal."""
 
-                    def make(k):
-                        sl = slice(bounds[k], bounds[k + 1])
-                        return (sl,) + shooter.rays(pat[sl], sub[sl], shift[sl], form_factors, hres)
+    def __init__(self, run):
+        c = run.compact
+        self.F = run.matrix[np.ix_(c.index, c.index)]
+        self.area = c.area
 
-                    # The first slice goes to the tracers before the powers are prepared.
-                    pending = deque()
-                    if caster.threads > 1:
-                        sl, org, dirs, owner, w = make(0)
-                        pending.append((sl, dirs, owner, w, caster.submit(org, dirs)))
-                    pw = np.repeat(power / pieces[:, None], pieces, axis=0)
-                    C = pw.shape[1]
-                    total = pw.sum(0)
-                    unit = np.exp2(np.ceil(np.log2(np.maximum(total, 1e-200))) - 50)
-                    if form_factors == "montecarlo":    # every ray of a shooter carries pw / n
-                        pw = np.rint(pw / sub[:, None] / unit) * unit
-                    pwT = np.ascontiguousarray(pw.T)      # a channel's powers contiguous
-                    acc[:C] = 0.0
+    def __call__(self, shooters, counts, power):
+        dB_s = power / self.area[shooters, None]
+        return self.area[:, None] * (self.F[:, shooters] @ dB_s)
 
-                    def flush(held):
-                        j = jbuf[:held]
-                        for c in range(C):
-                            acc[c] += np.bincount(j, weights=wbuf[c, :held], minlength=n_patches + 1)
-                        return 0
 
-                    # Rays from each slice to the end of the batch.
-                    rest = np.cumsum(np.add.reduceat(sub, bounds[:-1])[::-1])[::-1]
-                    held, k = 0, len(pending)
-                    while k < n_slices or pending:
-                        if pending and (k >= n_slices or pending[0][-1].done()):
-                            sl, dirs, owner, w, job = pending.popleft()
-                            prim = job.result()
-                        else:
-                            sl, org, dirs, owner, w = make(k)
-                            # Rays queued for the tracers and not yet traced: while this
-                            # thread traces a slice, they must keep the tracers busy.
-                            # (In a small batch, once they hold what is left, this thread
-                            # takes its share.)
-                            backlog = sum(len(p[2]) for p in pending if not p[-1].done())
-                            k += 1
-                            if backlog < min(backlog_factor * len(org),
-                                             (caster.threads - 1) * rest[k - 1]):
-                                pending.append((sl, dirs, owner, w, caster.submit(org, dirs)))
-                                continue
-                            prim = caster.intersect_prims(org, dirs, serial=True)
-                        M = len(prim)
-                        if held + M > cap:
-                            held = flush(held)
-                        # Hits and their powers go straight into the buffers, with no
-                        # compaction.  Embree's numbering is the compact one; + 1 for the
-                        # dummy: a miss (-1) or a hit on the back of a patch is absorbed,
-                        # it counts on the dummy patch.
-                        jb = jbuf[held:held + M]
-                        jb[:] = prim                      # (a cast and an add in place: faster
-                        jb += 1                           # than one casting add)
-                        nrm = np.take(normal_ext, jb, axis=0, mode="clip")
-                        facing = dirs[:, 0] * nrm[:, 0]
-                        facing += dirs[:, 1] * nrm[:, 1]
-                        facing += dirs[:, 2] * nrm[:, 2]
-                        if back_ext is None:
-                            np.putmask(jb, facing >= 0.0, 0)
-                        else:                             # counts on the back patch, if any
-                            np.copyto(jb, np.take(back_ext, jb, mode="clip"), where=facing >= 0.0)
-                        wb = wbuf[:C, held:held + M]
-                        for c in range(C):                # mode="clip": no buffered copy of out
-                            np.take(pwT[c, sl], owner, out=wb[c], mode="clip")
-                        if form_factors != "montecarlo":  # hemicube: per-cell weights
-                            np.multiply(wb, w / unit[:, None], out=wb)
-                            np.rint(wb, out=wb)
-                            wb *= unit[:, None]
-                        held += M
-                        if held >= flush_rays:
-                            held = flush(held)
-                    if held:
-                        flush(held)
-                    return acc[:C, 1:].T.copy()
-                rays_fn = lambda: caster.rays  # noqa: E731
-            report = _progress_adapter(progress, compact, t0, rays_fn)
-            # Large scenes get proportionally larger batches, so the O(N) bookkeeping of a
-            # batch stays small beside its rays.
-            batch_rays = int(opts["batch_rays"]) if "batch_rays" in options else \
-                max(int(opts["batch_rays"]), 16 * len(compact.index))
-            max_batch = None if ray_counts is None else batch_rays // max(min_rays, 1) + 1
-            r = progressive_refinement(
-                s_E, s_rho, s_area, transport, reflected=s_refl,
-                tolerance=tolerance, max_seconds=max_seconds, max_shots=options.get("max_shots"),
-                ray_counts=ray_counts, batch_rays=batch_rays, max_batch_patches=max_batch,
-                report=report)
-            B, dB = r["B"][:n_front], r["dB"][:n_front]
-            B_back, H_back = r["B"][n_front:], r["H_refl"][n_front:]
-            H_back_dir = r["H_emit"][n_front:] + E_lights_b
-            H_direct, H_indirect = r["H_emit"][:n_front] + E_lights, r["H_refl"][:n_front]
-            residual = r["residual"]
-            hit = r["hit_fraction"]
-            stats.update(shots=r["shots"], iterations=r["iterations"], residual=residual,
-                         cancelled=r["cancelled"], stop_reason=r["reason"])
-        else:
-            if matrix is None:
-                n = len(compact.index)
-                if n * n * 8 * 2 > MATRIX_MEMORY_LIMIT:
-                    raise SceneTooLarge(
-                        f"the {method} solver stores the full form-factor matrix: {n} patches "
-                        f"need about {n * n * 16 / 1e9:.1f} GB (limit {MATRIX_MEMORY_LIMIT / 1e9:.1f} GB); "
-                        "use method='progressive'")
-                F = form_factor_matrix(scene, form_factors, options.get("rays_per_patch", 4096), seed,
-                                       options.get("hemicube_resolution"), caster=caster)
-            else:
-                F = matrix
-            Fc = F[np.ix_(compact.index, compact.index)]
-            rays_fn = (lambda: caster.rays) if caster else (lambda: 0)
-            report = _progress_adapter(progress, compact, t0, rays_fn)
-            source = compact.E + reflected
-            report2 = None
-            if report is not None:
-                def report2(it, shots, B, _dB, res):
-                    r = source - (B - compact.rho * (Fc @ B))
-                    return report(it, shots, B, np.abs(r), res)
-            B, it, history, cancelled = matrix_solve(
-                Fc, compact.rho, source, compact.area, method, tolerance=tolerance,
-                omega=options.get("omega", 1.2), max_iterations=options.get("max_iterations", 10000),
-                report=report2)
-            dB = np.abs(source - (B - compact.rho * (Fc @ B)))
-            total = _power(source, compact.area)
-            residual = history[-1] if history else (_power(dB, compact.area) / total if total > 0 else 0.0)
-            # Gathered irradiance F B, split into the part straight from emitters and the rest.
-            H_direct = Fc @ compact.E + E_lights
-            H_indirect = Fc @ (B - compact.E)
-            hit = float(np.clip((compact.area * Fc.sum(1)).sum() / compact.area.sum(), 0.0, 1.0))
-            stats.update(shots=it * len(compact.index), iterations=it, residual=residual,
-                         residuals=history, cancelled=cancelled,
-                         stop_reason="cancelled" if cancelled else
-                         ("converged" if residual <= tolerance else "iteration limit"))
-        stats["rays"] = caster.rays if caster else 0
-        stats["embree_seconds"] = caster.seconds if caster else 0.0
-        stats["embree_wall_seconds"] = caster.wall_seconds if caster else 0.0
-    finally:
-        if caster is not None:
-            caster.close()
-    stats["seconds"] = time.perf_counter() - t0
-    stats["hit_fraction"] = hit
+def _solve_matrix(run, caster, patches, progress):
+    """The seed's Jacobi, Gauss-Seidel or SOR on the full (ray-cast or given) matrix."""
+    compact, opts, stats = run.compact, run.options, run.stats
+    if run.matrix is None:
+        n = len(compact.index)
+        if n * n * 8 * 2 > MATRIX_MEMORY_LIMIT:
+            raise SceneTooLarge(
+                f"the {run.method} solver stores the full form-factor matrix: {n} patches "
+                f"need about {n * n * 16 / 1e9:.1f} GB (limit {MATRIX_MEMORY_LIMIT / 1e9:.1f} GB); "
+                "use method='progressive'")
+        F = form_factor_matrix(run.scene, run.form_factors, opts.get("rays_per_patch", 4096), run.seed,
+                               opts.get("hemicube_resolution"), caster=caster)
+    else:
+        F = run.matrix
+    Fc = F[np.ix_(compact.index, compact.index)]
+    source = compact.E + patches.reflected
+
+    def unshot(B):                                   # |E - (I - rho F) B|
+        return np.abs(source - (B - compact.rho * (Fc @ B)))
+
+    report = _progress_adapter(progress, compact, run.t0,
+                               (lambda: caster.rays) if caster else (lambda: 0))
+    sweep_report = None
+    if report is not None:
+        def sweep_report(it, shots, B, _dB, res):
+            return report(it, shots, B, unshot(B), res)
+    B, it, history, cancelled = matrix_solve(
+        Fc, compact.rho, source, compact.area, run.method, tolerance=run.tolerance,
+        omega=opts.get("omega", 1.2), max_iterations=opts.get("max_iterations", 10000),
+        report=sweep_report)
+    dB = unshot(B)
+    total = _power(source, compact.area)
+    residual = history[-1] if history else (_power(dB, compact.area) / total if total > 0 else 0.0)
+    stats.update(shots=it * len(compact.index), iterations=it, residual=residual,
+                 residuals=history, cancelled=cancelled,
+                 stop_reason="cancelled" if cancelled else
+                 ("converged" if residual <= run.tolerance else "iteration limit"))
+    # Gathered irradiance F B, split into the part straight from emitters and the rest.
+    return dict(B=B, dB=dB, H_direct=Fc @ compact.E + patches.E_lights, H_indirect=Fc @ (B - compact.E),
+                hit=float(np.clip((compact.area * Fc.sum(1)).sum() / compact.area.sum(), 0.0, 1.0)))
+
+
+def _solution(run, patches, res):
+    """The Solution over all triangles (zeros for the degenerate ones)."""
+    scene, compact = run.scene, run.compact
     back_radiosity = back_direct = back_indirect = back_tris = None
-    if scene.two_sided and method == "progressive" and matrix is None:
-        back_tris = compact.index[backs]
-        back_radiosity = np.zeros((scene.n_triangles, 3))
-        back_radiosity[back_tris] = B_back
-        back_indirect = np.zeros((scene.n_triangles, 3))
-        back_indirect[back_tris] = H_back
-        back_direct = np.zeros((scene.n_triangles, 3))
-        back_direct[back_tris] = H_back_dir
-    return Solution(compact.expand(B), compact.expand(dB), stats,
-                    ambient=_ambient(compact.rho, compact.area, dB, hit),
+    if run.with_backs:
+        back_tris = compact.index[patches.backs]
+
+        def on_backs(x):
+            out = np.zeros((scene.n_triangles, 3))
+            out[back_tris] = x
+            return out
+        back_radiosity = on_backs(res["B_back"])
+        back_indirect = on_backs(res["H_back"])
+        back_direct = on_backs(res["H_back_direct"])
+    dB = res["dB"]
+    return Solution(compact.expand(res["B"]), compact.expand(dB), run.stats,
+                    ambient=_ambient(compact.rho, compact.area, dB, res["hit"]),
                     reflectance=scene.reflectance,
-                    irradiance_direct=compact.expand(H_direct),
-                    irradiance_indirect=compact.expand(H_indirect),
+                    irradiance_direct=compact.expand(res["H_direct"]),
+                    irradiance_indirect=compact.expand(res["H_indirect"]),
                     back_radiosity=back_radiosity, back_irradiance_direct=back_direct,
-                    back_irradiance_indirect=back_indirect,
-                    backs=back_tris)
+                    back_irradiance_indirect=back_indirect, backs=back_tris)
+
+
+# ---------------------------------------------------------------- ray-cast transport
+class _RayTransport:
+    """Power (N,C) arriving on the front of every patch from the shooters, by ray casting.
+
+    Shooters of equal ray count are taken in spatial (Morton) order, so consecutive rays
+    start close together; a bright shooter is split into pieces of at most one slice
+    (each with its own random start: an independent stratified set).  The batch is cut
+    into slices of about 32k rays (:class:`_Slices`).  This thread makes each slice's
+    rays and reduces its hits (:class:`_Hits`) -- all the NumPy work, so no two threads
+    take turns at the GIL -- and keeps the other cores' tracer threads
+    (``caster.submit``) fed with slices; while they are busy it traces slices itself
+    (:meth:`_trace`).  Every ray's power is a whole multiple of a power-of-two unit per
+    channel, so all sums are exact and the order in which slices come back does not
+    matter: a seed gives bit-identical results with any number of threads.
+    """
+
+    def __init__(self, run, caster, patches, opts):
+        scene = run.scene
+        self.caster, self.method = caster, run.form_factors
+        self.rng = np.random.default_rng(run.seed)
+        total = _power(patches.E + patches.reflected, patches.area)
+        self.p_ray = total / (opts["rays_per_patch"] * patches.n_front)
+        self.min_rays = int(opts["min_rays"])
+        self.hres = opts.get("hemicube_resolution")
+        if self.method == "hemicube":
+            from .formfactors import default_hemicube_resolution
+            from .sampling import hemicube_cells
+            self.hres = self.hres or default_hemicube_resolution(4096)
+            self.min_rays = max(self.min_rays, len(hemicube_cells(self.hres)[0]))
+        self.shooter = Shooter(scene)
+        if patches.n_backs:
+            self.shooter.add_backs(run.compact.index[patches.backs])
+        self.row = patches.row
+        n = self.n_patches = len(patches.tri)
+        # Rank of every patch along a Morton (Z-order) curve: unique sort keys.
+        self.spatial = np.empty(n, np.int64)
+        self.spatial[np.argsort(morton_keys(scene.centroid[patches.tri]), kind="stable")] = np.arange(n)
+        self.slice_rays = min(1 << 15, int(opts["max_rays_per_call"]))
+        self.hits = _Hits(caster, patches, n, self.slice_rays, exact_weights=self.method == "montecarlo")
+        # Rays queued per tracer, relative to a slice this thread traces itself.
+        self.backlog_factor = 3.0 * (caster.threads - 1) if caster.threads > 1 else 0.0
+
+    def ray_counts(self, P):
+        """Rays of a shooter of unshot power P: about P / p_ray, at least min_rays."""
+        return Shooter.round_counts(np.maximum(np.ceil(P / self.p_ray), self.min_rays))
+
+    def __call__(self, shooters, counts, power):
+        # Largest counts first (equal counts: one block, in Morton order).
+        order = np.argsort(self.spatial[shooters] - counts * self.n_patches)
+        shooters, counts, power = shooters[order], counts[order], power[order]
+        slices = _Slices(self, shooters, counts)
+        # The first slice goes to the tracers before the powers are prepared.
+        pending = deque()
+        if self.caster.threads > 1:
+            sl, org, dirs, owner, w = slices.rays(0)
+            pending.append((sl, dirs, owner, w, self.caster.submit(org, dirs)))
+        self.hits.start(slices.powers(power))
+        self._trace(slices, pending)
+        return self.hits.result()
+
+    def _trace(self, slices, pending):
+        """Trace every slice: queued for the tracers while their backlog is short, else
+        on this thread; each slice's hits go to ``self.hits`` as it comes back."""
+        caster, k = self.caster, len(pending)
+        while k < slices.n or pending:
+            if pending and (k >= slices.n or pending[0][-1].done()):
+                sl, dirs, owner, w, job = pending.popleft()
+                prim = job.result()
+            else:
+                sl, org, dirs, owner, w = slices.rays(k)
+                # Rays queued for the tracers and not yet traced: while this thread traces
+                # a slice, they must keep the tracers busy.  (In a small batch, once they
+                # hold what is left, this thread takes its share.)
+                backlog = sum(len(p[2]) for p in pending if not p[-1].done())
+                k += 1
+                if backlog < min(self.backlog_factor * len(org),
+                                 (caster.threads - 1) * slices.rest[k - 1]):
+                    pending.append((sl, dirs, owner, w, caster.submit(org, dirs)))
+                    continue
+                prim = caster.intersect_prims(org, dirs, serial=True)
+            self.hits.add(prim, dirs, owner, w, sl)
+        self.hits.flush()
+
+
+class _Slices:
+    """One batch's shots cut into pieces (a bright shooter's rays in several) and the
+    pieces grouped into slices of rays traced in one Embree call."""
+
+    def __init__(self, tr, shooters, counts):
+        self.tr = tr
+        # A small batch is cut finer (down to 4k rays), so every worker gets work.
+        cut = int(min(tr.slice_rays, max(1 << 12, int(counts.sum()) // 8)))
+        pieces = self.pieces = -(-counts // cut)
+        self.pat = np.repeat(tr.row[shooters], pieces)
+        split = pieces > 1                                # counts are already rounded
+        sub = counts.copy()
+        if split.any():
+            sub[split] = Shooter.round_counts(-(-counts[split] // pieces[split]))
+        sub = self.sub = np.repeat(sub, pieces)
+        self.shift = tr.rng.random((len(self.pat), 4 if tr.method == "hemicube" else 1))
+        # Slices of ``cut`` rays, but the first (so that the tracers start at once) and
+        # the last ones (the small shots, so that all threads run out of work at about
+        # the same time) of 4k.
+        start = np.cumsum(sub) - sub
+        head = max(int(start[-1] + sub[-1]) - 2 * cut * tr.caster.threads, 0)
+        first = min(1 << 12, head)
+        group = np.where(start < head, 1 + (start - first) // cut,
+                         head // cut + 2 + (start - head) // (1 << 12))
+        group[start < first] = 0
+        self.bounds = np.r_[0, np.flatnonzero(np.diff(group)) + 1, len(self.pat)]
+        self.n = len(self.bounds) - 1
+        # Rays from each slice to the end of the batch.
+        self.rest = np.cumsum(np.add.reduceat(sub, self.bounds[:-1])[::-1])[::-1]
+
+    def rays(self, k):
+        """(slice of the pieces, origins, directions, owner, weights) of slice k."""
+        sl = slice(self.bounds[k], self.bounds[k + 1])
+        tr = self.tr
+        return (sl,) + tr.shooter.rays(self.pat[sl], self.sub[sl], self.shift[sl], tr.method, tr.hres)
+
+    def powers(self, power):
+        """(C, pieces) the power of each piece (Monte Carlo: of each of its rays) in whole
+        multiples of the channel's ``unit`` (C,), and that unit."""
+        pieces, sub = self.pieces, self.sub
+        pw = np.repeat(power / pieces[:, None], pieces, axis=0)
+        total = pw.sum(0)
+        unit = np.exp2(np.ceil(np.log2(np.maximum(total, 1e-200))) - 50)
+        if self.tr.method == "montecarlo":               # every ray of a shooter carries pw / n
+            pw = np.rint(pw / sub[:, None] / unit) * unit
+        return np.ascontiguousarray(pw.T), unit           # a channel's powers contiguous
+
+
+class _Hits:
+    """Reduces ray hits to the power per patch: hits and their powers are held in
+    buffers and summed per patch (``bincount``) once ``flush_rays`` are held.  Row 0 of
+    the sums is a dummy patch for misses and absorbed back hits; patch k is row k + 1."""
+
+    def __init__(self, caster, patches, n_patches, slice_rays, exact_weights):
+        self.n_patches, self.exact_weights = n_patches, exact_weights
+        # O(N) output per flush; small buffers stay in the core's cache.
+        self.flush_rays = max(1 << 16, 2 * n_patches)
+        self.cap = self.flush_rays + slice_rays
+        self.jbuf, self.wbuf = np.empty(self.cap, np.int64), np.empty((6, self.cap))
+        self.acc = np.zeros((6, n_patches + 1))
+        self.normal_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
+        # Two-sided: row of the back patch of patch k (k + 1), 0 (the dummy) for none.
+        self.back_ext = None
+        if patches.n_backs:
+            n_front, nb = patches.n_front, patches.n_backs
+            self.back_ext = np.zeros(n_front + 1, np.int64)
+            self.back_ext[1 + patches.backs] = 1 + n_front + np.arange(nb)
+        self.held = 0
+
+    def start(self, powers):
+        self.pwT, self.unit = powers
+        self.C = self.pwT.shape[0]
+        self.acc[:self.C] = 0.0
+        self.held = 0
+
+    def add(self, prim, dirs, owner, w, sl):
+        """The hits ``prim`` of a slice's rays (directions, owner piece, cell weight)."""
+        M, C, held = len(prim), self.C, self.held
+        if held + M > self.cap:
+            held = self._flush(held)
+        # Straight into the buffers, with no compaction.  Embree's numbering is the
+        # compact one; + 1 for the dummy: a miss (-1) or a hit on the back of a patch is
+        # absorbed, it counts on the dummy patch.
+        jb = self.jbuf[held:held + M]
+        jb[:] = prim                                      # (a cast and an add in place:
+        jb += 1                                           # faster than one casting add)
+        nrm = np.take(self.normal_ext, jb, axis=0, mode="clip")
+        facing = dirs[:, 0] * nrm[:, 0]
+        facing += dirs[:, 1] * nrm[:, 1]
+        facing += dirs[:, 2] * nrm[:, 2]
+        if self.back_ext is None:
+            np.putmask(jb, facing >= 0.0, 0)
+        else:                                             # counts on the back patch, if any
+            np.copyto(jb, np.take(self.back_ext, jb, mode="clip"), where=facing >= 0.0)
+        wb = self.wbuf[:C, held:held + M]
+        for c in range(C):                                # mode="clip": no buffered copy of out
+            np.take(self.pwT[c, sl], owner, out=wb[c], mode="clip")
+        if not self.exact_weights:                        # hemicube: per-cell weights
+            unit = self.unit
+            np.multiply(wb, w / unit[:, None], out=wb)
+            np.rint(wb, out=wb)
+            wb *= unit[:, None]
+        held += M
+        if held >= self.flush_rays:
+            held = self._flush(held)
+        self.held = held
+
+    def flush(self):
+        if self.held:
+            self.held = self._flush(self.held)
+
+    def _flush(self, held):
+        j = self.jbuf[:held]
+        for c in range(self.C):
+            self.acc[c] += np.bincount(j, weights=self.wbuf[c, :held], minlength=self.n_patches + 1)
+        return 0
+
+    def result(self):
+        return self.acc[:self.C, 1:].T.copy()
+
 
 
 def _to_parents(emap, x, n_parent, among=None):
