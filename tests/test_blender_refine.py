@@ -466,3 +466,130 @@ def test_copy_of_shared_mesh_and_topology_modifiers(bpy_clean):
             assert not by_src["Block"][0].modifiers and block.modifiers
         for n, st in before.items():
             assert mesh_state(bpy.data.objects[n].data) == st
+
+
+# ---------------------------------------------------------------- the modal operator's way
+class _Event:
+    def __init__(self, type, value="NOTHING"):
+        self.type, self.value = type, value
+
+
+class _FakeOp:
+    """Stands in for the operator instance: modal() is called as the event loop would."""
+
+    def __init__(self, runner, timer):
+        self._runner, self._timer, self._shown = runner, timer, False
+        self.reports = []
+
+    def report(self, kind, msg):
+        self.reports.append((set(kind), msg))
+
+    def _end(self, context):
+        from radiosity_addon.blender.operators import RADIOSITY_OT_bake
+        return RADIOSITY_OT_bake._end(self, context)
+
+
+def _refine_props(bpy, mode):
+    st = bpy.context.scene.radiosity
+    st.refine = mode
+    st.refine_max_vertices = 50
+    st.refine_threshold = 0.0
+    st.refine_passes = 3
+
+
+def _scene_state(bpy, selection=True):
+    """Every object's visibility, mesh and that mesh's bits (vertices, attributes, colors;
+    without the selection attributes, which differ between two builds of one scene)."""
+    def state(me):
+        return {k: v for k, v in mesh_state(me).items()
+                if selection or not (isinstance(k, tuple) and k[0].startswith(".select"))}
+    return {ob.name: (ob.hide_get(), ob.hide_render, ob.data.name if ob.data else None,
+                      state(ob.data) if ob.type == "MESH" else None)
+            for ob in bpy.data.objects}
+
+
+def _drive_modal(bpy, cancel_at=None):
+    """Run the scene's bake through the modal operator's code -- ``start_runner``, the worker
+    thread for each pass's solve and shade, ``modal()`` on TIMER events doing the main-thread
+    steps -- as Blender's event loop would; Esc during pass ``cancel_at``.  Returns (result,
+    operator, [(pass, number of passes, status text)], the worker threads, and the refined
+    meshes' vertices (before the refinement, when the Esc came))."""
+    import threading
+
+    from radiosity_addon.blender import operators
+
+    wm, ctx = bpy.context.window_manager, bpy.context
+    runner = operators.start_runner(ctx.scene, ctx.view_layer)
+    op = _FakeOp(runner, wm.event_timer_add(0.1, window=ctx.window))
+    operators._ACTIVE = runner
+    wm.progress_begin(0, 1000)
+    texts, workers, at_cancel = [], [], None
+    status_text = operators.status_text
+    operators.status_text = lambda item, *a: texts.append(
+        (item.get("bake"), item.get("bakes"), status_text(item, *a))) or texts[-1][2]
+    try:
+        runner.start()
+        result = {"RUNNING_MODAL"}
+        while result == {"RUNNING_MODAL"}:
+            r = op._runner
+            if r.thread not in workers:
+                workers.append(r.thread)
+            if cancel_at is not None and r.bake == cancel_at and not r.cancel_event.is_set():
+                at_cancel = (r.refinement.before,
+                             sum(len(ob.data.vertices) for ob in r.refinement.session.meshes()))
+                operators.RADIOSITY_OT_bake.modal(op, ctx, _Event("ESC", "PRESS"))
+            r.done.wait(0.05)
+            result = operators.RADIOSITY_OT_bake.modal(op, ctx, _Event("TIMER"))
+    finally:
+        operators.status_text = status_text
+    assert operators._ACTIVE is None
+    assert all(t is not threading.current_thread() for t in workers)
+    return result, op, texts, workers, at_cancel
+
+
+@pytest.mark.parametrize("mode", ["COPY", "IN_PLACE"])
+def test_modal_refinement_bakes_in_passes_like_the_synchronous_bake(bpy_clean, mode):
+    """The operator runs a Refine Mesh bake in the background, one worker per pass, and
+    leaves the meshes and colors bit for bit as the synchronous bake does."""
+    from radiosity_addon.blender import pipeline, refine
+
+    bpy = bpy_clean
+    small_scene(bpy)
+    _refine_props(bpy, mode)
+    sync = pipeline.bake(bpy.context.scene)
+    want = _scene_state(bpy, selection=False)
+    assert sync.refine["bakes"] >= 3 and not sync.cancelled
+
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    small_scene(bpy)
+    _refine_props(bpy, mode)
+    result, op, texts, workers, _ = _drive_modal(bpy)
+    assert result == {"FINISHED"}, op.reports
+    assert len(workers) == sync.refine["bakes"]            # one worker thread per pass
+    assert _scene_state(bpy, selection=False) == want
+    st = bpy.context.scene.radiosity
+    assert st.last_vertices_after == sync.refine["vertices_after"]
+    assert st.last_refine_status == refine.summary(sync.refine)
+    n = texts[0][1]
+    assert n == 4 and {t[0] for t in texts} == set(range(1, len(workers) + 1))
+    assert any(f"refinement pass 2 of {n}" in t[2] for t in texts)
+    assert any("INFO" in k and "refined" in m for k, m in op.reports)
+
+
+@pytest.mark.parametrize("mode", ["COPY", "IN_PLACE"])
+def test_modal_refinement_escape_restores_meshes_and_colors(bpy_clean, mode):
+    bpy = bpy_clean
+    floor = small_scene(bpy)
+    _refine_props(bpy, mode)
+    buf = np.full(len(floor.data.loops) * 4, 0.25, np.float32)
+    floor.data.color_attributes.new("Radiosity", "FLOAT_COLOR", "CORNER").data.foreach_set("color", buf)
+    before = _scene_state(bpy)
+    n_objects, n_meshes = len(bpy.data.objects), len(bpy.data.meshes)
+    result, op, texts, workers, (v_before, v_at_cancel) = _drive_modal(bpy, cancel_at=2)
+    assert result == {"CANCELLED"} and len(workers) == 2
+    assert v_at_cancel > v_before                         # Esc came after a split
+    assert {t[0] for t in texts} <= {1, 2}
+    assert len(bpy.data.objects) == n_objects and len(bpy.data.meshes) == n_meshes
+    assert _scene_state(bpy) == before
+    assert any("cancelled" in m for _k, m in op.reports)
+    assert "cancelled" in bpy.context.scene.radiosity.last_refine_status

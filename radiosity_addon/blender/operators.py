@@ -1,8 +1,11 @@
 """Operators: radiosity.bake (sync execute, modal invoke), cancel, clear, previews.
 
 The modal bake only adds the interactive layer around the pipeline's :class:`BakeJob`:
-the bpy-free solve runs on a worker thread; progress and preview colors come back
-through a queue drained on TIMER events; bpy is touched on the main thread only.
+the bpy-free solve and shade run on a worker thread; progress and preview colors come
+back through a queue drained on TIMER events; bpy is touched on the main thread only.
+A Refine Mesh bake runs the same way, one bake (pass) at a time: the
+:class:`refine.Refinement` steps (scoring, splitting, writing) run on the main thread
+between the passes, driven by the timer.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from bpy.props import EnumProperty
 
 from ..core.progress import eta_seconds, progress_fraction  # noqa: F401 (re-exported)
 from . import pipeline as _pipeline
+from . import refine as _refine
 from . import viewport as _viewport
 from . import writeback as _writeback
 
@@ -43,7 +47,10 @@ SOLVE_SHARE = 0.3
 
 def status_text(item, tolerance, max_seconds=0.0):
     """The status bar's text for a progress item (solve or shade)."""
-    bake = f"refinement bake {item['bake']}: " if item.get("bake") else ""
+    bake = ""
+    if item.get("bake"):
+        of = f" of {item['bakes']}" if item.get("bakes") else ""
+        bake = f"refinement pass {item['bake']}{of}: "
     if item.get("step"):
         eta = item.get("eta")
         left = "" if eta is None else f", ~{eta:.0f} s left"
@@ -56,17 +63,28 @@ def status_text(item, tolerance, max_seconds=0.0):
 
 
 def bar_fraction(item, tolerance):
-    """0..1 for the progress bar: the solve's log-residual share, then the shade's."""
+    """0..1 for the progress bar: the solve's log-residual share, then the shade's; a
+    refinement pass k of n fills the k-th n-th of the bar."""
     if item.get("step"):
-        return SOLVE_SHARE + (1 - SOLVE_SHARE) * item["fraction"]
-    return SOLVE_SHARE * progress_fraction(item["residual"], tolerance)
+        f = SOLVE_SHARE + (1 - SOLVE_SHARE) * item["fraction"]
+    else:
+        f = SOLVE_SHARE * progress_fraction(item["residual"], tolerance)
+    if item.get("bake") and item.get("bakes"):
+        f = (item["bake"] - 1 + f) / item["bakes"]
+    return f
 
 
 class _Runner:
-    """Runs BakeJob.solve on a worker thread; the main thread polls it."""
+    """Runs BakeJob.solve and shade on a worker thread; the main thread polls it.
 
-    def __init__(self, job):
+    ``refinement``: the :class:`refine.Refinement` this job is a pass of (None: an
+    ordinary bake)."""
+
+    def __init__(self, job, refinement=None):
         self.job = job
+        self.refinement = refinement
+        self.bake = refinement.bake_number if refinement is not None else None
+        self.bakes = refinement.max_bakes if refinement is not None else None
         self.queue = queue.Queue()
         self.cancel_event = threading.Event()
         self.solution = None
@@ -89,10 +107,10 @@ class _Runner:
         if hasattr(info, "step"):                # the shade stage: no previews
             self.queue.put({"step": info.step, "fraction": info.fraction, "seconds": info.seconds,
                             "eta": info.eta, "rays": info.rays, "colors": None,
-                            "bake": getattr(info, "refine_bake", None)})
+                            "bake": self.bake, "bakes": self.bakes})
             return not self.cancel_event.is_set()
         item = {"shots": info.shots, "rays": info.rays, "residual": info.residual,
-                "seconds": info.seconds, "colors": None, "bake": getattr(info, "refine_bake", None)}
+                "seconds": info.seconds, "colors": None, "bake": self.bake, "bakes": self.bakes}
         now = time.perf_counter()
         if now - self._last_preview >= self._interval:
             item["colors"] = self.job.colors(info.radiance())   # NumPy only
@@ -133,6 +151,40 @@ class _Runner:
         return latest, colors
 
 
+def start_runner(scene, view_layer):
+    """The scene's bake as a :class:`_Runner` (not started): its first pass with Refine
+    Mesh.  Main thread; raises BakeError (and changes nothing) on bad input."""
+    settings = _pipeline.BakeSettings.from_scene(scene)
+    if settings.refine == "OFF":
+        return _Runner(_pipeline.BakeJob(scene, view_layer, settings).prepare())
+    ref = _refine.Refinement(scene, view_layer, settings)
+    try:
+        return _Runner(ref.next_job(), ref)
+    except BaseException:
+        ref.abort()
+        raise
+
+
+def _close(op, context):
+    """The modal bake's end: timer, progress bar and status text removed."""
+    global _ACTIVE
+    wm = context.window_manager
+    wm.event_timer_remove(op._timer)
+    wm.progress_end()
+    context.workspace.status_text_set(None)
+    _ACTIVE = None
+
+
+def _fail(op, context, refinement, msg):
+    """End the modal bake with an error; a refinement's meshes are put back."""
+    if refinement is not None:
+        refinement.abort()
+    _close(op, context)
+    _viewport.tag_redraw()
+    op.report({"ERROR"}, msg)
+    return {"CANCELLED"}
+
+
 class RADIOSITY_OT_bake(bpy.types.Operator):
     """Compute radiosity for the scene and bake it into a color attribute"""
     bl_idname = "radiosity.bake"
@@ -156,16 +208,15 @@ class RADIOSITY_OT_bake(bpy.types.Operator):
         global _ACTIVE
         if bpy.app.background or context.window is None:
             return self.execute(context)
-        if context.scene.radiosity.refine != "OFF":
-            return self.execute(context)   # refinement bakes several times: synchronous for now
         try:
-            job = _pipeline.BakeJob(context.scene, context.view_layer).prepare()
+            runner = start_runner(context.scene, context.view_layer)
         except _pipeline.BakeError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        for w in job.warnings:
-            self.report({"WARNING"}, w)
-        self._runner = _Runner(job)
+        if runner.refinement is None:    # (a refinement's come with its report)
+            for w in runner.job.warnings:
+                self.report({"WARNING"}, w)
+        self._runner = runner
         self._shown = False
         _ACTIVE = self._runner
         wm = context.window_manager
@@ -204,33 +255,45 @@ class RADIOSITY_OT_bake(bpy.types.Operator):
         return self._end(context)
 
     def _end(self, context):
+        """The worker is done: write its bake; with Refine Mesh, score and split and start
+        the next pass (main thread), or end."""
         global _ACTIVE
         runner, job = self._runner, self._runner.job
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
-        context.workspace.status_text_set(None)
-        _ACTIVE = None
+        ref = runner.refinement
         if runner.error is not None:
             job.restore()
-            _viewport.tag_redraw()
             msg = str(runner.error) if isinstance(runner.error, _pipeline.BakeError) else \
                 f"bake failed: {type(runner.error).__name__}: {runner.error}"
-            self.report({"ERROR"}, msg)
-            return {"CANCELLED"}
+            return _fail(self, context, ref, msg)
+        if runner.cancel_event.is_set():          # Esc after the worker's last check
+            runner.solution.stats["cancelled"] = True
         try:
             report = job.finish(runner.solution, colors=runner.colors)
         except _writeback.WriteError as exc:
             job.restore()
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
+            return _fail(self, context, ref, str(exc))
+        _viewport.tag_redraw()
+        if ref is not None:
+            try:
+                ref.after_bake(job, report)      # split the meshes for the next pass
+                nxt = ref.next_job()
+            except _pipeline.BakeError as exc:
+                return _fail(self, context, ref, str(exc))
+            except Exception as exc:  # noqa: BLE001 - the meshes are put back first
+                return _fail(self, context, ref, f"bake failed: {type(exc).__name__}: {exc}")
+            if nxt is not None:
+                self._runner = _ACTIVE = _Runner(nxt, ref)
+                _viewport.tag_redraw()
+                self._runner.start()
+                return {"RUNNING_MODAL"}
+            report = ref.result()
+        _close(self, context)
         _viewport.tag_redraw()
         if report.cancelled:
             self.report({"WARNING"}, report.summary())
             return {"CANCELLED"}
         _report_result(self, report)
         return {"FINISHED"}
-
 
 class RADIOSITY_OT_cancel(bpy.types.Operator):
     """Cancel the running radiosity bake and restore the previous colors"""

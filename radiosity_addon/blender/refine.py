@@ -498,14 +498,15 @@ class _Session:
     def vertex_count(self):
         return sum(len(ob.data.vertices) for ob in self.meshes())
 
+    def prepare_bake(self, settings):
+        """The next bake's prepared job (main thread)."""
+        return _pipeline.BakeJob(self.scene, self.view_layer, settings).prepare()
+
     def bake_once(self, settings, progress):
-        job = _pipeline.BakeJob(self.scene, self.view_layer, settings).prepare()
+        """One bake, synchronously: (job, solution, report)."""
+        job = self.prepare_bake(settings)
         report = _pipeline.run(job, progress)
-        sol = job.solution
-        for w in job.warnings:
-            if w not in self.warnings:
-                self.warnings.append(w)
-        return job, sol, report
+        return job, job.solution, report
 
     def split(self, per_mesh, allowance):
         """per_mesh: [(object, scores, edge ids, topology)] -> vertices added."""
@@ -648,82 +649,144 @@ def _tagged(progress, k):
 def bake_refined(scene, view_layer, settings, progress=None):
     """Refine (COPY or IN_PLACE, adaptive or uniform) and bake; returns the last BakeReport
     with ``report.refine`` filled in.  Raises BakeError (and changes nothing) on bad input."""
-    st = settings
-    st.validate()
-    t0 = time.perf_counter()
-    warnings = []
-    flushed = _pipeline._leave_edit_mode(view_layer)
-    if flushed:
-        warnings.append("left Edit Mode to bake (edits kept): " + ", ".join(flushed))
-    if st.refine == "IN_PLACE" and st.apply_modifiers:
-        # The ordinary bake's checks first: it applies the modifiers only once nothing
-        # can fail (a failed bake leaves the meshes as they were).
-        job = _pipeline.BakeJob(scene, view_layer, replace(st, refine="OFF")).prepare()
-        warnings.extend(w for w in job.warnings if w.startswith("applied topology-changing"))
-    targets = _targets(view_layer, st)
-    if not targets:
-        # Nothing to refine: the ordinary bake's checks give the reason when there is one.
-        _pipeline.BakeJob(scene, view_layer, replace(st, refine="OFF")).prepare()
-        raise BakeError("no mesh object can be refined (every object is excluded, occluder-only, "
-                        "unselected or linked)")
-    session = _Session(scene, view_layer, st)
-    budget = int(st.refine_max_vertices) or None
-    info = {"mode": st.refine, "method": st.refine_method, "budget": budget or 0,
-            "threshold": float(st.refine_threshold), "min_edge": float(st.refine_min_edge),
-            "max_edge": float(st.refine_max_edge), "passes": 0, "bakes": 0, "added": 0,
-            "stop_reason": "", "objects": []}
+    ref = Refinement(scene, view_layer, settings)
     try:
-        session.begin(targets)
-        before = session.vertex_count()
-        pass_st = replace(st, refine="OFF", apply_modifiers=False)
-        added = 0
-        stop = ""
-        if st.refine_method == "UNIFORM" or st.refine_max_edge > 0:
-            added, stop = session.uniform(st.refine_max_edge, budget)
-        samples = int(getattr(st, "direct_samples", 64))
-        while True:
-            job, _sol, report = session.bake_once(pass_st, _tagged(progress, info["bakes"] + 1))
-            info["bakes"] += 1
-            if report.cancelled:
-                session.abort()
-                stop = "cancelled"
-                break
-            if st.refine_method == "UNIFORM":
-                break
-            if budget is not None and added >= budget:
-                stop = "budget"
-                break
-            if info["passes"] >= st.refine_passes:
-                stop = "passes"
-                break
-            cands, short = session.candidates(job, st.refine_threshold, st.refine_min_edge,
-                                              samples, st.seed + 7919 * (info["passes"] + 1), st.exposure)
-            if not cands:
-                stop = "min_edge" if short else "converged"
-                break
-            allowance = None
-            if budget is not None:
-                left = budget - added
-                allowance = _allowance(left, st.refine_passes - info["passes"])
-            n = session.split(cands, allowance)
-            if n == 0:
-                stop = "budget"
-                break
-            added += n
-            info["passes"] += 1
+        while not ref.done:
+            job, _sol, report = ref.session.bake_once(ref.pass_settings, ref.progress(progress))
+            ref.after_bake(job, report)
     except BaseException:
-        session.abort()
+        ref.abort()
         raise
-    if not report.cancelled:
-        session.commit()
-    after = before if report.cancelled else session.vertex_count()
-    info.update(vertices_before=before, vertices_after=after, added=after - before,
-                stop_reason=stop, objects=[ob.name for ob in session.work] if not report.cancelled else [])
-    report.refine = info
-    report.warnings = warnings + [w for w in session.warnings if w not in warnings]
-    report.seconds = time.perf_counter() - t0
-    _store(scene, report)
-    return report
+    return ref.result()
+
+
+class Refinement:
+    """A Refine Mesh bake, one step at a time: the refinement loop that the synchronous
+    :func:`bake_refined` and the modal operator both drive.
+
+        ref = Refinement(scene, view_layer, settings)   # checks; copies; uniform splits
+        while not ref.done:
+            job = ref.next_job()                         # main thread: a prepared BakeJob
+            ... job.solve(), job.shade(), job.colors()   # any thread (no bpy)
+            report = job.finish(solution, colors)        # main thread: write (or restore)
+            ref.after_bake(job, report)                  # main thread: score, split or stop
+        report = ref.result()                            # commit (or put back) the meshes
+
+    On an exception between the steps, :meth:`abort` puts every mesh, object and color
+    back as it was.  A cancelled bake (``report.cancelled``) does that by itself.
+    """
+
+    def __init__(self, scene, view_layer, settings):
+        st = self.settings = settings
+        st.validate()
+        self.scene, self.view_layer = scene, view_layer
+        self.t0 = time.perf_counter()
+        self.warnings = []
+        flushed = _pipeline._leave_edit_mode(view_layer)
+        if flushed:
+            self.warnings.append("left Edit Mode to bake (edits kept): " + ", ".join(flushed))
+        if st.refine == "IN_PLACE" and st.apply_modifiers:
+            # The ordinary bake's checks first: it applies the modifiers only once nothing
+            # can fail (a failed bake leaves the meshes as they were).
+            job = _pipeline.BakeJob(scene, view_layer, replace(st, refine="OFF")).prepare()
+            self.warnings.extend(w for w in job.warnings if w.startswith("applied topology-changing"))
+        targets = _targets(view_layer, st)
+        if not targets:
+            # Nothing to refine: the ordinary bake's checks give the reason when there is one.
+            _pipeline.BakeJob(scene, view_layer, replace(st, refine="OFF")).prepare()
+            raise BakeError("no mesh object can be refined (every object is excluded, occluder-only, "
+                            "unselected or linked)")
+        self.session = _Session(scene, view_layer, st)
+        self.budget = int(st.refine_max_vertices) or None
+        self.info = {"mode": st.refine, "method": st.refine_method, "budget": self.budget or 0,
+                     "threshold": float(st.refine_threshold), "min_edge": float(st.refine_min_edge),
+                     "max_edge": float(st.refine_max_edge), "passes": 0, "bakes": 0, "added": 0,
+                     "stop_reason": "", "objects": []}
+        self.pass_settings = replace(st, refine="OFF", apply_modifiers=False)
+        #: bakes at most: one, and one after each adaptive pass
+        self.max_bakes = 1 if st.refine_method == "UNIFORM" else int(st.refine_passes) + 1
+        self.added, self.stop, self.done, self.report = 0, "", False, None
+        try:
+            self.session.begin(targets)
+            self.before = self.session.vertex_count()
+            if st.refine_method == "UNIFORM" or st.refine_max_edge > 0:
+                self.added, self.stop = self.session.uniform(st.refine_max_edge, self.budget)
+        except BaseException:
+            self.session.abort()
+            raise
+
+    @property
+    def bake_number(self):
+        """1-based number of the bake that runs next (or ran last, once done)."""
+        return self.info["bakes"] + (0 if self.done else 1)
+
+    def progress(self, progress):
+        """``progress`` that marks each report with the bake (pass) it belongs to."""
+        return _tagged(progress, self.info["bakes"] + 1)
+
+    def next_job(self):
+        """The next bake's prepared BakeJob (main thread); None once done."""
+        return None if self.done else self.session.prepare_bake(self.pass_settings)
+
+    def after_bake(self, job, report):
+        """A bake has been written (``job.finish``): score its edges and split them, or stop
+        (main thread).  Sets :attr:`done` when no bake follows."""
+        for w in job.warnings:
+            if w not in self.session.warnings:
+                self.session.warnings.append(w)
+        self.info["bakes"] += 1
+        self.report = report
+        stop = self._split_or_stop(job, report)
+        if stop is not None:
+            self.stop, self.done = stop, True
+
+    def _split_or_stop(self, job, report):
+        """None after a split (another bake follows), else the stop reason."""
+        st, info = self.settings, self.info
+        if report.cancelled:
+            self.session.abort()
+            return "cancelled"
+        if st.refine_method == "UNIFORM":
+            return self.stop
+        if self.budget is not None and self.added >= self.budget:
+            return "budget"
+        if info["passes"] >= st.refine_passes:
+            return "passes"
+        cands, short = self.session.candidates(job, st.refine_threshold, st.refine_min_edge,
+                                               int(st.direct_samples),
+                                               st.seed + 7919 * (info["passes"] + 1), st.exposure)
+        if not cands:
+            return "min_edge" if short else "converged"
+        allowance = None
+        if self.budget is not None:
+            allowance = _allowance(self.budget - self.added, st.refine_passes - info["passes"])
+        n = self.session.split(cands, allowance)
+        if n == 0:
+            return "budget"
+        self.added += n
+        info["passes"] += 1
+        return None
+
+    def abort(self):
+        """Put the meshes, objects and colors back as they were before the refinement."""
+        self.session.abort()
+        self.done = True
+
+    def result(self):
+        """The last bake's report with ``report.refine`` filled in; the refined meshes kept
+        (or, cancelled, already put back)."""
+        report, session, info = self.report, self.session, self.info
+        cancelled = report.cancelled
+        if not cancelled:
+            session.commit()
+        after = self.before if cancelled else session.vertex_count()
+        info.update(vertices_before=self.before, vertices_after=after, added=after - self.before,
+                    stop_reason=self.stop, objects=[] if cancelled else [ob.name for ob in session.work])
+        report.refine = info
+        report.warnings = self.warnings + [w for w in session.warnings if w not in self.warnings]
+        report.seconds = time.perf_counter() - self.t0
+        _store(self.scene, report)
+        return report
 
 
 STOP_TEXT = {"converged": "no edge over the threshold", "min_edge": "minimum edge length reached",
