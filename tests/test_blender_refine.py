@@ -508,12 +508,14 @@ def _scene_state(bpy, selection=True):
             for ob in bpy.data.objects}
 
 
-def _drive_modal(bpy, cancel_at=None):
+def _drive_modal(bpy, cancel_at=None, cancel_scoring=False):
     """Run the scene's bake through the modal operator's code -- ``start_runner``, the worker
-    thread for each pass's solve and shade, ``modal()`` on TIMER events doing the main-thread
-    steps -- as Blender's event loop would; Esc during pass ``cancel_at``.  Returns (result,
-    operator, [(pass, number of passes, status text)], the worker threads, and the refined
-    meshes' vertices (before the refinement, when the Esc came))."""
+    thread for each pass's solve and shade (and for its edge scoring), ``modal()`` on TIMER
+    events doing the main-thread steps -- as Blender's event loop would; Esc during the bake
+    of pass ``cancel_at`` (``cancel_scoring``: during the scoring before it).  Returns
+    (result, operator, [(pass, number of passes, status text)], the worker threads as
+    (thread, a bake?), and the refined meshes' vertices (before the refinement, when the
+    Esc came))."""
     import threading
 
     from radiosity_addon.blender import operators
@@ -532,9 +534,10 @@ def _drive_modal(bpy, cancel_at=None):
         result = {"RUNNING_MODAL"}
         while result == {"RUNNING_MODAL"}:
             r = op._runner
-            if r.thread not in workers:
-                workers.append(r.thread)
-            if cancel_at is not None and r.bake == cancel_at and not r.cancel_event.is_set():
+            if (r.thread, r.scoring is None) not in workers:
+                workers.append((r.thread, r.scoring is None))
+            if (cancel_at is not None and r.bake == cancel_at and (r.scoring is not None) == cancel_scoring
+                    and not r.cancel_event.is_set()):
                 at_cancel = (r.refinement.before,
                              sum(len(ob.data.vertices) for ob in r.refinement.session.meshes()))
                 operators.RADIOSITY_OT_bake.modal(op, ctx, _Event("ESC", "PRESS"))
@@ -543,7 +546,7 @@ def _drive_modal(bpy, cancel_at=None):
     finally:
         operators.status_text = status_text
     assert operators._ACTIVE is None
-    assert all(t is not threading.current_thread() for t in workers)
+    assert all(t is not threading.current_thread() for t, _bake in workers)
     return result, op, texts, workers, at_cancel
 
 
@@ -551,7 +554,7 @@ def _drive_modal(bpy, cancel_at=None):
 def test_modal_refinement_bakes_in_passes_like_the_synchronous_bake(bpy_clean, mode):
     """The operator runs a Refine Mesh bake in the background, one worker per pass, and
     leaves the meshes and colors bit for bit as the synchronous bake does."""
-    from radiosity_addon.blender import pipeline, refine
+    from radiosity_addon.blender import operators, pipeline, refine
 
     bpy = bpy_clean
     small_scene(bpy)
@@ -565,19 +568,26 @@ def test_modal_refinement_bakes_in_passes_like_the_synchronous_bake(bpy_clean, m
     _refine_props(bpy, mode)
     result, op, texts, workers, _ = _drive_modal(bpy)
     assert result == {"FINISHED"}, op.reports
-    assert len(workers) == sync.refine["bakes"]            # one worker thread per pass
+    bakes = [t for t, bake in workers if bake]
+    assert len(bakes) == sync.refine["bakes"]              # a worker thread per pass,
+    assert len(workers) == 2 * len(bakes) - 1              # and one for each scoring
     assert _scene_state(bpy, selection=False) == want
     st = bpy.context.scene.radiosity
     assert st.last_vertices_after == sync.refine["vertices_after"]
     assert st.last_refine_status == refine.summary(sync.refine)
     n = texts[0][1]
-    assert n == 4 and {t[0] for t in texts} == set(range(1, len(workers) + 1))
+    assert n == 4 and {t[0] for t in texts} == set(range(1, len(bakes) + 1))
     assert any(f"refinement pass 2 of {n}" in t[2] for t in texts)
+    fractions = [operators.bar_fraction({"bake": k, "bakes": n, "step": "gather", "fraction": 0.5}, 0.05)
+                 for k in range(1, n + 1)]
+    assert fractions == sorted(fractions) and 0 < fractions[0] < fractions[-1] < 1
     assert any("INFO" in k and "refined" in m for k, m in op.reports)
 
 
-@pytest.mark.parametrize("mode", ["COPY", "IN_PLACE"])
-def test_modal_refinement_escape_restores_meshes_and_colors(bpy_clean, mode):
+@pytest.mark.parametrize("mode,scoring", [("COPY", False), ("IN_PLACE", False), ("IN_PLACE", True)])
+def test_modal_refinement_escape_restores_meshes_and_colors(bpy_clean, mode, scoring):
+    """Esc during the second pass's bake (or the scoring before it), after the meshes were
+    split once: the meshes, objects and colors are as they were, bit for bit."""
     bpy = bpy_clean
     floor = small_scene(bpy)
     _refine_props(bpy, mode)
@@ -585,8 +595,10 @@ def test_modal_refinement_escape_restores_meshes_and_colors(bpy_clean, mode):
     floor.data.color_attributes.new("Radiosity", "FLOAT_COLOR", "CORNER").data.foreach_set("color", buf)
     before = _scene_state(bpy)
     n_objects, n_meshes = len(bpy.data.objects), len(bpy.data.meshes)
-    result, op, texts, workers, (v_before, v_at_cancel) = _drive_modal(bpy, cancel_at=2)
-    assert result == {"CANCELLED"} and len(workers) == 2
+    cancel_at = 3 if scoring else 2
+    result, op, texts, workers, (v_before, v_at_cancel) = _drive_modal(bpy, cancel_at, scoring)
+    assert result == {"CANCELLED"}
+    assert [bake for _t, bake in workers] == [True, False, True] + [False] * scoring
     assert v_at_cancel > v_before                         # Esc came after a split
     assert {t[0] for t in texts} <= {1, 2}
     assert len(bpy.data.objects) == n_objects and len(bpy.data.meshes) == n_meshes

@@ -78,11 +78,13 @@ class _Runner:
     """Runs BakeJob.solve and shade on a worker thread; the main thread polls it.
 
     ``refinement``: the :class:`refine.Refinement` this job is a pass of (None: an
-    ordinary bake)."""
+    ordinary bake); ``scoring``: instead of a bake, that pass's edge scoring
+    (``refine._Scoring.run``, shadow rays at probe points)."""
 
-    def __init__(self, job, refinement=None):
+    def __init__(self, job, refinement=None, scoring=None):
         self.job = job
         self.refinement = refinement
+        self.scoring = scoring
         self.bake = refinement.bake_number if refinement is not None else None
         self.bakes = refinement.max_bakes if refinement is not None else None
         self.queue = queue.Queue()
@@ -122,6 +124,8 @@ class _Runner:
         return not self.cancel_event.is_set()
 
     def _run(self):
+        if self.scoring is not None:
+            return self._score()
         try:
             self.solution = self.job.solve(self._progress)
             if not self.solution.stats.get("cancelled", False):
@@ -132,6 +136,14 @@ class _Runner:
                     self.colors = self.job.colors(corners=corners)
                 if self.cancel_event.is_set():      # Esc during the final pass
                     self.solution.stats["cancelled"] = True
+        except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+            self.error = exc
+        finally:
+            self.done.set()
+
+    def _score(self):
+        try:
+            self.scoring.run()
         except BaseException as exc:  # noqa: BLE001 - handed to the main thread
             self.error = exc
         finally:
@@ -183,6 +195,41 @@ def _fail(op, context, refinement, msg):
     _viewport.tag_redraw()
     op.report({"ERROR"}, msg)
     return {"CANCELLED"}
+
+
+def _step(op, context, ref, step):
+    """A refinement's main-thread ``step`` (mesh splitting and reading), then its next
+    work on a new worker: the pass's edge scoring (the step returned it) or the next bake;
+    the end once the refinement is done."""
+    global _ACTIVE
+    try:
+        scoring = step()
+        job = None if scoring is not None else ref.next_job()
+    except _pipeline.BakeError as exc:
+        return _fail(op, context, ref, str(exc))
+    except Exception as exc:  # noqa: BLE001 - the meshes are put back first
+        return _fail(op, context, ref, f"bake failed: {type(exc).__name__}: {exc}")
+    if scoring is None and job is None:
+        return _finish(op, context, ref.result())
+    op._runner = _ACTIVE = _Runner(job or op._runner.job, ref, scoring)
+    if scoring is not None:
+        context.workspace.status_text_set(
+            f"Radiosity: refinement pass {ref.bake_number - 1} of {ref.max_bakes}: scoring the "
+            "edges  (Esc / right-click: cancel)")
+    _viewport.tag_redraw()
+    op._runner.start()
+    return {"RUNNING_MODAL"}
+
+
+def _finish(op, context, report):
+    """End the modal bake with its report."""
+    _close(op, context)
+    _viewport.tag_redraw()
+    if report.cancelled:
+        op.report({"WARNING"}, report.summary())
+        return {"CANCELLED"}
+    _report_result(op, report)
+    return {"FINISHED"}
 
 
 class RADIOSITY_OT_bake(bpy.types.Operator):
@@ -255,9 +302,8 @@ class RADIOSITY_OT_bake(bpy.types.Operator):
         return self._end(context)
 
     def _end(self, context):
-        """The worker is done: write its bake; with Refine Mesh, score and split and start
-        the next pass (main thread), or end."""
-        global _ACTIVE
+        """The worker is done: write its bake (or, with Refine Mesh, split the meshes
+        after the scoring) and start what follows on the worker, or end."""
         runner, job = self._runner, self._runner.job
         ref = runner.refinement
         if runner.error is not None:
@@ -265,6 +311,11 @@ class RADIOSITY_OT_bake(bpy.types.Operator):
             msg = str(runner.error) if isinstance(runner.error, _pipeline.BakeError) else \
                 f"bake failed: {type(runner.error).__name__}: {runner.error}"
             return _fail(self, context, ref, msg)
+        if runner.scoring is not None:            # a refinement pass's edge scores
+            if runner.cancel_event.is_set():
+                ref.cancel()
+                return _finish(self, context, ref.result())
+            return _step(self, context, ref, lambda: ref.split(runner.scoring))
         if runner.cancel_event.is_set():          # Esc after the worker's last check
             runner.solution.stats["cancelled"] = True
         try:
@@ -273,27 +324,10 @@ class RADIOSITY_OT_bake(bpy.types.Operator):
             job.restore()
             return _fail(self, context, ref, str(exc))
         _viewport.tag_redraw()
-        if ref is not None:
-            try:
-                ref.after_bake(job, report)      # split the meshes for the next pass
-                nxt = ref.next_job()
-            except _pipeline.BakeError as exc:
-                return _fail(self, context, ref, str(exc))
-            except Exception as exc:  # noqa: BLE001 - the meshes are put back first
-                return _fail(self, context, ref, f"bake failed: {type(exc).__name__}: {exc}")
-            if nxt is not None:
-                self._runner = _ACTIVE = _Runner(nxt, ref)
-                _viewport.tag_redraw()
-                self._runner.start()
-                return {"RUNNING_MODAL"}
-            report = ref.result()
-        _close(self, context)
-        _viewport.tag_redraw()
-        if report.cancelled:
-            self.report({"WARNING"}, report.summary())
-            return {"CANCELLED"}
-        _report_result(self, report)
-        return {"FINISHED"}
+        if ref is None:
+            return _finish(self, context, report)
+        return _step(self, context, ref, lambda: ref.bake_written(job, report))
+
 
 class RADIOSITY_OT_cancel(bpy.types.Operator):
     """Cancel the running radiosity bake and restore the previous colors"""

@@ -547,6 +547,13 @@ class _Session:
     def candidates(self, job, threshold, min_edge, samples, seed, exposure):
         """[(object, scores, edge ids, topology)] over the threshold, and how many edges
         were over it but too short to split."""
+        scoring = self.scoring(job, threshold, min_edge, samples, seed, exposure)
+        scoring.run()
+        return scoring.candidates, scoring.short
+
+    def scoring(self, job, threshold, min_edge, samples, seed, exposure):
+        """The edge scoring of the meshes as ``job`` baked them: the meshes are read here
+        (main thread), :meth:`_Scoring.run` needs no bpy."""
         ps, emap = job.patch_scene, job.emap
         by_name = {o.name: o for o in emap.objects if o.write and not o.instance}
         entries = []
@@ -572,21 +579,37 @@ class _Session:
             rd = ps.display_reflectance[s]
             rho[polys] = rd.mean(axis=1) if rd.ndim == 3 else rd
             entries.append((ob, t, ps.vertices[o.vert_start:o.vert_stop], colors, nrm, rho))
-        probes = _probe_all(ps, entries, samples, seed, getattr(self.st, "threads", 0))
-        out, short = [], 0
-        for (ob, t, pos, colors, _nrm, rho), probe in zip(entries, probes):
-            step, dev = edge_scores(t, colors, probe, rho, 2.0 ** exposure)
+        return _Scoring(ps, entries, samples, seed, self.st.threads, threshold, min_edge, exposure)
+
+
+class _Scoring:
+    """One pass's edge scores, from the meshes' arrays: the direct light at probe points
+    (shadow rays) and the color steps.  :meth:`run` needs no bpy (any thread); then
+    ``candidates`` -- [(object, scores, edge ids, topology)] over the threshold -- and
+    ``short``, the edges over it but too short to split."""
+
+    def __init__(self, ps, entries, samples, seed, threads, threshold, min_edge, exposure):
+        self.ps, self.entries, self.samples, self.seed, self.threads = ps, entries, samples, seed, threads
+        self.threshold, self.min_edge, self.exposure = threshold, min_edge, exposure
+        self.candidates, self.short = None, 0
+
+    def run(self):
+        probes = _probe_all(self.ps, self.entries, self.samples, self.seed, self.threads)
+        out, short, threshold = [], 0, self.threshold
+        for (ob, t, pos, colors, _nrm, rho), probe in zip(self.entries, probes):
+            step, dev = edge_scores(t, colors, probe, rho, 2.0 ** self.exposure)
             score = np.maximum(step, dev)
             over = score > threshold if threshold > 0 else np.ones(len(score), bool)
             length = edge_lengths(t, pos)
-            long_enough = length >= 2.0 * min_edge
+            long_enough = length >= 2.0 * self.min_edge
             # Best first: the error times the length (the area it spoils).
             score = np.maximum(step, dev) * length
             ids = np.flatnonzero(over & long_enough)
             short += int(np.count_nonzero(over & ~long_enough))
             if len(ids):
                 out.append((ob, score[ids], ids, t))
-        return out, short
+        self.candidates, self.short = out, short
+        return self
 
 
 def _allowance(left, passes_left):
@@ -672,6 +695,10 @@ class Refinement:
             ref.after_bake(job, report)                  # main thread: score, split or stop
         report = ref.result()                            # commit (or put back) the meshes
 
+    ``after_bake`` is ``scoring = bake_written(job, report)`` (None: done), then
+    ``scoring.run()`` (shadow rays at probe points, no bpy: the operator runs it on its
+    worker thread) and ``split(scoring)``.
+
     On an exception between the steps, :meth:`abort` puts every mesh, object and color
     back as it was.  A cancelled bake (``report.cancelled``) does that by itself.
     """
@@ -705,7 +732,7 @@ class Refinement:
         self.pass_settings = replace(st, refine="OFF", apply_modifiers=False)
         #: bakes at most: one, and one after each adaptive pass
         self.max_bakes = 1 if st.refine_method == "UNIFORM" else int(st.refine_passes) + 1
-        self.added, self.stop, self.done, self.report = 0, "", False, None
+        self.added, self.stop, self.done, self.report, self.job = 0, "", False, None, None
         try:
             self.session.begin(targets)
             self.before = self.session.vertex_count()
@@ -731,18 +758,29 @@ class Refinement:
     def after_bake(self, job, report):
         """A bake has been written (``job.finish``): score its edges and split them, or stop
         (main thread).  Sets :attr:`done` when no bake follows."""
+        scoring = self.bake_written(job, report)
+        if scoring is not None:
+            self.split(scoring.run())
+
+    def bake_written(self, job, report):
+        """First half of :meth:`after_bake` (main thread): stop, or the pass's edge
+        scoring, whose ``run()`` (shadow rays, no bpy) may go to another thread before
+        :meth:`split`."""
         for w in job.warnings:
             if w not in self.session.warnings:
                 self.session.warnings.append(w)
         self.info["bakes"] += 1
-        self.report = report
-        stop = self._split_or_stop(job, report)
+        self.report, self.job = report, job
+        stop = self._stop_before_scoring(report)
         if stop is not None:
             self.stop, self.done = stop, True
+            return None
+        st = self.settings
+        return self.session.scoring(job, st.refine_threshold, st.refine_min_edge, int(st.direct_samples),
+                                    st.seed + 7919 * (self.info["passes"] + 1), st.exposure)
 
-    def _split_or_stop(self, job, report):
-        """None after a split (another bake follows), else the stop reason."""
-        st, info = self.settings, self.info
+    def _stop_before_scoring(self, report):
+        st = self.settings
         if report.cancelled:
             self.session.abort()
             return "cancelled"
@@ -750,22 +788,39 @@ class Refinement:
             return self.stop
         if self.budget is not None and self.added >= self.budget:
             return "budget"
-        if info["passes"] >= st.refine_passes:
+        if self.info["passes"] >= st.refine_passes:
             return "passes"
-        cands, short = self.session.candidates(job, st.refine_threshold, st.refine_min_edge,
-                                               int(st.direct_samples),
-                                               st.seed + 7919 * (info["passes"] + 1), st.exposure)
-        if not cands:
-            return "min_edge" if short else "converged"
-        allowance = None
-        if self.budget is not None:
-            allowance = _allowance(self.budget - self.added, st.refine_passes - info["passes"])
-        n = self.session.split(cands, allowance)
-        if n == 0:
-            return "budget"
-        self.added += n
-        info["passes"] += 1
         return None
+
+    def split(self, scoring):
+        """Second half of :meth:`after_bake` (main thread): split the best-scoring edges
+        this pass may afford; :attr:`done` when there are none."""
+        st, info = self.settings, self.info
+        stop = None
+        if not scoring.candidates:
+            stop = "min_edge" if scoring.short else "converged"
+        else:
+            allowance = None
+            if self.budget is not None:
+                allowance = _allowance(self.budget - self.added, st.refine_passes - info["passes"])
+            n = self.session.split(scoring.candidates, allowance)
+            if n == 0:
+                stop = "budget"
+            else:
+                self.added += n
+                info["passes"] += 1
+        if stop is not None:
+            self.stop, self.done = stop, True
+
+    def cancel(self):
+        """Cancelled between two bakes (main thread): the last bake's colors and the meshes
+        put back; :meth:`result` then reports a cancelled bake."""
+        if self.job is not None:
+            self.job.restore()
+        self.abort()
+        self.stop = "cancelled"
+        if self.report is not None:
+            self.report.cancelled = True
 
     def abort(self):
         """Put the meshes, objects and colors back as they were before the refinement."""
