@@ -145,6 +145,9 @@ def test_budgets():
     assert s.stats["shots"] <= 10 and s.stats["stop_reason"] == "shot limit"
     s = solve(sc, tolerance=0.0, max_seconds=0.3)
     assert s.stats["stop_reason"] == "time limit" and s.stats["seconds"] < 3.0
+    s = solve(sc, tolerance=0.05, max_shots=10 ** 6, max_seconds=60.0)   # neither budget runs out
+    assert s.stats["stop_reason"] == "converged" and not s.stats["cancelled"]
+    assert s.stats["residual"] <= 0.05
 
 
 # ------------------------------------------------------------------ input

@@ -154,8 +154,9 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
     limits = _Limits(max_seconds, max_shots)
     reason = "converged"
     while energy.residual > tolerance:
-        reason = limits.reached(energy.shots)
-        if reason:
+        stop = limits.reached(energy.shots)
+        if stop:
+            reason = stop
             break
         # Select the patches with the most unshot power dB_i A_i (about batch_rays rays).
         shooters, counts = select(energy.unshot_power(), limits.shots_left(energy.shots))
