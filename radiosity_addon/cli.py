@@ -198,6 +198,9 @@ def progress_line(info, tolerance, max_seconds=0.0):
     bake = getattr(info, "refine_bake", None)
     head = f"refinement bake {bake}: " if bake else ""
     if isinstance(info, StageProgress):
+        if info.stage in ("prepare", "write"):             # no rays: its start and end
+            return head + f"{info.stage}: {info.step}" + (
+                f" ({info.seconds:.1f} s)" if info.fraction >= 1 else " ...")
         left = "" if info.eta is None else f", ~{info.eta:.0f} s left"
         return (head + f"{info.stage} ({info.step}): {100 * info.fraction:3.0f}%, "
                 f"{info.rays / 1e6:.1f}M rays, {info.seconds:.1f} s{left}")

@@ -73,6 +73,8 @@ def test_cli_output_equals_in_process_bake(bpy_clean, tmp_path):
     assert data["rays"] == data["solve_rays"] + data["shade_rays"] and data["shade_rays"] > 0
     assert data["shade_seconds"] > 0 and data["shading_points"] > 0
     assert "shade (direct light)" in res.stderr and "shade (gather 2/2)" in res.stderr
+    assert "prepare: export" in res.stderr and "prepare: exported" in res.stderr
+    assert "write: writing the colors" in res.stderr
     assert "shade " in res.stderr.strip().splitlines()[-1] and "solve " in res.stderr.strip().splitlines()[-1]
 
 

@@ -418,11 +418,15 @@ class BakeJob:
         self.t0 = time.perf_counter()
 
     # -- main thread -------------------------------------------------------
-    def prepare(self):
-        """Stage 1: read the scene (the PatchScene) and check everything that can fail."""
+    def prepare(self, progress=None):
+        """Stage 1: read the scene (the PatchScene) and check everything that can fail.
+        ``progress``: told as the export begins and ends (core.StageProgress)."""
         t = time.perf_counter()
+        _tell(progress, "prepare", "export", 0.0, 0.0)
         self._prepare()
         self.phases.append({"name": "export", "seconds": time.perf_counter() - t, "rays": 0})
+        _tell(progress, "prepare", f"exported {self.patch_scene.n_triangles} triangles", 1.0,
+              time.perf_counter() - t)
         return self
 
     def _prepare(self):
@@ -640,7 +644,7 @@ def bake(scene=None, view_layer=None, settings=None, progress=None):
     if settings.refine != "OFF":          # refine.py loops over this function's stages
         from . import refine as _refine
         return _refine.bake_refined(scene, view_layer, settings, progress)
-    return run(BakeJob(scene, view_layer, settings).prepare(), progress)
+    return run(BakeJob(scene, view_layer, settings).prepare(progress), progress)
 
 
 def run(job, progress=None):
@@ -651,4 +655,12 @@ def run(job, progress=None):
         corners = job.shade(sol, progress)
         if corners is not None:
             colors = job.colors(corners=corners)
+            _tell(progress, "write", "writing the colors", 0.0, 0.0)
     return job.finish(sol, colors)
+
+
+def _tell(progress, stage, step, fraction, seconds):
+    """One core.StageProgress for a stage without rays (prepare, write); its return value
+    is not a cancel (those stages are short, and prepare changes nothing yet)."""
+    if progress is not None:
+        progress(core.StageProgress(stage, step, fraction, seconds, None, 0))
