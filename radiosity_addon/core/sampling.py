@@ -1,4 +1,5 @@
-"""Sample generation: stratified points on triangles, Nusselt (cosine) directions, hemicube cells.
+"""Sample generation: R_4 ray windows (stratified points on triangles and Nusselt (cosine)
+directions in one table), tangent frames, hemicube cells.
 
 All functions are vectorized over rays.  Stratification uses Roberts' R_d low-discrepancy
 sequence with a random (seeded) Cranley-Patterson shift per patch, which stratifies any
@@ -10,8 +11,8 @@ import threading
 
 import numpy as np
 
-__all__ = ["r_sequence", "triangle_points", "tangent_frames", "cosine_directions",
-           "hemicube_cells", "local_to_world", "r4_table", "r4_windows", "frames_of"]
+__all__ = ["r_sequence", "tangent_frames", "hemicube_cells", "r4_table", "r4_windows",
+           "frames_of"]
 
 
 def _phi(d: int) -> float:
@@ -32,15 +33,6 @@ def r_sequence(index, shift, dim: int = 4) -> np.ndarray:
     return x
 
 
-def triangle_points(tri: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Uniform points on triangles (N,3,3) from unit-square samples (area-preserving warp)."""
-    su = np.sqrt(u)
-    a = 1.0 - su
-    b = su * (1.0 - v)
-    c = su * v
-    return a[:, None] * tri[:, 0] + b[:, None] * tri[:, 1] + c[:, None] * tri[:, 2]
-
-
 def tangent_frames(tri: np.ndarray, normal: np.ndarray):
     """Orthonormal (t, b) completing each normal, t along the first edge."""
     t = tri[:, 1] - tri[:, 0]
@@ -48,18 +40,6 @@ def tangent_frames(tri: np.ndarray, normal: np.ndarray):
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
     b = np.cross(normal, t)
     return t, b
-
-
-def cosine_directions(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Local cosine-weighted directions (Nusselt analogy: uniform on the unit disc, lifted)."""
-    r = np.sqrt(u)
-    phi = 2.0 * np.pi * v
-    z = np.sqrt(np.maximum(0.0, 1.0 - u))
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
-
-
-def local_to_world(local: np.ndarray, t: np.ndarray, b: np.ndarray, n: np.ndarray) -> np.ndarray:
-    return local[:, 0:1] * t + local[:, 1:2] * b + local[:, 2:3] * n
 
 
 def hemicube_cells(resolution: int):
