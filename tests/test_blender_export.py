@@ -118,7 +118,7 @@ def test_image_texture_read_like_cycles(bpy_clean):
     """Cycles reads an Image Texture bilinearly between texel centers, wrapping (Repeat):
     the baked colors take it at each corner's UV; the light a face reflects takes its
     mean over the face."""
-    from radiosity_addon.blender.materials import srgb_to_linear
+    from radiosity_addon.core.color import srgb_to_linear
 
     bpy = bpy_clean
     ob = _textured_plane(bpy)
@@ -144,25 +144,8 @@ def test_image_texture_read_like_cycles(bpy_clean):
     assert ob.data.color_attributes.get("Radiosity") is None   # export changes nothing
 
 
-def test_image_sampling_modes():
-    from radiosity_addon.blender.materials import sample_image
-
-    pix = np.arange(12, dtype=np.float64).reshape(1, 4, 3)      # one row of 4 texels
-    uv = np.array([[0.125, 0.5], [0.25, 0.5], [0.0, 0.5], [1.1, 0.5], [-0.1, 0.5]])
-    lin = sample_image(pix, uv)[:, 0]
-    np.testing.assert_allclose(lin[:2], [0.0, 1.5])              # a texel center; halfway
-    np.testing.assert_allclose(lin[2], 4.5)                      # wraps: texels 3 and 0
-    np.testing.assert_allclose(sample_image(pix, uv, "Closest")[:, 0], [0, 3, 0, 0, 9])
-    ext = sample_image(pix, uv, "Linear", "EXTEND")[:, 0]
-    np.testing.assert_allclose(ext[2:], [0.0, 9.0, 0.0])
-    clip = sample_image(pix, uv, "Linear", "CLIP")[:, 0]
-    np.testing.assert_allclose(clip[2:], [0.0, 0.9, 0.0])          # black beyond the edge
-    mir = sample_image(pix, uv, "Linear", "MIRROR")[:, 0]
-    np.testing.assert_allclose(mir[2], 0.0)
-
-
 def test_image_texture_average_without_uv(bpy_clean):
-    from radiosity_addon.blender.materials import srgb_to_linear
+    from radiosity_addon.core.color import srgb_to_linear
 
     bpy = bpy_clean
     _textured_plane(bpy, with_uv=False)

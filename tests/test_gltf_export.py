@@ -97,7 +97,7 @@ def test_full_bake_exports_float_color0_and_unlit_white_materials(bpy_clean, tmp
     # Blender's importer reads the same colors back -- into an 8-bit sRGB attribute (its
     # importer always makes BYTE_COLOR): equal within half a step of 8-bit sRGB, values
     # above 1 clipped there (the file holds them).
-    from radiosity_addon.blender.materials import srgb_to_linear
+    from radiosity_addon.core.color import srgb_to_linear
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     bpy.ops.import_scene.gltf(filepath=path)
     imported = {ob.name: ob for ob in bpy.context.scene.objects if ob.type == "MESH"}

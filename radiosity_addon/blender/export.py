@@ -16,6 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core import AlphaCutout, PatchScene
+from ..core import principled as _principled
+from ..core.color import srgb_to_linear
+from ..core.textures import sample_image
 from . import lights as _lights
 from . import materials as _materials
 from .visibility import Visibility
@@ -240,7 +243,7 @@ class _HitAlpha:
                     uv = at_uv(src)
                     if uv is None:
                         return np.broadcast_to(mean, (n, 3))
-                    return _materials.sample_image(pix[0], uv, interp, ext, srgb=pix[1])
+                    return sample_image(pix[0], uv, interp, ext, srgb=pix[1])
                 col = src[1]
                 return np.ones((n, 3)) if col is None else np.einsum("nk,nkc->nc", wm, col[loc])
 
@@ -251,7 +254,7 @@ class _HitAlpha:
                 uv = at_uv(src)
                 if uv is None:
                     return np.full(n, float(alpha.mean()))
-                return _materials.sample_image(alpha, uv, src[5], src[6])[:, 0]
+                return sample_image(alpha, uv, src[5], src[6])[:, 0]
 
             out[m] = _materials.evaluate_scalar(self.exprs[g], n, sample, sample_alpha)
         return np.clip(out, 0.0, 1.0)
@@ -302,7 +305,7 @@ class _Sampler:
                 self._pixels[key], self._means[key] = None, None
             else:
                 pix, srgb = got
-                lin = _materials.srgb_to_linear(pix) if srgb else pix
+                lin = srgb_to_linear(pix) if srgb else pix
                 self._pixels[key] = got
                 self._means[key] = lin.reshape(-1, 3).mean(axis=0)
         return self._pixels[key], self._means[key]
@@ -358,7 +361,7 @@ class _Sampler:
             uv = mesh.uv_corners(uvname) if corners else mesh.uv_points(uvname)
             if uv is None:
                 return np.full(n, float(alpha.mean()))
-            val = _materials.sample_image(alpha, uv[tri_sel].reshape(-1, 2), interp, ext)[:, 0]
+            val = sample_image(alpha, uv[tri_sel].reshape(-1, 2), interp, ext)[:, 0]
             return val if corners else val.reshape(-1, 3).mean(axis=1)
 
         def sample(src):
@@ -366,7 +369,7 @@ class _Sampler:
                 # A Principled BSDF's share of its base color, from textured inputs.
                 _, which, exprs = src
                 vals = [_materials.evaluate_scalar(e, n, sample, sample_alpha) for e in exprs]
-                return np.repeat(_materials.principled_factor(which, vals)[:, None], 3, axis=1)
+                return np.repeat(_principled.factor_array(which, vals)[:, None], 3, axis=1)
             if src[0] == "IMAGE":
                 _, image, uvname, interp, ext = src
                 pix, mean = self.pixels(image)
@@ -375,7 +378,7 @@ class _Sampler:
                 uv = mesh.uv_corners(uvname) if corners else mesh.uv_points(uvname)
                 if uv is None:
                     return np.broadcast_to(mean, (n, 3))
-                val = _materials.sample_image(pix[0], uv[tri_sel].reshape(-1, 2), interp, ext,
+                val = sample_image(pix[0], uv[tri_sel].reshape(-1, 2), interp, ext,
                                               srgb=pix[1])
                 # Per corner, or the mean over each triangle (for the light it reflects).
                 return val if corners else val.reshape(-1, 3, 3).mean(axis=1)

@@ -24,6 +24,9 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from ..core import principled as _principled_math
+from ..core.color import LUMINANCE, srgb_to_linear
+
 DEFAULT_REFLECTANCE = (0.8, 0.8, 0.8)
 #: Prefix of the node names the preview-material operator adds (see viewport.py), and
 #: the material property that remembers the output node it replaced.
@@ -167,41 +170,6 @@ def _color_node(node, out) -> list:
     raise _NotUnderstood
 
 
-#: The share of a Principled BSDF's light that its diffuse base keeps under the specular
-#: layer, as Cycles bakes it (it weights the diffuse lobe by the layer's albedo seen from
-#: the surface normal, whatever the light's direction).  Measured with Cycles' own bake
-#: (a white plane under a sun, 4.2 and 5.0 agree) over roughness x F0, where
-#: F0 = ((IOR - 1) / (IOR + 1))^2 * 2 * Specular IOR Level.
-_KEEP_ROUGHNESS = np.array([0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0])
-_KEEP_F0 = np.array([0.0, 0.02, 0.04, 0.08, 0.16, 0.32, 0.64, 1.0])
-_KEEP = np.array([
-    (1.00000, 0.98000, 0.96000, 0.92000, 0.84000, 0.68000, 0.36000, 0.00000),
-    (1.00000, 0.98000, 0.96000, 0.92000, 0.84000, 0.68000, 0.36000, 0.00000),
-    (1.00000, 0.98000, 0.96000, 0.92001, 0.84001, 0.68002, 0.36002, 0.00000),
-    (1.00000, 0.98002, 0.96004, 0.92010, 0.84020, 0.68037, 0.36041, 0.00000),
-    (1.00000, 0.98011, 0.96025, 0.92054, 0.84111, 0.68201, 0.36222, 0.00000),
-    (1.00000, 0.98043, 0.96094, 0.92197, 0.84394, 0.68701, 0.36783, 0.00000),
-    (1.00000, 0.98125, 0.96262, 0.92535, 0.85051, 0.69858, 0.38111, 0.00000),
-    (1.00000, 0.98283, 0.96579, 0.93163, 0.86253, 0.71976, 0.40639, 0.00000),
-    (1.00000, 0.98520, 0.97048, 0.94079, 0.87998, 0.75088, 0.44574, 0.00000),
-    (1.00000, 0.98801, 0.97601, 0.95158, 0.90063, 0.78854, 0.49724, 0.00000),
-    (1.00000, 0.99080, 0.98149, 0.96228, 0.92134, 0.82747, 0.55605, 0.00000),
-    (1.00000, 0.99320, 0.98621, 0.97159, 0.93969, 0.86329, 0.61682, 0.00000)])
-
-
-def _specular_keep(roughness, f0):
-    """Bilinear lookup in _KEEP."""
-    r = float(np.clip(roughness, 0.0, 1.0))
-    f = float(np.clip(f0, 0.0, 1.0))
-    by_f0 = np.array([np.interp(f, _KEEP_F0, row) for row in _KEEP])
-    return float(np.interp(r, _KEEP_ROUGHNESS, by_f0))
-
-
-def _f0(ior, level=0.5):
-    ior = max(float(ior), 1.0)
-    return min(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * max(float(level), 0.0), 1.0)
-
-
 def _scalar(node, names, default):
     """An input's own value (a texture linked to it is not evaluated: its unlinked value
     stands in); ``default`` when the node has no such input."""
@@ -216,8 +184,6 @@ def _scalar(node, names, default):
 #   ("CONST", v) | ("CHAN", terms, channel 0..2 or "LUM") | ("ALPHA", image source)
 #   | ("MATH", operation, a, b, clamp)
 _MATH = {"ADD", "SUBTRACT", "MULTIPLY", "DIVIDE", "MINIMUM", "MAXIMUM", "POWER"}
-#: Rec. 709 luminance: Cycles' color -> float conversion in the default scene space.
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
 def _scalar_expr(socket):
@@ -253,7 +219,7 @@ def _is_const(expr):
 
 
 #: Principled BSDF inputs that set the share of the base color Cycles bakes, in the
-#: order :func:`principled_factor` takes them, with their names (4.x, 3.x) and defaults.
+#: order :mod:`..core.principled` takes them, with their names (4.x, 3.x) and defaults.
 _PRINCIPLED_INPUTS = (
     ("Metallic", ("Metallic",), 0.0),
     ("Transmission", ("Transmission Weight", "Transmission"), 0.0),
@@ -290,44 +256,13 @@ def _principled_inputs(node, unread):
     return exprs
 
 
-def _specular_keep_array(roughness, f0):
-    """_specular_keep for arrays (bilinear in the same table)."""
-    r = np.clip(np.asarray(roughness, np.float64), 0.0, 1.0)
-    f = np.clip(np.asarray(f0, np.float64), 0.0, 1.0)
-    by_f0 = np.stack([np.interp(f, _KEEP_F0, row) for row in _KEEP])          # (R, n)
-    i = np.clip(np.searchsorted(_KEEP_ROUGHNESS, r, side="right") - 1, 0, len(_KEEP_ROUGHNESS) - 2)
-    w = (r - _KEEP_ROUGHNESS[i]) / (_KEEP_ROUGHNESS[i + 1] - _KEEP_ROUGHNESS[i])
-    cols = np.arange(len(r))
-    return by_f0[i, cols] * (1.0 - w) + by_f0[i + 1, cols] * w
-
-
-def _f0_array(ior, level):
-    ior = np.maximum(ior, 1.0)
-    return np.minimum(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * np.maximum(level, 0.0), 1.0)
-
-
-def principled_factor(which, values):
-    """(n,) transport or display factor of a Principled BSDF's base color from its
-    _PRINCIPLED_INPUTS values (n,) each: what :func:`_principled` computes per sample."""
-    metallic, transmission, roughness, ior, level, coat, coat_rough, coat_ior = values
-    metallic = np.clip(metallic, 0.0, 1.0)
-    transmission = np.clip(transmission, 0.0, 1.0)
-    dielectric = (1.0 - metallic) * (1.0 - transmission)
-    if which == "transport":
-        return dielectric + metallic * (1.0 - transmission)
-    keep = _specular_keep_array(roughness, _f0_array(ior, level))
-    coat = np.clip(coat, 0.0, 1.0)
-    keep = keep * (1.0 - coat * (1.0 - _specular_keep_array(coat_rough, _f0_array(coat_ior, 0.5))))
-    return dielectric * keep
-
-
 def _principled_terms(node, base, unread):
     """(transport terms, display terms) of a Principled BSDF with base color terms
     ``base``: constant factors (:func:`_principled`) unless a texture drives one of its
     inputs; then a ("PRINCIPLED", which, expressions) source read per corner and face."""
     exprs = _principled_inputs(node, unread)
     if all(_is_const(e) for e in exprs):
-        t, d = _principled_from([e[1] for e in exprs])
+        t, d = _principled_math.factors([e[1] for e in exprs])
         return _scale(base, t), _scale(base, d)
     exprs = tuple(exprs)
     return tuple(_product(base, [(np.ones(3), (("PRINCIPLED", which, exprs),))])
@@ -345,21 +280,8 @@ def _principled(node):
     and an open room with Principled materials, this is 3.4 and 2.6 % from Cycles (the
     base color for both: 3.5 and 4.6 %; the display factor for both: 8.5 and 4.8 %).
     """
-    return _principled_from([_scalar(node, names, default) for _, names, default in _PRINCIPLED_INPUTS])
-
-
-def _principled_from(values):
-    """:func:`_principled` from the _PRINCIPLED_INPUTS values (floats)."""
-    metallic, transmission, roughness, ior, level, coat, coat_rough, coat_ior = values
-    metallic = min(max(metallic, 0.0), 1.0)
-    transmission = min(max(transmission, 0.0), 1.0)
-    f0 = _f0(ior, level)
-    dielectric = (1.0 - metallic) * (1.0 - transmission)
-    keep = _specular_keep(roughness, f0)
-    coat = min(max(coat, 0.0), 1.0)
-    if coat > 0:
-        keep *= 1.0 - coat * (1.0 - _specular_keep(coat_rough, _f0(coat_ior)))
-    return dielectric + metallic * (1.0 - transmission), dielectric * keep
+    return _principled_math.factors([_scalar(node, names, default)
+                                     for _, names, default in _PRINCIPLED_INPUTS])
 
 
 def _shader(socket, unread=None):
@@ -514,11 +436,6 @@ def evaluate_scalar(expr, n, sample, sample_alpha) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- images
-def srgb_to_linear(c):
-    c = np.asarray(c, np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
 def image_pixels(image, as_stored=False):
     """(h, w, 3) linear RGB of a bpy Image, or None if it has no pixels.
 
@@ -553,54 +470,3 @@ def image_alpha(image):
     buf = np.empty(w * h * image.channels, np.float32)
     image.pixels.foreach_get(buf)
     return buf.reshape(h, w, image.channels)[..., 3:4].astype(np.float64)
-
-
-def _texel_index(i, n, extension):
-    """Texel indices wrapped by an Image Texture's extension; and which are inside (CLIP)."""
-    if extension == "EXTEND":
-        return np.clip(i, 0, n - 1), None
-    if extension == "CLIP":
-        inside = (i >= 0) & (i < n)
-        return np.clip(i, 0, n - 1), inside
-    if extension == "MIRROR":
-        m = np.mod(i, 2 * n)
-        return np.where(m < n, m, 2 * n - 1 - m), None
-    return np.mod(i, n), None                                     # REPEAT
-
-
-def sample_image(pix, uv, interpolation="Linear", extension="REPEAT", srgb=False) -> np.ndarray:
-    """(n, 3) image values at UVs (n, 2), as Cycles reads an Image Texture node: bilinear
-    between texel centers (nearest texel for *Closest*; Cubic and Smart read as Linear),
-    wrapped by the node's extension (Repeat, Extend, Clip: black outside, Mirror).
-    ``srgb``: ``pix`` holds 8-bit sRGB values, made linear after the lookup (Cycles: a
-    step between two stripes blends to 0.25, not 0.5, of the way in linear light)."""
-    val = _lookup(pix, uv, interpolation, extension)
-    return srgb_to_linear(np.clip(val, 0.0, 1.0)) if srgb else val
-
-
-def _lookup(pix, uv, interpolation, extension):
-    h, w = pix.shape[:2]
-    uv = np.asarray(uv, np.float64)
-    if interpolation == "Closest":
-        x, ix = _texel_index(np.floor(uv[:, 0] * w).astype(np.int64), w, extension)
-        y, iy = _texel_index(np.floor(uv[:, 1] * h).astype(np.int64), h, extension)
-        out = pix[y, x]
-        if ix is not None:
-            out = out * (ix & iy)[:, None]
-        return out
-    fx = uv[:, 0] * w - 0.5
-    fy = uv[:, 1] * h - 0.5
-    x0 = np.floor(fx)
-    y0 = np.floor(fy)
-    ax, ay = fx - x0, fy - y0
-    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
-    out = np.zeros((len(uv), pix.shape[2]))
-    for dx, wx in ((0, 1 - ax), (1, ax)):
-        x, ix = _texel_index(x0 + dx, w, extension)
-        for dy, wy in ((0, 1 - ay), (1, ay)):
-            y, iy = _texel_index(y0 + dy, h, extension)
-            wgt = wx * wy
-            if ix is not None:
-                wgt = wgt * (ix & iy)
-            out += wgt[:, None] * pix[y, x]
-    return out

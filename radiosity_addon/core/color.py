@@ -1,0 +1,30 @@
+"""Color transforms: the sRGB transfer curve both ways, the display value, luminance.
+
+Linear values are scene-referred (the baked radiance); display values are what a screen
+shows after the standard sRGB curve, clipped to [0, 1] first.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["LUMINANCE", "srgb_to_linear", "linear_to_srgb", "to_display"]
+
+#: Rec. 709 luminance weights: Cycles' color -> float conversion in the default scene space.
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+def srgb_to_linear(c):
+    """sRGB-encoded values (0..1) -> linear (the IEC 61966-2-1 curve)."""
+    c = np.asarray(c, np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(c):
+    """Linear values in [0, 1] -> sRGB-encoded (the inverse of :func:`srgb_to_linear`)."""
+    c = np.asarray(c, np.float64)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1.0 / 2.4) - 0.055)
+
+
+def to_display(linear):
+    """Linear color -> display value in [0, 1]: clipped, then the sRGB transfer curve."""
+    return linear_to_srgb(np.clip(np.asarray(linear, np.float64), 0.0, 1.0))
