@@ -25,6 +25,7 @@ import bpy
 import numpy as np
 
 from .. import core
+from . import materials as _materials
 
 LIGHT_TYPES = ("POINT", "SPOT", "SUN", "AREA")
 
@@ -38,19 +39,10 @@ def _uses_nodes(idblock):
     return bool(idblock.use_nodes)
 
 
-def _linked_from(socket):
+def _feeding_node(socket):
     """The node feeding ``socket`` (through reroutes), or None when unlinked."""
-    seen = 0
-    while socket.is_linked and seen < 64:
-        link = socket.links[0]
-        if not link.is_valid or link.is_muted:
-            return None
-        node = link.from_node
-        if node.bl_idname != "NodeReroute":
-            return node
-        socket = node.inputs[0]
-        seen += 1
-    return None
+    src = _materials._linked_from(socket, strict=False)
+    return None if src is None else src[0]
 
 
 def _active_output(tree, idname):
@@ -69,7 +61,7 @@ def _constant(socket, what, warnings, average=None):
     (``average(node)`` when it knows one) or the unlinked default."""
     value = np.array(socket.default_value, np.float64).reshape(-1)[:3]
     if socket.is_linked:
-        node = _linked_from(socket)
+        node = _feeding_node(socket)
         avg = average(node) if (average is not None and node is not None) else None
         if avg is not None:
             warnings.append(f"{what}: texture '{node.name}' replaced by its average color")
@@ -84,7 +76,7 @@ def _emission_node_factor(tree, what, warnings):
     out = _active_output(tree, "ShaderNodeOutputLight")
     if out is None:
         return np.ones(3)
-    node = _linked_from(out.inputs["Surface"])
+    node = _feeding_node(out.inputs["Surface"])
     if node is None:
         return np.zeros(3) if out.inputs["Surface"].is_linked else np.ones(3)
     if node.bl_idname != "ShaderNodeEmission":
@@ -251,7 +243,7 @@ def world_radiance(world, warnings):
         sky = np.array(world.color, np.float64)[:3]
     else:
         out = _active_output(world.node_tree, "ShaderNodeOutputWorld")
-        node = _linked_from(out.inputs["Surface"]) if out is not None else None
+        node = _feeding_node(out.inputs["Surface"]) if out is not None else None
         if node is None:
             return None
         if node.bl_idname in ("ShaderNodeBackground", "ShaderNodeEmission"):

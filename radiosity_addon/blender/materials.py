@@ -79,23 +79,28 @@ def _product(a, b):
     return [(ca * cb, sa + sb) for ca, sa in a for cb, sb in b]
 
 
-def _linked_from(socket):
-    """(node, output socket) feeding ``socket``, skipping reroutes; None if unlinked."""
+def _linked_from(socket, strict=True):
+    """(node, output socket) feeding ``socket``, skipping reroutes; None if unlinked or
+    the link is muted or invalid.  ``strict`` (materials): a muted node, or a chain of
+    more than 256 reroutes, is not understood (raises _NotUnderstood); otherwise (light
+    and World node trees) a muted node is read as any other and such a chain is
+    unlinked."""
     seen = 0
     while socket.is_linked:
         link = socket.links[0]
         if link.is_muted or not link.is_valid:
             return None
         node, out = link.from_node, link.from_socket
-        if node.mute:
+        if strict and node.mute:
             raise _NotUnderstood
-        if node.bl_idname == "NodeReroute":
-            socket = node.inputs[0]
-            seen += 1
-            if seen > 256:
+        if node.bl_idname != "NodeReroute":
+            return node, out
+        socket = node.inputs[0]
+        seen += 1
+        if seen > 256:
+            if strict:
                 raise _NotUnderstood
-            continue
-        return node, out
+            return None
     return None
 
 
