@@ -88,3 +88,15 @@ def test_matrix_refuses_huge_scene(monkeypatch):
     monkeypatch.setattr(formfactors, "MATRIX_MEMORY_LIMIT", 1000)
     with pytest.raises(SceneTooLarge, match="GB"):
         form_factor_matrix(scenes.closed_box(n=2))
+
+
+def test_matrix_fits_is_the_limit_the_solver_applies(monkeypatch):
+    """The pipeline's early refusal (blender/pipeline.check_memory) asks this: the
+    (n, n) matrix of doubles and its copy within MATRIX_MEMORY_LIMIT."""
+    from radiosity_addon.core import formfactors
+
+    assert formfactors.matrix_bytes(1000) == 1000 * 1000 * 16
+    n = int((formfactors.MATRIX_MEMORY_LIMIT / 16) ** 0.5)
+    assert formfactors.matrix_fits(n) and not formfactors.matrix_fits(n + 1)
+    monkeypatch.setattr(formfactors, "MATRIX_MEMORY_LIMIT", 1600)
+    assert formfactors.matrix_fits(10) and not formfactors.matrix_fits(11)

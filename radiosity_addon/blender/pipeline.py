@@ -19,7 +19,7 @@ import bpy
 import numpy as np
 
 from .. import core
-from ..core.formfactors import MATRIX_MEMORY_LIMIT
+from ..core.formfactors import MATRIX_MEMORY_LIMIT, matrix_bytes, matrix_fits
 from ..core.geometry import _EPS_COORD, TRACEABLE_LIMIT
 from . import export as _export
 from . import viewport as _viewport
@@ -246,7 +246,7 @@ def memory_parts(triangles, settings, threads=None):
     name, S = max(samples, key=lambda x: x[1])
     parts[f"{name} {S}"] = threads * max(S, 1 << 17) * 250 + ((1 << 16) + S) * 200
     if settings.method != "PROGRESSIVE":
-        parts["the form-factor matrix"] = T * T * 16   # dense (+ a copy)
+        parts["the form-factor matrix"] = matrix_bytes(T)
     return parts
 
 
@@ -258,7 +258,7 @@ def estimate_memory(triangles, settings):
 def check_memory(triangles, settings):
     parts = memory_parts(triangles, settings)
     est = sum(parts.values())
-    if settings.method != "PROGRESSIVE" and triangles * triangles * 16 > MATRIX_MEMORY_LIMIT:
+    if settings.method != "PROGRESSIVE" and not matrix_fits(triangles):
         raise BakeError(f"scene too large for the {settings.method.lower()} solver: {triangles} patches "
                         f"need about {est / 1e9:.1f} GB for the form-factor matrix (limit "
                         f"{MATRIX_MEMORY_LIMIT / 1e9:.1f} GB); use the progressive solver")

@@ -15,11 +15,23 @@ from .raycast import RayCaster
 from .sampling import R4_STARTS, hemicube_cells, r4_table, r4_windows, tangent_frames
 
 __all__ = ["Shooter", "shooting_rays", "trace_front_hits", "front_hit_prims", "form_factor_rows", "form_factor_matrix",
-           "default_hemicube_resolution", "SceneTooLarge", "MATRIX_MEMORY_LIMIT"]
+           "default_hemicube_resolution", "SceneTooLarge", "MATRIX_MEMORY_LIMIT",
+           "matrix_bytes", "matrix_fits"]
 
 METHODS = ("montecarlo", "hemicube")
 #: Largest N x N float64 array the matrix code will allocate (bytes).
 MATRIX_MEMORY_LIMIT = 4 * 1024 ** 3
+
+
+def matrix_bytes(n: int) -> int:
+    """Bytes the matrix solvers hold for ``n`` patches: the dense (n, n) form-factor
+    matrix of doubles and its compacted copy."""
+    return int(n) * int(n) * 16
+
+
+def matrix_fits(n: int) -> bool:
+    """Whether :func:`matrix_bytes` of ``n`` patches is within MATRIX_MEMORY_LIMIT."""
+    return matrix_bytes(n) <= MATRIX_MEMORY_LIMIT
 
 
 class SceneTooLarge(ValueError):
