@@ -18,6 +18,7 @@ import numpy as np
 from ..core import AlphaCutout, PatchScene
 from ..core import principled as _principled
 from ..core.color import srgb_to_linear
+from ..core.terms import evaluate, evaluate_scalar
 from ..core.textures import sample_image
 from . import lights as _lights
 from . import materials as _materials
@@ -256,7 +257,7 @@ class _HitAlpha:
                     return np.full(n, float(alpha.mean()))
                 return sample_image(alpha, uv, src[5], src[6])[:, 0]
 
-            out[m] = _materials.evaluate_scalar(self.exprs[g], n, sample, sample_alpha)
+            out[m] = evaluate_scalar(self.exprs[g], n, sample, sample_alpha)
         return np.clip(out, 0.0, 1.0)
 
 
@@ -368,7 +369,7 @@ class _Sampler:
             if src[0] == "PRINCIPLED":
                 # A Principled BSDF's share of its base color, from textured inputs.
                 _, which, exprs = src
-                vals = [_materials.evaluate_scalar(e, n, sample, sample_alpha) for e in exprs]
+                vals = [evaluate_scalar(e, n, sample, sample_alpha) for e in exprs]
                 return np.repeat(_principled.factor_array(which, vals)[:, None], 3, axis=1)
             if src[0] == "IMAGE":
                 _, image, uvname, interp, ext = src
@@ -524,16 +525,16 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                     continue
                 gid, info = mats.get(mat)
                 sample = sampler.bind(md, sel)
-                rho[sel] = _materials.evaluate(info.reflectance, len(sel), sample)
+                rho[sel] = evaluate(info.reflectance, len(sel), sample)
                 rho_d[sel] = (rho[sel] if info.display is None
-                              else _materials.evaluate(info.display, len(sel), sample))
+                              else evaluate(info.display, len(sel), sample))
                 shown = info.reflectance if info.display is None else info.display
                 if any(srcs for _, srcs in shown):
                     # Textures and color attributes: the baked colors read them at each
                     # corner, as Cycles' bake reads them at each vertex.
-                    textured.append((sel, _materials.evaluate(
+                    textured.append((sel, evaluate(
                         shown, 3 * len(sel), sampler.bind(md, sel, corners=True)).reshape(-1, 3, 3)))
-                le[sel] = _materials.evaluate(info.emission, len(sel), sample)
+                le[sel] = evaluate(info.emission, len(sel), sample)
                 mid[sel] = gid
                 if info.alpha is not None:
                     alpha_l.append((sel + n_tris, sampler.resolve(info.alpha, md, sel, mirrored)))

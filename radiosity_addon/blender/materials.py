@@ -25,7 +25,7 @@ import bpy
 import numpy as np
 
 from ..core import principled as _principled_math
-from ..core.color import LUMINANCE, srgb_to_linear
+from ..core.color import srgb_to_linear
 
 DEFAULT_REFLECTANCE = (0.8, 0.8, 0.8)
 #: Prefix of the node names the preview-material operator adds (see viewport.py), and
@@ -185,7 +185,8 @@ def _scalar(node, names, default):
     return default
 
 
-# A scalar expression, read per corner / per face like a color term:
+# A scalar expression, read per corner / per face like a color term (core/terms.py
+# evaluates both):
 #   ("CONST", v) | ("CHAN", terms, channel 0..2 or "LUM") | ("ALPHA", image source)
 #   | ("MATH", operation, a, b, clamp)
 _MATH = {"ADD", "SUBTRACT", "MULTIPLY", "DIVIDE", "MINIMUM", "MAXIMUM", "POWER"}
@@ -405,39 +406,6 @@ def interpret(material) -> MaterialInfo:
         unread.append("Alpha")
     return MaterialInfo(name, _prune(rho), _prune(le), display=_prune(rho_d), unread=unread,
                         alpha=alpha)
-
-
-def evaluate(terms, n, sample) -> np.ndarray:
-    """(n, 3) values of a term list; ``sample(source)`` returns (n, 3) source values."""
-    out = np.zeros((n, 3))
-    for coef, sources in terms:
-        val = np.broadcast_to(coef, (n, 3))
-        for src in sources:
-            val = val * sample(src)
-        out += val
-    return out
-
-
-def evaluate_scalar(expr, n, sample, sample_alpha) -> np.ndarray:
-    """(n,) values of a scalar expression; ``sample`` as in :func:`evaluate`,
-    ``sample_alpha(image source)`` (n,) alpha values."""
-    kind = expr[0]
-    if kind == "CONST":
-        return np.full(n, expr[1])
-    if kind == "ALPHA":
-        return sample_alpha(expr[1])
-    if kind == "CHAN":
-        rgb = evaluate(expr[1], n, sample)
-        return rgb @ LUMINANCE if expr[2] == "LUM" else rgb[:, expr[2]]
-    _, op, a, b, clamp = expr
-    a = evaluate_scalar(a, n, sample, sample_alpha)
-    b = evaluate_scalar(b, n, sample, sample_alpha)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = {"ADD": lambda: a + b, "SUBTRACT": lambda: a - b, "MULTIPLY": lambda: a * b,
-             "DIVIDE": lambda: np.where(b != 0, a / np.where(b != 0, b, 1), 0.0),
-             "MINIMUM": lambda: np.minimum(a, b), "MAXIMUM": lambda: np.maximum(a, b),
-             "POWER": lambda: np.nan_to_num(np.power(a, b))}[op]()
-    return np.clip(v, 0.0, 1.0) if clamp else v
 
 
 # ---------------------------------------------------------------- images
