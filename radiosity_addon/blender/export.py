@@ -16,6 +16,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core import AlphaCutout, PatchScene
+from ..core import principled as _principled
+from ..core.color import srgb_to_linear
+from ..core.terms import evaluate, evaluate_scalar
+from ..core.textures import sample_image
 from . import lights as _lights
 from . import materials as _materials
 from .visibility import Visibility
@@ -240,7 +244,7 @@ class _HitAlpha:
                     uv = at_uv(src)
                     if uv is None:
                         return np.broadcast_to(mean, (n, 3))
-                    return _materials.sample_image(pix[0], uv, interp, ext, srgb=pix[1])
+                    return sample_image(pix[0], uv, interp, ext, srgb=pix[1])
                 col = src[1]
                 return np.ones((n, 3)) if col is None else np.einsum("nk,nkc->nc", wm, col[loc])
 
@@ -251,9 +255,9 @@ class _HitAlpha:
                 uv = at_uv(src)
                 if uv is None:
                     return np.full(n, float(alpha.mean()))
-                return _materials.sample_image(alpha, uv, src[5], src[6])[:, 0]
+                return sample_image(alpha, uv, src[5], src[6])[:, 0]
 
-            out[m] = _materials.evaluate_scalar(self.exprs[g], n, sample, sample_alpha)
+            out[m] = evaluate_scalar(self.exprs[g], n, sample, sample_alpha)
         return np.clip(out, 0.0, 1.0)
 
 
@@ -302,7 +306,7 @@ class _Sampler:
                 self._pixels[key], self._means[key] = None, None
             else:
                 pix, srgb = got
-                lin = _materials.srgb_to_linear(pix) if srgb else pix
+                lin = srgb_to_linear(pix) if srgb else pix
                 self._pixels[key] = got
                 self._means[key] = lin.reshape(-1, 3).mean(axis=0)
         return self._pixels[key], self._means[key]
@@ -358,15 +362,15 @@ class _Sampler:
             uv = mesh.uv_corners(uvname) if corners else mesh.uv_points(uvname)
             if uv is None:
                 return np.full(n, float(alpha.mean()))
-            val = _materials.sample_image(alpha, uv[tri_sel].reshape(-1, 2), interp, ext)[:, 0]
+            val = sample_image(alpha, uv[tri_sel].reshape(-1, 2), interp, ext)[:, 0]
             return val if corners else val.reshape(-1, 3).mean(axis=1)
 
         def sample(src):
             if src[0] == "PRINCIPLED":
                 # A Principled BSDF's share of its base color, from textured inputs.
                 _, which, exprs = src
-                vals = [_materials.evaluate_scalar(e, n, sample, sample_alpha) for e in exprs]
-                return np.repeat(_materials.principled_factor(which, vals)[:, None], 3, axis=1)
+                vals = [evaluate_scalar(e, n, sample, sample_alpha) for e in exprs]
+                return np.repeat(_principled.factor_array(which, vals)[:, None], 3, axis=1)
             if src[0] == "IMAGE":
                 _, image, uvname, interp, ext = src
                 pix, mean = self.pixels(image)
@@ -375,7 +379,7 @@ class _Sampler:
                 uv = mesh.uv_corners(uvname) if corners else mesh.uv_points(uvname)
                 if uv is None:
                     return np.broadcast_to(mean, (n, 3))
-                val = _materials.sample_image(pix[0], uv[tri_sel].reshape(-1, 2), interp, ext,
+                val = sample_image(pix[0], uv[tri_sel].reshape(-1, 2), interp, ext,
                                               srgb=pix[1])
                 # Per corner, or the mean over each triangle (for the light it reflects).
                 return val if corners else val.reshape(-1, 3, 3).mean(axis=1)
@@ -521,16 +525,16 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
                     continue
                 gid, info = mats.get(mat)
                 sample = sampler.bind(md, sel)
-                rho[sel] = _materials.evaluate(info.reflectance, len(sel), sample)
+                rho[sel] = evaluate(info.reflectance, len(sel), sample)
                 rho_d[sel] = (rho[sel] if info.display is None
-                              else _materials.evaluate(info.display, len(sel), sample))
+                              else evaluate(info.display, len(sel), sample))
                 shown = info.reflectance if info.display is None else info.display
                 if any(srcs for _, srcs in shown):
                     # Textures and color attributes: the baked colors read them at each
                     # corner, as Cycles' bake reads them at each vertex.
-                    textured.append((sel, _materials.evaluate(
+                    textured.append((sel, evaluate(
                         shown, 3 * len(sel), sampler.bind(md, sel, corners=True)).reshape(-1, 3, 3)))
-                le[sel] = _materials.evaluate(info.emission, len(sel), sample)
+                le[sel] = evaluate(info.emission, len(sel), sample)
                 mid[sel] = gid
                 if info.alpha is not None:
                     alpha_l.append((sel + n_tris, sampler.resolve(info.alpha, md, sel, mirrored)))
