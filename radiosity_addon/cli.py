@@ -24,15 +24,13 @@ import stat
 import sys
 import time
 
-if not __package__:  # run as a script file: make `radiosity_addon` importable
+if __package__:
+    from . import settings as _schema
+else:  # run as a script file: make `radiosity_addon` importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    from radiosity_addon import settings as _schema
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
-
-_QUALITY = {"draft": "DRAFT", "medium": "MEDIUM", "high": "HIGH"}
-_METHOD = {"progressive": "PROGRESSIVE", "jacobi": "JACOBI", "gauss-seidel": "GAUSS_SEIDEL", "sor": "SOR"}
-_REFINE = {"off": ("OFF", None), "copy": ("COPY", None), "in-place": ("IN_PLACE", None),
-           "uniform": ("COPY", "UNIFORM")}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -41,12 +39,11 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"radiosity: error: {message}\n")
 
 
-def build_parser():
+def build_parser(settings=_schema.SETTINGS):
     p = _Parser(
         prog="python -m radiosity_addon.cli", allow_abbrev=False,
         description="Bake radiosity into mesh color attributes of a .blend file, headless.",
-        epilog="Quality presets: draft = 64 rays/patch, tolerance 0.05; medium = 256, 0.01; "
-        "high = 1024, 0.002.  Exit codes: 0 ok, 1 bake failed, 2 bad arguments or file.",
+        epilog=_schema.presets_text() + "  Exit codes: 0 ok, 1 bake failed, 2 bad arguments or file.",
     )
     p.add_argument("blend", nargs="?", help="the .blend file (omit inside Blender with a file loaded)")
     out = p.add_argument_group("output")
@@ -62,58 +59,9 @@ def build_parser():
     out.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     b = p.add_argument_group("bake settings (default: the values saved in the file)")
     b.add_argument("--scene", help="scene name (default: the file's active scene)")
-    b.add_argument("--quality", choices=sorted(_QUALITY), help="preset for rays and tolerance")
-    b.add_argument("--method", choices=list(_METHOD), help="solver")
-    b.add_argument("--form-factors", choices=["montecarlo", "hemicube"])
-    b.add_argument("--rays", type=int, metavar="N", help="rays per patch (overrides --quality)")
-    b.add_argument("--tolerance", type=float, help="stop at this unshot energy fraction (overrides --quality)")
-    b.add_argument("--direct-samples", type=int, metavar="N",
-                   help="shadow-ray samples per light source and corner for the direct light")
-    b.add_argument("--final-gather", action=argparse.BooleanOptionalAction, default=None,
-                   help="gather indirect light at the corners with rays (default: on)")
-    b.add_argument("--gather-samples", type=int, metavar="N", help="rays per corner for the final gather")
-    b.add_argument("--gather-passes", type=int, metavar="N", dest="gather_bounces",
-                   help="final-gather passes (default 2)")
-    b.add_argument("--element-size", type=float, metavar="SIZE",
-                   help="split patches into receiving elements of this size (0: off)")
-    b.add_argument("--two-sided-emission", action=argparse.BooleanOptionalAction, default=None,
-                   help="glowing faces emit from their backs too, as in Cycles (default: on)")
-    b.add_argument("--two-sided", action=argparse.BooleanOptionalAction, default=None,
-                   help="faces reflect light on both sides, as in Cycles (default: on)")
-    b.add_argument("--time-limit", type=float, metavar="SECONDS", help="stop the solve after this long (0: none)")
-    b.add_argument("--seed", type=int, metavar="N")
-    b.add_argument("--attribute", metavar="NAME", help="color attribute name")
-    b.add_argument("--content", choices=["full", "light"],
-                   help="full: the color a diffuse surface shows (albedo x light + emission); "
-                   "light: the light only, as a white surface shows it (multiply by the textures)")
-    b.add_argument("--domain", choices=["corner", "point"])
-    b.add_argument("--type", choices=["float", "byte"], help="FLOAT_COLOR (linear) or BYTE_COLOR (sRGB, clipped)")
-    b.add_argument("--exposure", type=float, metavar="STOPS")
-    b.add_argument("--smoothing-angle", type=float, metavar="DEGREES")
-    b.add_argument("--selected-only", action=argparse.BooleanOptionalAction, default=None,
-                   help="only selected objects receive colors")
-    b.add_argument("--apply-modifiers", action=argparse.BooleanOptionalAction, default=None,
-                   help="apply modifiers that change the corner count so those objects can be baked")
-    b.add_argument("--max-memory-gb", type=float, metavar="GB", help="refuse bakes estimated above this")
-    b.add_argument("--threads", type=int, metavar="N",
-                   help="ray-tracing threads (0: all cores); the colors do not depend on it")
     r = p.add_argument_group("mesh refinement (add vertices where the light changes)")
-    r.add_argument("--refine", choices=list(_REFINE),
-                   help="off: bake the meshes as they are; copy: bake refined copies, originals hidden "
-                   "and untouched; in-place: refine the meshes themselves; uniform: a copy split "
-                   "uniformly to --max-edge")
-    r.add_argument("--refine-method", choices=["adaptive", "uniform"],
-                   help="adaptive (default) or uniform, with --refine copy/in-place")
-    r.add_argument("--refine-threshold", type=float, metavar="STEP",
-                   help="split edges whose displayed color (after exposure and sRGB, 0-1) changes "
-                   "by more than this (0.05: a visible step)")
-    r.add_argument("--min-edge", type=float, metavar="LENGTH",
-                   help="never split edges into halves shorter than this (world units, > 0)")
-    r.add_argument("--max-vertices", type=int, metavar="N",
-                   help="vertex budget: at most N vertices added over all refined meshes (0: no limit)")
-    r.add_argument("--max-edge", type=float, metavar="LENGTH",
-                   help="uniform: split until no edge is longer (with adaptive: a pre-subdivision)")
-    r.add_argument("--refine-passes", type=int, metavar="N", help="adaptive split-and-bake passes at most")
+    # One option per setting of the schema (radiosity_addon/settings.py), dest = its name.
+    _schema.add_cli_options({"bake": b, "refine": r}, settings)
     return p
 
 
@@ -132,63 +80,11 @@ def _say(msg):
     print(f"radiosity: {msg}", file=sys.stderr, flush=True)
 
 
-def settings_overrides(args, presets):
-    """BakeSettings fields set on the command line (``presets``: props.QUALITY_PRESETS)."""
-    o = {}
-    if args.quality:
-        o["rays_per_patch"], o["tolerance"] = presets[_QUALITY[args.quality]]
-    if args.method:
-        o["method"] = _METHOD[args.method]
-    if args.form_factors:
-        o["form_factors"] = args.form_factors.upper()
-    if args.rays is not None:
-        o["rays_per_patch"] = args.rays
-    if args.tolerance is not None:
-        o["tolerance"] = args.tolerance
-    if args.direct_samples is not None:
-        o["direct_samples"] = args.direct_samples
-    for name in ("final_gather", "gather_samples", "gather_bounces", "element_size",
-                 "two_sided_emission", "two_sided"):
-        if getattr(args, name) is not None:
-            o[name] = getattr(args, name)
-    if args.time_limit is not None:
-        o["max_seconds"] = args.time_limit
-    if args.seed is not None:
-        o["seed"] = args.seed
-    if args.attribute is not None:
-        o["attribute_name"] = args.attribute
-    if args.content:
-        o["content"] = args.content.upper()
-    if args.domain:
-        o["domain"] = args.domain.upper()
-    if args.type:
-        o["data_type"] = "FLOAT_COLOR" if args.type == "float" else "BYTE_COLOR"
-    if args.exposure is not None:
-        o["exposure"] = args.exposure
-    if args.smoothing_angle is not None:
-        import math
-        o["smoothing_angle"] = math.radians(args.smoothing_angle)
-    if args.selected_only is not None:
-        o["selected_only"] = args.selected_only
-    if args.apply_modifiers is not None:
-        o["apply_modifiers"] = args.apply_modifiers
-    if args.max_memory_gb is not None:
-        o["max_memory_gb"] = args.max_memory_gb
-    if args.threads is not None:
-        o["threads"] = args.threads
-    if args.refine:
-        o["refine"], method = _REFINE[args.refine]
-        if method:
-            o["refine_method"] = method
-    if args.refine_method:
-        o["refine_method"] = args.refine_method.upper()
-    for opt, key in (("refine_threshold", "refine_threshold"), ("min_edge", "refine_min_edge"),
-                     ("max_vertices", "refine_max_vertices"), ("max_edge", "refine_max_edge"),
-                     ("refine_passes", "refine_passes")):
-        if getattr(args, opt) is not None:
-            o[key] = getattr(args, opt)
-    o["show_in_viewport"] = False   # headless: leave the file's view settings alone
-    return o
+def settings_overrides(args, presets=None, settings=_schema.SETTINGS):
+    """BakeSettings fields set on the command line, from the schema's options (and
+    ``show_in_viewport`` off: headless, the file's view settings are left alone).
+    ``presets``: unused, the schema's quality presets apply (kept for old callers)."""
+    return _schema.cli_overrides(args, settings)
 
 
 def progress_line(info, tolerance, max_seconds=0.0):
@@ -317,11 +213,9 @@ def main(argv=None):
     if __package__:
         from . import register
         from .blender import pipeline
-        from .blender.props import QUALITY_PRESETS
     else:
         from radiosity_addon import register
         from radiosity_addon.blender import pipeline
-        from radiosity_addon.blender.props import QUALITY_PRESETS
 
     if args.blend:
         path = os.path.abspath(args.blend)
@@ -351,7 +245,7 @@ def main(argv=None):
             _say(f"error: no scene named {args.scene!r} in {os.path.basename(src)}")
             return EXIT_USAGE
     view_layer = bpy.context.view_layer if scene == bpy.context.scene else scene.view_layers[0]
-    settings = pipeline.BakeSettings.from_scene(scene, **settings_overrides(args, QUALITY_PRESETS))
+    settings = pipeline.BakeSettings.from_scene(scene, **settings_overrides(args))
     # Bad settings and unwritable paths fail now, before the bake, not after it.
     try:
         settings.validate()

@@ -19,66 +19,31 @@ import bpy
 import numpy as np
 
 from .. import core
+from .. import settings as _schema
 from ..core.formfactors import MATRIX_MEMORY_LIMIT
 from ..core.geometry import _EPS_COORD, TRACEABLE_LIMIT
 from . import export as _export
 from . import viewport as _viewport
 from . import writeback as _writeback
 
+#: The solver and form-factor items of the settings -> the core's names for them.
 METHODS = {"PROGRESSIVE": "progressive", "JACOBI": "jacobi", "GAUSS_SEIDEL": "gauss-seidel", "SOR": "sor"}
 FORM_FACTORS = {"MONTECARLO": "montecarlo", "HEMICUBE": "hemicube"}
 #: What the attribute holds: FULL, the color a diffuse surface shows (albedo x light +
 #: emission); LIGHT, the light arriving as a white surface shows it (irradiance / pi,
 #: Cycles' Diffuse bake with Color off), to be multiplied by the textures' albedo.
-CONTENTS = ("FULL", "LIGHT")
+CONTENTS = _schema.BY_NAME["content"].ids
+MAX_THREADS = _schema.MAX_THREADS
+EXPOSURE_LIMIT = _schema.EXPOSURE_LIMIT
 
 
 class BakeError(Exception):
     """A bake that can not run; the message says why, in one line."""
 
 
-#: Ray-tracing threads at most (the setting; 0 means all cores).
-MAX_THREADS = 1024
-
-#: |exposure| at most this: colors are scaled by 2^exposure (2^30 is about 1e9).
-EXPOSURE_LIMIT = 30.0
-
-
-@dataclass
-class BakeSettings:
-    """Everything a bake needs to know, free of bpy (Scene.radiosity mirrors it)."""
-    method: str = "PROGRESSIVE"
-    form_factors: str = "MONTECARLO"
-    rays_per_patch: int = 256
-    tolerance: float = 0.01
-    max_seconds: float = 0.0          # 0: no limit
-    seed: int = 0
-    direct_samples: int = 64          # shadow-ray samples per light source and corner
-    final_gather: bool = True         # indirect light gathered at the corners (rays)
-    gather_bounces: int = 2           # final-gather passes (each reads the previous one)
-    gather_samples: int = 256         # cosine rays per corner (final gather, emitter MIS)
-    element_size: float = 0.0         # substructuring: receiving elements (world units, 0: off)
-    two_sided_emission: bool = True   # glowing faces emit from their backs too, as in Cycles
-    two_sided: bool = True            # faces reflect on both sides, as in Cycles
-    attribute_name: str = "Radiosity"
-    content: str = "FULL"             # FULL: the color a diffuse surface shows; LIGHT: light only
-    domain: str = "CORNER"
-    data_type: str = "FLOAT_COLOR"
-    exposure: float = 0.0
-    smoothing_angle: float = np.radians(30.0)   # radians
-    selected_only: bool = False
-    show_in_viewport: bool = True
-    apply_modifiers: bool = False
-    max_memory_gb: float = 0.0        # 0: the memory available now
-    threads: int = 0                  # ray-tracing threads (0: all cores); colors do not depend on it
-    # Mesh refinement (refine.py): OFF | COPY | IN_PLACE; ADAPTIVE | UNIFORM.
-    refine: str = "OFF"
-    refine_method: str = "ADAPTIVE"
-    refine_threshold: float = 0.05    # display-space step (after exposure and sRGB)
-    refine_min_edge: float = 0.05     # world units, > 0
-    refine_max_vertices: int = 10000  # vertices added, over all refined meshes (0: no limit)
-    refine_max_edge: float = 0.0      # uniform (pre-)subdivision, world units (0: none)
-    refine_passes: int = 5            # adaptive split-and-bake passes
+class BakeSettings(_schema.values_class()):
+    """Everything a bake needs to know, free of bpy: one field per setting of the schema
+    (``radiosity_addon.settings.SETTINGS``), which ``Scene.radiosity`` mirrors."""
 
     @classmethod
     def from_scene(cls, scene, **overrides):
@@ -92,49 +57,15 @@ class BakeSettings:
         return cls(**values)
 
     def validate(self):
-        if self.method not in METHODS:
-            raise BakeError(f"unknown solver {self.method!r} (one of {', '.join(METHODS)})")
-        if self.form_factors not in FORM_FACTORS:
-            raise BakeError(f"unknown form-factor method {self.form_factors!r}")
-        if self.content not in CONTENTS:
-            raise BakeError(f"unknown bake content {self.content!r} (one of {', '.join(CONTENTS)})")
-        if self.domain not in _writeback.DOMAINS:
-            raise BakeError(f"unknown domain {self.domain!r} (CORNER or POINT)")
-        if self.data_type not in _writeback.COLOR_TYPES:
-            raise BakeError(f"unknown attribute type {self.data_type!r}")
-        if not self.attribute_name:
-            raise BakeError("the attribute name is empty")
-        if self.rays_per_patch < 1:
-            raise BakeError("rays per patch must be at least 1")
-        if self.direct_samples < 1:
-            raise BakeError("direct light samples must be at least 1")
-        if self.gather_samples < 1:
-            raise BakeError("gather samples must be at least 1")
-        if self.gather_bounces < 1:
-            raise BakeError("gather bounces must be at least 1")
-        if not self.element_size >= 0:
-            raise BakeError("element size must be >= 0 (0: off)")
-        if not (0.0 <= self.tolerance <= 1.0):
-            raise BakeError("tolerance must lie in [0, 1]")
-        if not self.max_seconds >= 0:
-            raise BakeError("the time limit must be >= 0 seconds (0: no limit)")
-        if self.seed < 0:
-            raise BakeError("the seed must be >= 0")
-        if not (-EXPOSURE_LIMIT <= self.exposure <= EXPOSURE_LIMIT):
-            raise BakeError(f"exposure must lie in [-{EXPOSURE_LIMIT:g}, {EXPOSURE_LIMIT:g}] "
-                            f"(colors are scaled by 2^exposure), got {self.exposure}")
-        if not (0.0 <= self.smoothing_angle <= np.pi):
-            raise BakeError("the smoothing angle must lie in [0, 180] degrees")
-        if not self.max_memory_gb >= 0:
-            raise BakeError("the memory limit must be >= 0 GB (0: the memory available)")
-        if not 0 <= self.threads <= MAX_THREADS:
-            raise BakeError(f"threads must lie in [0, {MAX_THREADS}] (0: all cores), got {self.threads}")
+        """The schema's checks, then Blender's: can a mesh hold this attribute name?"""
+        try:
+            _schema.validate(self)
+        except _schema.SettingsError as exc:
+            raise BakeError(str(exc)) from None
         try:
             _writeback.check_name(self.attribute_name, self.data_type, self.domain)
         except _writeback.WriteError as exc:
             raise BakeError(str(exc)) from None
-        from . import refine as _refine   # refine imports this module
-        _refine.validate(self)
 
 
 @dataclass

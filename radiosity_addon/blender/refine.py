@@ -46,49 +46,12 @@ from . import export as _export
 from . import pipeline as _pipeline
 from . import writeback as _writeback
 
-OUTPUTS = ("OFF", "COPY", "IN_PLACE")
-METHODS = ("ADAPTIVE", "UNIFORM")
 COPY_SUFFIX = ".refined"
 SOURCE_PROP = "radiosity_refined_from"     # on a refined copy: the original's name
 _STRAIGHT = math.pi - 1e-4                 # a corner this flat is a vertex inside a side
 _UNIFORM_MAX_ROUNDS = 40
 
 BakeError = _pipeline.BakeError
-
-
-# ---------------------------------------------------------------- settings
-def validate(st):
-    """Raise BakeError with a clear message for refinement settings that make no sense."""
-    refine = getattr(st, "refine", "OFF")
-    if refine not in OUTPUTS:
-        raise BakeError(f"unknown refine mode {refine!r} (one of {', '.join(OUTPUTS)})")
-    if st.refine_method not in METHODS:
-        raise BakeError(f"unknown refine method {st.refine_method!r} (ADAPTIVE or UNIFORM)")
-    thr = float(st.refine_threshold)
-    if not math.isfinite(thr) or thr < 0.0:
-        raise BakeError(f"refine threshold must be >= 0 (a display-space step, e.g. 0.05), got {thr:g}")
-    min_edge = float(st.refine_min_edge)
-    if not math.isfinite(min_edge) or min_edge <= 0.0:
-        raise BakeError(f"minimum edge length must be > 0 (world units), got {min_edge:g}")
-    if int(st.refine_max_vertices) < 0:
-        raise BakeError(f"vertex budget must be >= 0 (vertices added; 0: no limit), "
-                        f"got {int(st.refine_max_vertices)}")
-    max_edge = float(st.refine_max_edge)
-    if not math.isfinite(max_edge) or max_edge < 0.0:
-        raise BakeError(f"maximum edge length must be >= 0 (world units; 0: no uniform "
-                        f"pre-subdivision), got {max_edge:g}")
-    if int(st.refine_passes) < 1:
-        raise BakeError(f"refine passes must be at least 1, got {int(st.refine_passes)}")
-    if refine == "OFF":
-        return
-    if st.refine_method == "UNIFORM" and max_edge <= 0.0:
-        raise BakeError("uniform refinement needs a maximum edge length > 0")
-    if 0.0 < max_edge < min_edge:
-        raise BakeError(f"maximum edge length ({max_edge:g}) is below the minimum edge length "
-                        f"({min_edge:g})")
-    if st.refine_method == "ADAPTIVE" and thr == 0.0 and int(st.refine_max_vertices) == 0:
-        raise BakeError("a refine threshold of 0 splits every edge: set a vertex budget "
-                        "(maximum vertices added) too")
 
 
 def to_display(linear):
