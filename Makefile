@@ -28,16 +28,20 @@ test: venv
 test-compat:
 	$(PYTHON) tools/test_compat.py
 
-# Benchmarks print their numbers (they are not tests).
+# Benchmarks print their numbers (they are not tests). Benchmark scenes go to RSCENES.
+RSCENES ?= /tmp/rscenes
 bench: venv
 	$(PY) tests/benchmarks/bench_core.py
 
 bench-formfactors: venv
 	$(PY) tests/benchmarks/bench_formfactors.py
 
-# Cornell box vs Cycles (converged references cached in ~/.cache/radiosity-bench/).
+# Time to 2 % per vertex, add-on vs Cycles side by side: the published Cornell box with both
+# blocks (headline) and the block-less box, at SIZES quads per wall (two Cycles references
+# per box, noise-corrected, cached in ~/.cache/radiosity-bench/).
+SIZES ?= 8 16 32
 bench-accuracy: venv
-	$(PY) tests/benchmarks/bench_accuracy.py
+	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_accuracy.py $(SIZES)
 
 bench-refine: venv
 	$(PY) tests/benchmarks/bench_refine.py
@@ -45,7 +49,6 @@ bench-refine: venv
 # Realistic scenes (tests/benchmarks/scenes.py, built into $(RSCENES)) baked with the CLI at
 # default settings vs two Cycles seeds, noise-corrected per vertex (references cached in
 # ~/.cache/radiosity-bench/). SCENES=a,b,c,d (or scene names); JSON=out.json to diff runs.
-RSCENES ?= /tmp/rscenes
 SCENES  ?= a,b,c,d
 JSON    ?=
 bench-real: venv

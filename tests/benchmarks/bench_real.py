@@ -217,7 +217,7 @@ def print_scene(r):
     print(f"\n== {r['key']}  {r['scene']}: {r['triangles']} triangles, {r['objects']} objects, "
           f"{r['vertices']} vertices", flush=True)
     print(f"   RMSE {fmt_pct(t['rmse'])}  mean ratio {t['ratio']:.3f}  (Cycles noise per bake "
-          f"{fmt_pct(t['noise'])} at {r['cycles_samples']} samples)")
+          f"{100 * t['noise']:.2f}% at {r['cycles_samples']} samples)")
     print(f"   add-on {r['addon_wall_seconds']:.1f} s wall (report {r['addon_report_seconds'] or 0:.1f} s)"
           f"  |  Cycles {cyc}")
     if r["missing_objects"]:
