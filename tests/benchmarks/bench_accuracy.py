@@ -1,6 +1,6 @@
 """Accuracy per second, side by side with Cycles (printed numbers, not a test).
 
-    .venv/bin/python tests/benchmarks/bench_accuracy.py [8 16 32] [--no-blockless]
+    .venv/bin/python tests/benchmarks/bench_accuracy.py [8 16 32] [--no-blockless | --only-blockless]
     make bench-accuracy [SIZES="8 16 32"]
 
 Headline table: the Cornell box as published with both blocks standing on the floor
@@ -211,7 +211,8 @@ def main():
     print(f"Time to {TARGET:.0%} relative RMSE per vertex (noise-corrected vs two Cycles references), "
           f"add-on vs Cycles; Blender {bpy.app.version_string}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f}", flush=True)
-    table("blocks", sizes, "Cornell box as published, both blocks standing on the floor (separate grids)")
+    if "--only-blockless" not in sys.argv:
+        table("blocks", sizes, "Cornell box as published, both blocks standing on the floor (separate grids)")
     if "--no-blockless" not in sys.argv:
         table("blockless", sizes, "Block-less 2 x 2 x 2 box (tests/test_accuracy.py), light set into the ceiling")
     radiosity_addon.unregister()

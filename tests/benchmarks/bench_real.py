@@ -197,6 +197,19 @@ def run_scene(key, name, workdir, samples_override=None):
                 dev = max(dev, float(np.abs(x - 0.5 * (r1 + r2)).mean(axis=1).max() / om))
         m["max_vertex_dev_of_object_mean"] = dev
         classes[cls] = m
+    # The vertices carrying most of the error (isolated fireflies show up here).
+    cross = np.concatenate([((Xs[n] - R1d[n]) * (Xs[n] - R2d[n])).sum(1) for n in names])
+    owner = np.concatenate([np.full(len(Xs[n]), k) for k, n in enumerate(names)])
+    local = np.concatenate([np.arange(len(Xs[n])) for n in names])
+    worst_v = []
+    bpy.ops.wm.open_mainfile(filepath=path)
+    for i in np.argsort(-cross)[:5]:
+        n, j = names[owner[i]], int(local[i])
+        ob = bpy.data.objects.get(n)
+        co = tuple(round(c, 4) for c in (ob.matrix_world @ ob.data.vertices[j].co)) if ob else None
+        worst_v.append({"object": n, "vertex": j, "position": co, "share": float(cross[i] / total["cross_sum"]),
+                        "x": [round(float(v), 4) for v in Xs[n][j]],
+                        "ref": [round(float(v), 4) for v in 0.5 * (R1d[n][j] + R2d[n][j])]})
     phases = {k: v for k, v in report.items() if k.endswith("_seconds") or k == "phases"}
     return {"key": key, "scene": name, "blend": path, "triangles": meta.get("triangles"),
             "vertices": int(sum(len(Xs[n]) for n in names)), "objects": len(names),
@@ -204,7 +217,7 @@ def run_scene(key, name, workdir, samples_override=None):
             "cycles_seconds": [t1, t2], "cycles_cached": [c1, c2],
             "addon_wall_seconds": wall, "addon_report_seconds": report.get("seconds"),
             "addon_phases": phases, "rays": report.get("rays"), "warnings": report.get("warnings", []),
-            "total": total, "objects_measures": per_obj, "classes": classes}
+            "total": total, "objects_measures": per_obj, "classes": classes, "worst_vertices": worst_v}
 
 
 def fmt_pct(v):
@@ -230,6 +243,9 @@ def print_scene(r):
         most = sorted(r["objects_measures"].items(), key=lambda kv: -kv[1]["cross_sum"])[:3]
         print("   most of the error: " + "; ".join(f"{n} {m['cross_sum'] / tot:.0%} of it ({fmt_pct(m['rmse']).strip()}, "
                                                    f"ratio {m['ratio']:.3f})" for n, m in most))
+    print("   worst vertices (share of the error, object vertex @ world position: add-on vs Cycles RGB):")
+    for v in r["worst_vertices"][:3]:
+        print(f"     {v['share']:5.1%}  {v['object']} #{v['vertex']} @ {v['position']}: {v['x']} vs {v['ref']}")
     if r["classes"]:
         print(f"   {'vertex class':<32} {'verts':>6} {'RMSE':>7} {'ratio':>6} {'mean X':>8} {'mean R':>8} "
               f"{'share':>6} {'max dev':>7}")
