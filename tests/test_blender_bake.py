@@ -263,7 +263,7 @@ def test_modal_worker_cancelled_in_the_shade_stage_restores(bpy_clean, cornell):
 
     def progress(info):
         ok = inner(info)
-        if hasattr(info, "step"):
+        if getattr(info, "stage", "") == "shade":
             steps.append(info.step)
             runner.cancel()
             return False
@@ -280,6 +280,33 @@ def test_modal_worker_cancelled_in_the_shade_stage_restores(bpy_clean, cornell):
     assert operators.SOLVE_SHARE <= operators.bar_fraction(item, 0.02) <= 1.0
     report = job.finish(runner.solution)
     assert report.cancelled
+    np.testing.assert_array_equal(raw_bits(floor, "Radiosity")[2], before[2])
+
+
+def test_cli_bake_cancelled_while_the_patches_light_is_computed(bpy_clean, cornell):
+    """The solve's set-up (the lamps' light on every patch, the back sides) reports its
+    progress too, and a cancel there stops the bake with the colors as they were."""
+    from radiosity_addon.blender import pipeline
+
+    bpy = bpy_clean
+    floor = cornell["Floor"].data
+    bpy.ops.radiosity.bake()
+    before = raw_bits(floor, "Radiosity")
+    ld = bpy.data.lights.new("Lamp", "POINT")
+    ld.energy = 50.0
+    lamp = bpy.data.objects.new("Lamp", ld)
+    lamp.location = (0.2, 0.1, 1.0)
+    bpy.context.scene.collection.objects.link(lamp)
+    seen = []
+
+    def progress(info):
+        seen.append((getattr(info, "stage", "solve"), getattr(info, "step", "")))
+        return False if seen[-1] == ("solve", "light on the patches") else None
+
+    report = pipeline.bake(bpy.context.scene, settings=pipeline.BakeSettings.from_scene(
+        bpy.context.scene, show_in_viewport=False), progress=progress)
+    assert ("solve", "light on the patches") in seen and report.cancelled
+    assert not any(stage == "shade" for stage, _ in seen)
     np.testing.assert_array_equal(raw_bits(floor, "Radiosity")[2], before[2])
 
 

@@ -57,7 +57,8 @@ def status_text(item, tolerance, max_seconds=0.0):
     if item.get("step"):
         eta = item.get("eta")
         left = "" if eta is None else f", ~{eta:.0f} s left"
-        return (f"Radiosity: {bake}shading ({item['step']}), {100 * item['fraction']:.0f}%, "
+        what = "shading" if item.get("stage", "shade") == "shade" else item["stage"]
+        return (f"Radiosity: {bake}{what} ({item['step']}), {100 * item['fraction']:.0f}%, "
                 f"{item['seconds']:.1f} s{left}  (Esc / right-click: cancel)")
     eta = eta_seconds(item["residual"], tolerance, item["seconds"], max_seconds)
     left = "" if eta is None else f", ~{eta:.0f} s left"
@@ -68,7 +69,9 @@ def status_text(item, tolerance, max_seconds=0.0):
 def bar_fraction(item, tolerance):
     """0..1 for the progress bar: the solve's log-residual share, then the shade's; a
     refinement pass k of n fills the k-th n-th of the bar."""
-    if item.get("step"):
+    if item.get("step") and item.get("stage", "shade") != "shade":
+        f = 0.0                                        # the solve's set-up: its start
+    elif item.get("step"):
         f = SOLVE_SHARE + (1 - SOLVE_SHARE) * item["fraction"]
     else:
         f = SOLVE_SHARE * progress_fraction(item["residual"], tolerance)
@@ -110,7 +113,8 @@ class _Runner:
         if self.cancel_event.is_set():
             return False
         if hasattr(info, "step"):                # the shade stage: no previews
-            self.queue.put({"step": info.step, "fraction": info.fraction, "seconds": info.seconds,
+            self.queue.put({"stage": info.stage, "step": info.step, "fraction": info.fraction,
+                            "seconds": info.seconds,
                             "eta": info.eta, "rays": info.rays, "colors": None,
                             "bake": self.bake, "bakes": self.bakes})
             return not self.cancel_event.is_set()

@@ -490,12 +490,17 @@ class BakeJob:
 
     def _solve(self, progress=None):
         st = self.settings
+        T = self.patch_scene.n_triangles
         try:
             return core.solve(self.patch_scene, method=METHODS[st.method],
                               form_factors=FORM_FACTORS[st.form_factors], tolerance=st.tolerance,
                               max_seconds=st.max_seconds or None, seed=st.seed, progress=progress,
                               rays_per_patch=st.rays_per_patch, threads=st.threads or None,
                               **({"element_size": st.element_size} if st.element_size > 0 else {}))
+        except core.Cancelled:                # Esc while the patches' light was computed
+            z = np.zeros((T, 3))
+            return core.Solution(z, z.copy(), {"cancelled": True, "stop_reason": "cancelled",
+                                               "rays": 0, "shots": 0, "residual": 1.0})
         except core.SceneTooLarge as exc:
             raise BakeError(str(exc)) from None
         except ValueError as exc:

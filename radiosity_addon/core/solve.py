@@ -392,7 +392,7 @@ def matrix_solve(F, rho, E, area, method="gauss-seidel", *, tolerance=1e-3, omeg
     return B, it, history, cancelled
 
 
-def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0):
+def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0, meter=None):
     """(len(tris),3) direct irradiance of lights and sky averaged over each patch (its
     ``side``: 1 front, -1 back): stratified points, more on large patches."""
     per_patch = 4
@@ -400,11 +400,11 @@ def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0):
     counts = points_per_patch(scene.area[tris], per_patch, scene.area[scene.valid])
     pts, owner = patch_points(scene, tris, counts, seed=seeds[0])
     e = direct_irradiance(scene, caster, pts, side * scene.normal[tris][owner], sources,
-                          samples=samples, seed=seeds[1], tris=np.asarray(tris)[owner])
+                          samples=samples, seed=seeds[1], tris=np.asarray(tris)[owner], meter=meter)
     return group_mean(owner, e, len(tris))
 
 
-def _exposed_backs(scene, caster, compact, seed, samples=16):
+def _exposed_backs(scene, caster, compact, seed, samples=16, meter=None):
     """Compact positions of the patches whose back side gets a patch of its own.
 
     A few cosine rays from the back of each centroid.  A back whose rays nearly all hit
@@ -420,7 +420,8 @@ def _exposed_backs(scene, caster, compact, seed, samples=16):
     # rays that land on the front of a face.
     _, e, back = corner_gather(scene, caster, scene.centroid[tri], -scene.normal[tri],
                                np.full((scene.n_triangles, 3, 3), 1 / np.pi), None,
-                               samples=samples, seed=seed + 15731, back_fraction=True, tris=tri)
+                               samples=samples, seed=seed + 15731, back_fraction=True, tris=tri,
+                               meter=meter)
     sees_fronts = e[:, 0] / np.pi > 0.5 / samples
     sees_open_backs = (back > 0.5 / samples) & (back < 0.9)
     return np.flatnonzero(sees_fronts | sees_open_backs)
@@ -508,7 +509,14 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
     try:
         if sources or matrix is None:
             caster = RayCaster(scene, options.get("threads"))
-        patches = _ShootingPatches(run, caster, sources)
+        # The patches' light from lamps and sky comes before the first batch (a minute at
+        # 1M triangles): it reports its progress, and cancels, by rays.
+        from .progress import Meter
+        n = len(compact.index)
+        meter = Meter(progress, {"light on the patches": 16 * n * len(sources),
+                                 "back sides": 16 * n * run.with_backs}, stage="solve")
+        patches = _ShootingPatches(run, caster, sources, meter)
+        meter.close()
         if method == "progressive":
             res = _solve_progressive(run, caster, patches, progress)
         else:
@@ -586,13 +594,15 @@ class _ShootingPatches:
     (radiosity reflected from the lights' direct light ``E_lights``), ``row`` (Shooter
     rows) and ``tri`` (scene triangles) cover both; no copies without backs."""
 
-    def __init__(self, run, caster, sources):
+    def __init__(self, run, caster, sources, meter=None):
         scene, compact, stats = run.scene, run.compact, run.stats
         self.n_front = len(compact.index)
         self.E_lights = np.zeros_like(compact.E)
         if sources:
+            if meter is not None:
+                meter.step("light on the patches")
             self.E_lights = _patch_direct(scene, caster, compact.index, sources, run.options,
-                                          (run.seed + 7919, run.seed + 104729))
+                                          (run.seed + 7919, run.seed + 104729), meter=meter)
         # Alpha cut-outs: only the part of a patch that is there reflects the light falling
         # on it (light that reaches it through rays already counts only that part).
         self.cov = scene.alpha.coverage() if getattr(scene, "alpha", None) is not None else None
@@ -601,15 +611,19 @@ class _ShootingPatches:
         reflected = compact.rho * self.E_lights
         self.backs = np.zeros(0, np.int64)
         if run.with_backs:
-            self.backs = _exposed_backs(scene, caster, compact, run.seed)
+            if meter is not None:
+                meter.step("back sides")
+            self.backs = _exposed_backs(scene, caster, compact, run.seed, meter=meter)
         elif scene.two_sided:
             stats["two_sided"] = "ignored: back sides need the progressive ray-cast solve"
         nb = self.n_backs = len(self.backs)
         self.E_lights_back = np.zeros((nb, 3))
         if nb and sources:
+            if meter is not None:
+                meter.step("light on the backs", 16 * nb * len(sources))
             self.E_lights_back = _patch_direct(scene, caster, compact.index[self.backs], sources,
                                                run.options, (run.seed + 7927, run.seed + 104743),
-                                               side=-1.0)
+                                               side=-1.0, meter=meter)
             if self.cov is not None:
                 self.E_lights_back = self.E_lights_back * self.cov[compact.index[self.backs]][:, None]
         self.area, self.rho, self.E, self.reflected = compact.area, compact.rho, compact.E, reflected
