@@ -172,6 +172,8 @@ def test_cancel_restores_previous_values_bit_for_bit(bpy_clean, cornell):
     calls = []
 
     def progress(info):
+        if not hasattr(info, "residual"):   # the other stages' StageProgress
+            return None
         calls.append(info.residual)
         return len(calls) < 2           # cancel at the second batch
 
