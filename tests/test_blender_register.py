@@ -117,3 +117,40 @@ def test_panels_draw_their_settings(bpy_clean):
     ops = {n for k, n in log if k == "operator"}
     assert {"radiosity.bake", "radiosity.clear", "radiosity.preview_material"} <= ops
     assert ("label", "Patches") in log
+
+
+def test_blender_modules_import_without_cycles():
+    """Imports point down only: no module of radiosity_addon/blender imports one that
+    imports it back, at module level or inside a function (refine drives the pipeline's
+    stages; the pipeline hands it a Refine Mesh bake through pipeline.REFINED_BAKE)."""
+    import ast
+    import os
+
+    here = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                        "radiosity_addon", "blender")
+    mods = {f[:-3] for f in os.listdir(here) if f.endswith(".py") and f != "__init__.py"}
+    graph = {}
+    for m in mods:
+        tree = ast.parse(open(os.path.join(here, m + ".py")).read())
+        deps = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                if node.module in mods:
+                    deps.add(node.module)
+                elif node.module is None:
+                    deps.update(a.name for a in node.names if a.name in mods)
+        graph[m] = deps - {m}
+    seen, stack = set(), []
+
+    def visit(m):
+        assert m not in stack, "import cycle: " + " -> ".join(stack[stack.index(m):] + [m])
+        if m in seen:
+            return
+        stack.append(m)
+        for d in graph[m]:
+            visit(d)
+        stack.pop()
+        seen.add(m)
+
+    for m in sorted(graph):
+        visit(m)

@@ -94,6 +94,7 @@ class BakeReport:
     objects: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
     refine: dict = field(default_factory=dict)   # refine.py: vertex counts, passes, stop reason
+    refine_summary: str = ""                     # refine.py: the refinement in one line
 
     def to_dict(self):
         return asdict(self)
@@ -102,10 +103,7 @@ class BakeReport:
         if self.cancelled:
             return "Radiosity bake cancelled: previous colors restored"
         baked = sum(1 for o in self.objects if o["written"])
-        refined = ""
-        if self.refine:
-            from . import refine as _refine
-            refined = "; " + _refine.summary(self.refine)
+        refined = "; " + self.refine_summary if self.refine_summary else ""
         backs = f" ({self.back_patches} two-sided)" if self.back_patches else ""
         return (f"Radiosity: {baked} object(s), {self.patches} patches{backs}, {self.rays / 1e6:.2f}M rays, "
                 f"{self.shots} shots, {self.seconds:.1f} s, residual {100 * self.residual:.2f}%{refined}"
@@ -577,10 +575,16 @@ def bake(scene=None, view_layer=None, settings=None, progress=None):
     if view_layer is None:
         view_layer = bpy.context.view_layer if bpy.context.scene == scene else scene.view_layers[0]
     settings = settings or BakeSettings.from_scene(scene)
-    if settings.refine != "OFF":          # refine.py loops over this function's stages
-        from . import refine as _refine
-        return _refine.bake_refined(scene, view_layer, settings, progress)
+    if settings.refine != "OFF":          # refine.py loops over this module's stages
+        if REFINED_BAKE is None:
+            raise BakeError("Refine Mesh is not available (radiosity_addon.blender.refine not loaded)")
+        return REFINED_BAKE(scene, view_layer, settings, progress)
     return run(BakeJob(scene, view_layer, settings).prepare(progress), progress)
+
+
+#: refine.bake_refined, set when refine.py is imported (the blender package imports it):
+#: the pipeline never imports refine, which drives the pipeline's stages.
+REFINED_BAKE = None
 
 
 def run(job, progress=None):

@@ -676,6 +676,7 @@ class Refinement:
         info.update(vertices_before=self.before, vertices_after=after, added=after - self.before,
                     stop_reason=self.stop, objects=[] if cancelled else [ob.name for ob in session.work])
         report.refine = info
+        report.refine_summary = summary(info)
         report.warnings = self.warnings + [w for w in session.warnings if w not in self.warnings]
         report.seconds = time.perf_counter() - self.t0
         _store(self.scene, report)
@@ -706,3 +707,8 @@ def _store(scene, report):
     st.last_refine_status = summary(info)
     st.last_status = report.summary()
     st.last_seconds = report.seconds
+
+
+# The pipeline's bake() hands a Refine Mesh bake to this module without importing it
+# (imports point down only: this module drives the pipeline's stages).
+_pipeline.REFINED_BAKE = bake_refined
