@@ -206,6 +206,8 @@ def test_modal_worker_cancel_after_preview_restores(bpy_clean, cornell):
 
     def progress(info):
         ok = inner(info)
+        if hasattr(info, "stage"):          # the solve's set-up: not a batch
+            return ok
         calls.append(1)
         if len(calls) >= 2:
             runner.cancel()

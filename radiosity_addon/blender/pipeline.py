@@ -489,6 +489,7 @@ class BakeJob:
     def _solve(self, progress=None):
         st = self.settings
         T = self.patch_scene.n_triangles
+        t0 = time.perf_counter()
         try:
             return core.solve(self.patch_scene, method=METHODS[st.method],
                               form_factors=FORM_FACTORS[st.form_factors], tolerance=st.tolerance,
@@ -497,8 +498,11 @@ class BakeJob:
                               **({"element_size": st.element_size} if st.element_size > 0 else {}))
         except core.Cancelled:                # Esc while the patches' light was computed
             z = np.zeros((T, 3))
-            return core.Solution(z, z.copy(), {"cancelled": True, "stop_reason": "cancelled",
-                                               "rays": 0, "shots": 0, "residual": 1.0})
+            return core.Solution(z, z.copy(), {
+                "cancelled": True, "stop_reason": "cancelled", "rays": 0, "shots": 0,
+                "iterations": 0, "residual": 1.0, "seconds": time.perf_counter() - t0,
+                "patches": int(np.count_nonzero(self.patch_scene.valid)),
+                "degenerate": self.patch_scene.n_degenerate})
         except core.SceneTooLarge as exc:
             raise BakeError(str(exc)) from None
         except ValueError as exc:
