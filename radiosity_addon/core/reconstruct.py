@@ -591,7 +591,7 @@ def _contact_corners(scene, tris, max_pairs=5_000_000):
     return out, glow
 
 
-def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
+def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg, meter=None):
     """Two-sided scenes: what a gather ray that hits a back reads, for the triangles with
     a back patch (0 elsewhere): (reflected radiance (T,3,3), its indirect part (T,3,3),
     faces whose corners miss their light (T,) bool).  Direct light is evaluated at the
@@ -616,7 +616,7 @@ def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg):
     e = np.zeros((len(pts), 3))
     if sources:
         e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
-                              seed=seed + 179424673, tris=np.repeat(backs, 3))
+                              seed=seed + 179424673, tris=np.repeat(backs, 3), meter=meter)
     e = e.reshape(-1, 3, 3)
     ind = (sol.back_irradiance_indirect[backs][:, None, :]
            + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1))
@@ -751,8 +751,9 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                 valid[tri_ok] = sp.to_corners(back < 0.9)
             refl_back = back_ind = back_flags = None
             if final_gather and getattr(sol, "backs", None) is not None:
+                meter.step("back sides' light", 3 * len(sol.backs) * samples * max(len(sources), 1))
                 refl_back, back_ind, back_flags = _back_corner_radiance(scene, sol, caster, samples,
-                                                                        seed, angle_deg)
+                                                                        seed, angle_deg, meter)
             # Faces whose corners miss their direct light (a big face next to a lamp): the
             # gather takes the direct light at its hit points there (next-event estimation).
             # (Emissive faces' light too.)
@@ -770,8 +771,10 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                     from .direct import patch_points, points_per_patch
                     per = points_per_patch(scene.area[cand], 4, scene.area[tri_ok])
                     cp, owner = patch_points(scene, cand, per, seed=seed + 86028157)
+                    meter.step("faces too large for their light", 16 * len(cp) * len(nee_sources))
                     ec = direct_irradiance(scene, caster, cp, scene.normal[cand][owner], nee_sources,
-                                           samples=16, seed=seed + 86028161, tris=cand[owner])
+                                           samples=16, seed=seed + 86028161, tris=cand[owner],
+                                           meter=meter)
                     front_flags[cand] = _hit_light_faces(field_dir[cand], group_mean(owner, ec, len(cand)))
                 # Too coarse: those among the scene's brighter faces (not a deep shadow a
                 # corner peeks out of), with no corner buried under an object standing on
