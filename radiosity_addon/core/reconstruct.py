@@ -690,8 +690,9 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     # light: Cohen's ambient term, so that a loose tolerance does not darken the colors.
     ind = ind + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1)
     if len(tri_ok) and (sources or final_gather):
-        # Every corner takes its own samples; the smoothing below averages the corners of
-        # a vertex.
+        # The light is evaluated at the shading points (one per vertex position and
+        # shading normal); the corners take their points' values, and the smoothing below
+        # averages the compatible corners of a vertex.
         own = caster is None
         caster = caster or RayCaster(scene)
         try:
