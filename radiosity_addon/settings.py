@@ -198,6 +198,12 @@ SETTINGS = (
       min=0.0, ui=dict(subtype="DISTANCE", unit="LENGTH"), error="element size must be >= 0 (0: off)",
       flag="--element-size", metavar="SIZE",
       help="split patches into receiving elements of this size (0: off)"),
+    S("auto_elements", "bool", True, "Auto Elements",
+      "When Element Size is 0, split faces that are large for the scene (longer than an eighth of "
+      "its size: a low-poly room's one-quad walls) into internal elements for the light; the mesh "
+      "is not changed",
+      flag="--auto-elements",
+      help="split faces large for the scene into internal elements (default: on)"),
     S("two_sided_emission", "bool", True, "Two-Sided Emission",
       "Glowing faces also emit from their back, as in Cycles (a panel facing the floor lights the "
       "ceiling above it too); off: only toward their normal",

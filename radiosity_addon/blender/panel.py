@@ -37,6 +37,9 @@ class VIEW3D_PT_radiosity(bpy.types.Panel):
         sub.prop(st, "gather_samples")
         sub.prop(st, "gather_bounces")
         col.prop(st, "element_size")
+        sub = col.column()
+        sub.active = st.element_size == 0
+        sub.prop(st, "auto_elements")
         col.prop(st, "two_sided_emission")
         col.prop(st, "two_sided")
         col.prop(st, "max_seconds")

@@ -472,7 +472,9 @@ class BakeJob:
         st = self.settings
         stats = {}
         try:
-            with RayCaster(self.patch_scene, st.threads or None) as caster:
+            # (A substructured solve is shaded on its element scene.)
+            lit = solution.elements[0].scene if solution.elements is not None else self.patch_scene
+            with RayCaster(lit, st.threads or None) as caster:
                 out = core.corner_radiance(
                     self.patch_scene, solution, float(np.degrees(st.smoothing_angle)),
                     samples=st.direct_samples, seed=st.seed, caster=caster,
@@ -490,12 +492,13 @@ class BakeJob:
         st = self.settings
         T = self.patch_scene.n_triangles
         t0 = time.perf_counter()
+        size = self.element_size()
         try:
             return core.solve(self.patch_scene, method=METHODS[st.method],
                               form_factors=FORM_FACTORS[st.form_factors], tolerance=st.tolerance,
                               max_seconds=st.max_seconds or None, seed=st.seed, progress=progress,
                               rays_per_patch=st.rays_per_patch, threads=st.threads or None,
-                              **({"element_size": st.element_size} if st.element_size > 0 else {}))
+                              **({"element_size": size} if size > 0 else {}))
         except core.Cancelled:                # Esc while the patches' light was computed
             z = np.zeros((T, 3))
             return core.Solution(z, z.copy(), {
@@ -507,6 +510,17 @@ class BakeJob:
             raise BakeError(str(exc)) from None
         except ValueError as exc:
             raise BakeError(str(exc)) from None
+
+    def element_size(self):
+        """The solve's element size: the user's, else (Auto Elements) one chosen from the
+        scene when some faces are large for it (core.elements.auto_element_size), else 0."""
+        st = self.settings
+        if st.element_size > 0:
+            return float(st.element_size)
+        if st.auto_elements and st.method == "PROGRESSIVE":
+            from ..core.elements import auto_element_size
+            return auto_element_size(self.patch_scene)
+        return 0.0
 
     def colors(self, radiance=None, corners=None):
         """Colors per object: a preview from per-patch ``radiance``, or the final colors

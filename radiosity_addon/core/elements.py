@@ -12,17 +12,33 @@ import numpy as np
 
 from .geometry import PatchScene
 
-__all__ = ["subdivide", "ElementMap"]
+__all__ = ["subdivide", "ElementMap", "auto_element_size"]
 
 
 class ElementMap:
     """The element scene and, per element, its parent patch; ``corner_element[t, k]`` is
     the element of triangle t that holds corner k."""
 
-    def __init__(self, elements: PatchScene, parent: np.ndarray, corner_element: np.ndarray):
+    def __init__(self, elements: PatchScene, parent: np.ndarray, corner_element: np.ndarray,
+                 bary: np.ndarray | None = None):
         self.scene = elements
         self.parent = parent
         self.corner_element = corner_element
+        #: (E,3,3): each element corner's barycentric coordinates in its parent triangle
+        self.bary = bary
+
+    def parent_corners(self, values):
+        """(T,3,...) values at the parent scene's corners from per-element-corner values
+        (E,3,...): each parent corner takes the value of the element corner that sits on it."""
+        e_c = self.corner_element
+        # bary[e, s, k] = 1 for the element corner s that sits on parent corner k
+        slot = np.argmax(np.einsum("tksk->tks", self.bary[e_c]), axis=2)
+        return np.asarray(values)[e_c, slot]
+
+    def interpolate(self, corner_values):
+        """(E,3,C) element-corner values interpolated from the parents' per-corner (T,3,C)."""
+        x = np.asarray(corner_values, np.float64)
+        return np.einsum("ekj,ejc->ekc", self.bary, x[self.parent])
 
 
 def _template(n):
@@ -68,6 +84,7 @@ def subdivide(scene: PatchScene, element_size: float, max_elements: int = 4_000_
     corner_el = np.zeros((T, 3), np.int64)
     next_v = V0
     blocks = []
+    el_bary = np.zeros((int((n * n).sum()), 3, 3))
     for k in np.unique(n):
         sel = np.flatnonzero(n == k)
         bary, tt, cpts, ctri = _template(int(k))
@@ -79,23 +96,93 @@ def subdivide(scene: PatchScene, element_size: float, max_elements: int = 4_000_
         vid[:, inner] = next_v + np.arange(len(sel) * len(inner)).reshape(len(sel), len(inner))
         next_v += len(sel) * len(inner)
         verts.append(pts.reshape(-1, 3))
-        blocks.append((sel, vid[:, tt], ctri, len(tt)))
+        blocks.append((sel, vid[:, tt], ctri, len(tt), bary[tt]))
     # Elements in parent order, so element numbering is stable.
     counts = n * n
     start = np.cumsum(counts) - counts
     E = int(counts.sum())
     el_tris = np.zeros((E, 3), np.int64)
     parent = np.repeat(np.arange(T), counts)
-    for sel, et, ctri, m in blocks:
+    for sel, et, ctri, m, eb in blocks:
         rows = (start[sel][:, None] + np.arange(m)[None, :]).ravel()
         el_tris[rows] = et.reshape(-1, 3)
+        el_bary[rows] = np.broadcast_to(eb, (len(sel),) + eb.shape).reshape(-1, 3, 3)
         corner_el[sel] = start[sel][:, None] + np.asarray(ctri)[None, :]
     V = np.concatenate(verts)
+    # Per-corner attributes (shading normals, textured colours) interpolated at the
+    # element corners, as the renderer interpolates them across the parent.
+    rho_d = scene.display_reflectance
+    if rho_d.ndim == 3:
+        rho_d = np.einsum("ekj,ejc->ekc", el_bary, rho_d[parent])
+    else:
+        rho_d = rho_d[parent]
+    cn = None
+    if scene.corner_normal is not None:
+        cn = np.einsum("ekj,ejc->ekc", el_bary, scene.corner_normal[parent])
+        ln = np.linalg.norm(cn, axis=2, keepdims=True)
+        cn = np.where(ln > 1e-12, cn / np.maximum(ln, 1e-12), scene.normal[parent][:, None, :])
     el = PatchScene(V, el_tris, scene.reflectance[parent], scene.emission[parent],
                     material_index=scene.material_index[parent], receives=scene.receives[parent],
                     lights=scene.lights, sky=scene.sky,
                     two_sided_emission=scene.two_sided_emission, two_sided=scene.two_sided,
-                    display_reflectance=_per_triangle(scene.display_reflectance)[parent])
+                    display_reflectance=rho_d, corner_normal=cn, alpha=_alpha(scene, parent, el_bary))
     # Sub-triangles of a valid parent are valid; degenerate parents stay degenerate.
     el.valid &= scene.valid[parent]
-    return ElementMap(el, parent, corner_el)
+    return ElementMap(el, parent, corner_el, el_bary)
+
+
+def _alpha(scene, parent, el_bary):
+    """The parents' alpha cut-outs, looked up for their elements (None if there are none):
+    an element's (u, v) is turned into its parent's."""
+    a = scene.alpha
+    if a is None:
+        return None
+    from .raycast import AlphaCutout
+
+    def lookup(tri, u, v):
+        b = el_bary[tri]
+        w = np.stack([1.0 - u - v, u, v], axis=1)
+        pb = np.einsum("nk,nkj->nj", w, b)
+        return a.lookup(parent[tri], pb[:, 1], pb[:, 2])
+
+    return AlphaCutout(a.tested[parent], lookup)
+
+
+#: Auto elements: a face is split when its longest edge exceeds this share of the scene's
+#: size (the diagonal of its bounding box) -- the one-quad walls of a low-poly room.
+AUTO_FRACTION = 1.0 / 8.0
+#: Auto elements never make more than this many elements in all (beyond the scene's own
+#: triangles, which stay elements): the element size grows until they fit.
+AUTO_EXTRA = 200_000
+
+
+def auto_element_size(scene: PatchScene, fraction: float = AUTO_FRACTION,
+                      max_extra: int = AUTO_EXTRA) -> float:
+    """An element size for scenes with faces that are large for the scene, or 0.0 when
+    no face is: ``fraction`` of the bounding-box diagonal of the valid faces, grown (by
+    factors of sqrt 2) until the split adds at most ``max_extra`` elements.
+
+    A big face holds one value per corner; the light across it (the hot spot under a lamp,
+    the dark band along a wall's foot) is then neither in the solve nor in the values the
+    final gather reads where its rays land.  Elements hold it; the mesh is not changed."""
+    ok = np.flatnonzero(scene.valid)
+    if len(ok) == 0:
+        return 0.0
+    lo = scene.tri_vertices[ok].reshape(-1, 3).min(axis=0)
+    hi = scene.tri_vertices[ok].reshape(-1, 3).max(axis=0)
+    # Faces that glow are not what needs elements: their own light is uniform.
+    ok = ok[~np.any(scene.emission[ok] > 0, axis=1)]
+    tri = scene.tri_vertices[ok]
+    size = float(fraction) * float(np.linalg.norm(hi - lo))
+    if not size > 0:
+        return 0.0
+    longest = np.max(np.stack([np.linalg.norm(tri[:, (k + 1) % 3] - tri[:, k], axis=1)
+                               for k in range(3)], axis=1), axis=1)
+    if not np.any(longest > size):
+        return 0.0
+    for _ in range(64):
+        n = np.ceil(longest[longest > size] / size)
+        if float((n * n - 1).sum()) <= max_extra:
+            return size
+        size *= np.sqrt(2.0)
+    return 0.0

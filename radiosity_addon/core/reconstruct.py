@@ -666,6 +666,9 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     T = scene.n_triangles
     if T == 0:
         return np.zeros((T, 3, 3))
+    if sol.elements is not None:
+        return _element_radiance(scene, sol, angle_deg, samples, seed, caster, final_gather,
+                                 gather_samples, mis_rays, progress, stats)
     tri_ok = np.flatnonzero(scene.valid & scene.receives)
     sources = [s for s in light_sources(scene, emitters=True) if not isinstance(s, EmitterLight)]
     emitters = EmitterLight(scene)
@@ -851,6 +854,25 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
             L[contact] = touched[contact]
     L[~scene.valid] = 0.0
     return L
+
+
+def _element_radiance(scene, sol, angle_deg, samples, seed, caster, final_gather, gather_samples,
+                      mis_rays, progress, stats):
+    """corner_radiance of a substructured solve: the light is evaluated on the element
+    scene (its corners are shading points too, so the final gather's rays read the light
+    across a big face where they land, not its four corners' blend), and each of the
+    scene's corners takes the value of the element corner that sits on it.  ``caster``:
+    one for the element scene (another scene's is not used)."""
+    emap, el = sol.elements
+    if caster is not None and caster.scene is not emap.scene:
+        caster = None
+    L = corner_radiance(emap.scene, el, angle_deg, samples, seed, caster, final_gather,
+                        gather_samples, mis_rays, progress, stats)
+    if el.coarse_faces is not None:
+        sol.coarse_faces = np.unique(emap.parent[el.coarse_faces])
+    out = emap.parent_corners(L)
+    out[~scene.valid] = 0.0
+    return out
 
 
 def vertex_radiance(scene, sol, samples: int = 64, seed: int = 0, caster=None,
