@@ -9,7 +9,7 @@ from .lights import EmitterLight, SkyLight
 from .sampling import R4_STARTS, frames_of, r4_windows, r_sequence
 
 __all__ = ["light_sources", "coarse_cause", "direct_irradiance", "patch_points", "points_per_patch", "corner_gather",
-           "HitLight"]
+           "HitLight", "NearHits"]
 
 _RAYS_PER_CHUNK = 1 << 17
 _LUMINANCE = (0.2126, 0.7152, 0.0722)
@@ -228,9 +228,48 @@ class HitLight:
         self.back_indirect = np.zeros_like(indirect) if back_indirect is None else back_indirect
 
 
+class NearHits:
+    """For :func:`corner_gather`: hits nearer to the ray's origin than ``factor`` times the
+    longest edge of the face they land on take a local estimate instead of the face's
+    interpolated corner values: the direct light at the hit point itself (one shadow ray
+    per source in ``sources``: lights, sky and glowing faces) plus one more cosine-weighted
+    bounce from there, which reads the interpolated values where it lands.
+
+    Why: the rays of a point in a room's corner, at an object's foot or in a narrow gap
+    land on the neighbouring faces right beside it, where those faces' values are a blend
+    of corners that lie one face-length away (or of the point's own previous estimate):
+    the light there changes faster than a face's blend can follow.  Path tracing one bounce
+    further, as Cycles does, moves that blend to where it no longer matters (Christensen's
+    final gather rule for short rays)."""
+
+    def __init__(self, sources, factor=1.0):
+        self.sources = list(sources)
+        self.factor = float(factor)
+
+
+def _cosine_directions(normals, u1, u2):
+    """(n,3) cosine-weighted directions about unit ``normals`` from uniform (u1, u2)."""
+    r = np.sqrt(u1)
+    phi = 2.0 * np.pi * u2
+    local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1.0 - u1, 0.0))], axis=1)
+    return np.einsum("nk,nkc->nc", local, frames_of(normals).astype(np.float64))
+
+
+def _blend_rows(refl_ext, valid_ext, jh, bu, bv):
+    """(H,3) the per-corner values of table rows ``jh`` blended at barycentrics (bu, bv),
+    over the readable corners only (``valid_ext``; renormalized weights)."""
+    w = np.stack([1.0 - bu - bv, bu, bv], axis=1).astype(np.float64)
+    if valid_ext is not None:
+        w = w * np.take(valid_ext, jh, axis=0)
+        sw = w.sum(axis=1, keepdims=True)
+        w = np.where(sw > 1e-6, w / np.maximum(sw, 1e-6), np.stack([1.0 - bu - bv, bu, bv], axis=1))
+    rows = np.take(refl_ext, jh, axis=0).reshape(-1, 3, 3).astype(np.float64)
+    return np.einsum("hk,hkc->hc", w, rows)
+
+
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
-                  hit_light=None, moments=False, meter=None, tris=None):
+                  hit_light=None, moments=False, meter=None, tris=None, near=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -250,7 +289,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     estimate's variance) and the mean of 1 / hit distance over the rays that hit something
     (0 when none does), the last two values returned.  ``meter``: a progress.Meter that
     counts the rays of every finished chunk (and cancels).  ``tris`` (M,): the
-    triangle each point lies on, when known (its ray offset).
+    triangle each point lies on, when known (its ray offset).  ``near``: a
+    :class:`NearHits` (hits right beside the point take a local estimate).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -308,6 +348,48 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         if not nee_ext.any():
             nee_ext = None
     Le = scene.emission
+    # Near hits (NearHits): per table row, the face's longest edge and its reflectance.
+    size_ext = rho_near = None
+    if near is not None and refl_ext is not None:
+        p2t = caster.prim_to_tri
+        tv = scene.tri_vertices[p2t]
+        edge = np.max(np.stack([np.linalg.norm(tv[:, (i + 1) % 3] - tv[:, i], axis=1)
+                                for i in range(3)], axis=1), axis=1) * near.factor
+        size_ext = np.r_[0.0, edge, edge if two_sided else np.zeros(0)]
+        rho_near = np.vstack([np.zeros((1, 3))] + [scene.reflectance[p2t]] * (2 if two_sided else 1))
+        if plane_ext is None:
+            v0 = scene.tri_vertices[p2t, 0]
+            plane_ext = np.r_[0.0, np.einsum("ij,ij->i", caster.prim_normal.astype(np.float64), v0)]
+
+    def near_values(k, hq, jq, org, d, hu, hv, prim):
+        """(Q,3) reflected radiance at near hits ``hq`` (table rows ``jq``): the direct
+        light at the hit point plus one more cosine bounce that reads the table."""
+        tq = caster.prim_to_tri[prim[hq]]
+        uq, vq = hu[hq].astype(np.float64), hv[hq].astype(np.float64)
+        tv = scene.tri_vertices[tq]
+        P = (1 - uq - vq)[:, None] * tv[:, 0] + uq[:, None] * tv[:, 1] + vq[:, None] * tv[:, 2]
+        side = np.where(jq > n_prim, -1.0, 1.0)
+        nq = scene.normal[tq] * side[:, None]
+        Ed = direct_irradiance(scene, caster, P, nq, near.sources, samples=1,
+                               seed=seed + 7 * k + 3, serial=True, tris=tq)
+        rng_k = np.random.default_rng(seed + 7 * k + 5)
+        d2 = _cosine_directions(nq, rng_k.random(len(hq)), rng_k.random(len(hq)))
+        o2 = P + scene.ray_epsilon(P, nq, tq)[:, None] * nq
+        prim2, u2, v2 = caster.intersect_uv(o2.astype(np.float32), d2.astype(np.float32))
+        j2 = prim2.astype(np.int64) + 1
+        cos2 = -(d2 * np.take(nrm_ext, j2, axis=0, mode="clip")).sum(axis=1)
+        read = (prim2 >= 0) & ((cos2 > 0) | two_sided)
+        L2 = np.zeros((len(hq), 3))
+        r = np.flatnonzero(read)
+        if len(r):
+            jr = j2[r].copy()
+            if two_sided:
+                jr[cos2[r] <= 0] += n_prim
+            L2[r] = _blend_rows(refl_ext, valid_ext, jr, u2[r], v2[r])
+        if meter is not None:
+            meter.add(len(hq))
+        rho = np.take(rho_near, jq, axis=0)
+        return rho / np.pi * Ed + rho * L2
 
     def work(k):
         (a, b), start = chunks[k], starts[k]
@@ -381,6 +463,16 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                 wq3 = np.stack([w0[q], bu[q], bv[q]], axis=1).astype(np.float64)
                 fixed = np.take(rho_ext, jh[q], axis=0) * Eq + np.einsum(
                     "qk,qkc->qc", wq3, ind.reshape(-1, 3, 3))
+            qn = None
+            if size_ext is not None and len(h):
+                # Hits right beside the point (nearer than their face's size).
+                dist_h = (np.abs((nh[h] * org[h]).sum(axis=1) - np.take(plane_ext, j[h], mode="clip"))
+                          / np.maximum(np.abs(cos_y_all[h]), 1e-12))
+                qn = np.flatnonzero(dist_h < np.take(size_ext, jh, mode="clip"))
+                if len(qn):
+                    near_val = near_values(k, h[qn], jh[qn], org, d, hu, hv, prim)
+                else:
+                    qn = None
             at = np.empty(len(h), np.float32)
             tmp = np.empty(len(h), np.float32)
             lum = np.zeros(len(h), np.float32) if moments else None
@@ -390,6 +482,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                 at += np.multiply(rows[:, 6 + c], bv, out=tmp)
                 if q is not None and len(q):
                     at[q] = fixed[:, c]
+                if qn is not None:
+                    at[qn] = near_val[:, c]
                 out_r[:, c] = np.bincount(ih, weights=at, minlength=m)
                 if moments:
                     lum += _LUMINANCE[c] * at

@@ -659,7 +659,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     {name, seconds, rays}), "points" and "rays".
     """
     from .progress import Meter
-    from .direct import HitLight, corner_gather, direct_irradiance, light_sources
+    from .direct import HitLight, NearHits, corner_gather, direct_irradiance, light_sources
     from .lights import EmitterLight
     from .raycast import RayCaster
 
@@ -797,6 +797,9 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
             rho_pi = scene.reflectance[:, None, :] / np.pi
             H_ind_p = sol.irradiance_indirect if sol.irradiance_indirect is not None else np.zeros((T, 3))
             patch_ind = np.broadcast_to((H_ind_p + np.asarray(sol.ambient, np.float64))[:, None, :], (T, 3, 3))
+            import os as _os
+            _nf = float(_os.environ.get("RADIOSITY_NEAR", "1.0"))
+            near_hits = NearHits(nee_sources, _nf) if (nee_sources and _nf > 0) else None
             for bounce in range(int(final_gather)):
                 # Reflected radiance at every corner from the current estimate (direct light
                 # at the corners, indirect from the patches or the previous gather); the
@@ -811,7 +814,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
                     rest[front_flags] = patch_ind[front_flags]
                     hit_light = HitLight(nee_sources, front_flags, rho_pi * rest, back_flags, back_ind)
                 kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
-                          meter=meter, tris=sp.tri)
+                          meter=meter, tris=sp.tri, near=near_hits)
                 last = bounce == int(final_gather) - 1
                 if meter is not None:
                     meter.step(f"gather {bounce + 1}/{int(final_gather)}")
