@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import seeds
+from .bins import bincount_rows
+from .color import LUMINANCE
 from .lights import EmitterLight, SkyLight
 from .sampling import R4_STARTS, frames_of, r4_windows, r_sequence
 
@@ -12,7 +15,7 @@ __all__ = ["light_sources", "coarse_cause", "direct_irradiance", "patch_points",
            "HitLight"]
 
 _RAYS_PER_CHUNK = 1 << 17
-_LUMINANCE = (0.2126, 0.7152, 0.0722)
+_LUMINANCE = tuple(LUMINANCE.tolist())     # Python floats: float32 stays float32
 
 #: Small batches are still cut into this many chunks (of 64 points or more), so that a
 #: small scene keeps up to 8 cores busy (4 chunks a thread).
@@ -86,31 +89,86 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     counts = np.broadcast_to(np.maximum(np.asarray(samples, np.int64), 1), (M,))
     if not adaptive and np.any(counts != counts[0]):
         raise ValueError("per-point sample counts need adaptive=True")
-    S = int(counts.max())
-    eps = scene.ray_epsilon(X, N, tris)               # (M,): each point's own precision
-    rng = np.random.default_rng(seed)
-    chunks = [(0, M)] if serial else _chunks(M, S, caster.threads)
-    starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in chunks for _ in sources]
-    raw = r4_windows(S, raw=True)                     # (starts, S, 4): the sample points
-    rows = r4_windows(S)                              # the same, as [1, b, c, x, y, z]
+    rays = _ShadowRays(scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris)
+    parts = [rays.chunk(0)] if serial else caster.map(rays.chunk, list(range(len(rays.chunks))))
+    for (a, b), part in zip(rays.chunks, parts):
+        E[a:b] = part
+    return E
 
-    def shoot(src, Xp, Np, start, lo, hi, org, ep):
+
+class _ShadowRays:
+    """:func:`direct_irradiance`'s samples, one chunk of points at a time (:meth:`chunk`,
+    run on the caster's threads)."""
+
+    def __init__(self, scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris):
+        self.caster, self.X, self.N, self.sources = caster, X, N, sources
+        self.counts, self.adaptive, self.meter = counts, adaptive, meter
+        M = len(X)
+        self.S = int(counts.max())
+        self.eps = scene.ray_epsilon(X, N, tris)      # (M,): each point's own precision
+        rng = np.random.default_rng(seed)
+        self.chunks = [(0, M)] if serial else _chunks(M, self.S, caster.threads)
+        self.starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64)
+                       for a, b in self.chunks for _ in sources]
+        self.raw = r4_windows(self.S, raw=True)       # (starts, S, 4): the sample points
+        self.rows = r4_windows(self.S)                # the same, as [1, b, c, x, y, z]
+
+    def chunk(self, k):
+        """(m,3) the direct irradiance at the points of chunk ``k``."""
+        (a, b), ns = self.chunks[k], len(self.sources)
+        start_k = self.starts[k * ns:(k + 1) * ns]
+        X, N, ep = self.X[a:b], self.N[a:b], self.eps[a:b]
+        # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
+        org = (X + ep[:, None] * N).astype(np.float32)
+        out = np.zeros((b - a, 3))
+        rays = 0
+        for src, start in zip(self.sources, start_k):
+            if self.adaptive:
+                e, cast = self._adaptive(src, X, N, start, org, ep, self.counts[a:b])
+            else:
+                tot, _, c = self.shoot(src, X, N, start, 0, self.S, org, ep)
+                e, cast = tot / self.S, int(c.sum())
+            out += e
+            rays += cast
+        if self.meter is not None:
+            self.meter.add(rays)
+        return out
+
+    def _adaptive(self, src, X, N, start, org, ep, n_pt):
+        """(m,3) the mean contribution of ``src`` and the rays cast: a first quarter of
+        each point's samples (at least 8), the rest only in a penumbra."""
+        m = len(X)
+        first = np.maximum(np.minimum(8, n_pt), n_pt // 4)
+        tot = np.zeros((m, 3))
+        reached = np.zeros(m)
+        cast = np.zeros(m)
+        for f in np.unique(first):              # one call per first-round count
+            q = np.flatnonzero(first == f)
+            tot[q], reached[q], cast[q] = self.shoot(src, X[q], N[q], start[q], 0, int(f), org[q], ep[q])
+        rays = int(cast.sum())
+        # A penumbra: some shadow rays reached the source, some did not.
+        more = np.flatnonzero((reached > 0) & (reached < cast) & (n_pt > first))
+        used = first.astype(np.float64)
+        for nq in np.unique(n_pt[more]):
+            q = more[n_pt[more] == nq]
+            f = int(first[q[0]])
+            tq, _, cq = self.shoot(src, X[q], N[q], start[q], f, int(nq), org[q], ep[q])
+            tot[q] += tq
+            used[q] = nq
+            rays += int(cq.sum())
+        return tot / used[:, None], rays
+
+    def shoot(self, src, Xp, Np, start, lo, hi, org, ep):
         """Samples lo..hi-1 of each point's window (``org`` the nudged origins, ``ep`` the
         offsets): (sum of contributions (m,3), shadow rays that reached the source (m,),
         rays cast (m,))."""
         m, n = len(Xp), hi - lo
-        out = np.zeros((m, 3))
         if m == 0 or n <= 0:
-            return out, np.zeros(m), np.zeros(m)
+            return np.zeros((m, 3)), np.zeros(m), np.zeros(m)
         org_all = np.repeat(org, n, axis=0)
         if isinstance(src, SkyLight):
-            # Cosine-weighted directions in the point's frame; every sample counts.
-            d = np.matmul(rows[start][:, lo:hi, 3:], frames_of(Np)).reshape(-1, 3)
-            blocked = caster.occluded(org_all, d, np.full(len(d), 1e30), serial=True)
-            vis = n - blocked.reshape(m, n).sum(axis=1)   # a point's samples are consecutive
-            out += vis[:, None] * (np.pi * src.radiance)[None, :]
-            return out, vis, np.full(m, n)
-        u = raw[start][:, lo:hi].reshape(-1, 4)
+            return self._shoot_sky(src, Np, start, lo, hi, org_all)
+        u = self.raw[start][:, lo:hi].reshape(-1, 4)
         Xr, Nr = np.repeat(Xp, n, axis=0), np.repeat(Np, n, axis=0)
         if hasattr(src, "sample_g"):                # one color: one channel to sum
             d, dist, g, color = src.sample_g(Xr, Nr, u)
@@ -119,9 +177,30 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             d, dist, contrib = src.sample(Xr, Nr, u)
             live = np.flatnonzero(contrib.max(axis=1) > 0)
         cast = np.bincount(live // n, minlength=m)
+        out = np.zeros((m, 3))
         if len(live) == 0:
             return out, np.zeros(m), cast
-        dl, dirs, orgs = dist[live], d[live], org_all[live]
+        vis = live[~self._shadowed(Xr[live], d[live], dist[live], org_all[live], ep[live // n])]
+        if hasattr(src, "sample_g"):
+            out += np.bincount(vis // n, weights=g[vis], minlength=m)[:, None] * color[None, :]
+        else:
+            out += bincount_rows(vis // n, contrib[vis], m)
+        return out, np.bincount(vis // n, minlength=m), cast
+
+    def _shoot_sky(self, src, Np, start, lo, hi, org_all):
+        """The sky: cosine-weighted directions in the point's frame; every sample counts."""
+        m, n = len(Np), hi - lo
+        d = np.matmul(self.rows[start][:, lo:hi, 3:], frames_of(Np)).reshape(-1, 3)
+        blocked = self.caster.occluded(org_all, d, np.full(len(d), 1e30), serial=True)
+        vis = n - blocked.reshape(m, n).sum(axis=1)   # a point's samples are consecutive
+        out = np.zeros((m, 3))
+        out += vis[:, None] * (np.pi * src.radiance)[None, :]
+        return out, vis, np.full(m, n)
+
+    def _shadowed(self, Xr, dirs, dl, orgs, ep):
+        """(r,) bool: the shadow rays from ``orgs`` toward the samples (direction ``dirs``
+        and distance ``dl`` from the surface points ``Xr``; inf: a distant light) that
+        something blocks."""
         fin = np.flatnonzero(np.isfinite(dl))
         if len(fin):
             # Aim from the nudged origin itself, and stop short of the sample point
@@ -129,62 +208,12 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
             # crossed an emitter's plane first when it is seen at a grazing angle --
             # its own triangle then blocked the sample: a lit ceiling beside a glowing
             # panel came out dark.)
-            v = Xr[live[fin]] + dirs[fin] * dl[fin, None] - orgs[fin]
+            v = Xr[fin] + dirs[fin] * dl[fin, None] - orgs[fin]
             L = np.maximum(np.linalg.norm(v, axis=1), 1e-30)
             dirs[fin] = v / L[:, None]
             dl[fin] = L
-        lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * ep[live // n], 1e30)
-        blocked = caster.occluded(orgs, dirs, np.maximum(lim, 0.0), serial=True)
-        vis = live[~blocked]
-        if hasattr(src, "sample_g"):
-            out += np.bincount(vis // n, weights=g[vis], minlength=m)[:, None] * color[None, :]
-        else:
-            for c in range(3):
-                out[:, c] += np.bincount(vis // n, weights=contrib[vis, c], minlength=m)
-        return out, np.bincount(vis // n, minlength=m), cast
-
-    def work(k):
-        (a, b), start_k = chunks[k], starts[k * len(sources):(k + 1) * len(sources)]
-        m = b - a
-        # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
-        org = (X[a:b] + eps[a:b, None] * N[a:b]).astype(np.float32)
-        n_pt = counts[a:b]
-        out = np.zeros((m, 3))
-        rays = 0
-        for src, start in zip(sources, start_k):
-            if not adaptive:
-                tot, _, cast = shoot(src, X[a:b], N[a:b], start, 0, S, org, eps[a:b])
-                out += tot / S
-                rays += int(cast.sum())
-                continue
-            first = np.maximum(np.minimum(8, n_pt), n_pt // 4)
-            tot = np.zeros((m, 3))
-            reached = np.zeros(m)
-            cast = np.zeros(m)
-            for f in np.unique(first):              # one call per first-round count
-                q = np.flatnonzero(first == f)
-                tq, rq, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], 0, int(f), org[q], eps[a:b][q])
-                tot[q], reached[q], cast[q] = tq, rq, cq
-            rays += int(cast.sum())
-            # A penumbra: some shadow rays reached the source, some did not.
-            more = np.flatnonzero((reached > 0) & (reached < cast) & (n_pt > first))
-            used = first.astype(np.float64)
-            for nq in np.unique(n_pt[more]):
-                q = more[n_pt[more] == nq]
-                f = int(first[q[0]])
-                tq, _, cq = shoot(src, X[a:b][q], N[a:b][q], start[q], f, int(nq), org[q], eps[a:b][q])
-                tot[q] += tq
-                used[q] = nq
-                rays += int(cq.sum())
-            out += tot / used[:, None]
-        if meter is not None:
-            meter.add(rays)
-        return out
-
-    parts = [work(0)] if serial else caster.map(work, list(range(len(chunks))))
-    for (a, b), part in zip(chunks, parts):
-        E[a:b] = part
-    return E
+        lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * ep, 1e30)
+        return self.caster.occluded(orgs, dirs, np.maximum(lim, 0.0), serial=True)
 
 
 def points_per_patch(area, base, reference):
@@ -255,70 +284,91 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
     M = len(X)
-    E_emit = np.zeros((M, 3))
-    E_refl = np.zeros((M, 3))
-    back = np.zeros(M)
-    m2 = np.zeros(M)
-    inv_t = np.zeros(M)
+    out = [np.zeros((M, 3)), np.zeros((M, 3)), np.zeros(M), np.zeros(M), np.zeros(M)]
+    if M > 0 and (reflected is not None or emitters is not None):
+        g = _Gather(scene, caster, X, N, reflected, emitters, max(int(samples), 1), seed,
+                    valid_corners, reflected_back, hit_light, moments, meter, tris)
+        for (a, b), parts in zip(g.chunks, caster.map(g.chunk, list(range(len(g.chunks))))):
+            for o, p in zip(out, parts):
+                o[a:b] = p
+    E_emit, E_refl, back, m2, inv_t = out
+    return (E_emit, E_refl) + ((back,) if back_fraction else ()) + ((m2, inv_t) if moments else ())
 
-    def result():
-        return (E_emit, E_refl) + ((back,) if back_fraction else ()) + ((m2, inv_t) if moments else ())
 
-    if M == 0 or (reflected is None and emitters is None):
-        return result()
-    samples = max(int(samples), 1)
-    eps = scene.ray_epsilon(X, N, tris)               # (M,): each point's own precision
-    rng = np.random.default_rng(seed)
-    chunks = _chunks(M, samples, caster.threads)
-    starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in chunks]
-    rows_w = r4_windows(samples)          # per point: consecutive R_4 points from a random start
-    # Per Embree primitive, float32: normals, the 3 corner values as one row of 9, and
-    # whether it emits (one gather per hit instead of several).
-    nrm_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
-    plane_ext = None
-    if moments:                       # n . v0 of every primitive's plane
-        v0 = scene.tri_vertices[caster.prim_to_tri, 0]
-        plane_ext = np.r_[0.0, np.einsum("ij,ij->i", caster.prim_normal.astype(np.float64), v0)]
-    # Row 0 of each table is the dummy that misses and back faces read (zeros, False).
-    refl_ext = (None if reflected is None else np.vstack([
-        np.zeros((1, 9), np.float32),
-        np.asarray(reflected, np.float32)[caster.prim_to_tri].reshape(-1, 9)]))
-    n_prim = len(caster.prim_to_tri)
-    two_sided = reflected_back is not None and refl_ext is not None
-    if two_sided:                     # then the back of primitive k is row 1 + n_prim + k
-        rb = np.asarray(reflected_back, np.float32)[caster.prim_to_tri]
-        refl_ext = np.vstack([refl_ext, np.tile(rb, (1, 3)) if rb.ndim == 2 else rb.reshape(-1, 9)])
-    emits_ext = None if emitters is None else np.r_[False, emitters.pdf_area[caster.prim_to_tri] > 0]
-    valid_ext = (None if valid_corners is None or refl_ext is None else np.vstack([
-        np.ones((1, 3), np.float32), np.asarray(valid_corners, np.float32)[caster.prim_to_tri]]
-        + ([np.ones((n_prim, 3), np.float32)] if two_sided else [])))
-    partial_ext = None if valid_ext is None else valid_ext.min(axis=1) < 1
-    # Next-event estimation at the hits on chosen faces (HitLight), per table row.
-    nee_ext = ind_ext = rho_ext = None
-    if hit_light is not None and refl_ext is not None:
+class _Gather:
+    """:func:`corner_gather`'s rays, one chunk of points at a time (:meth:`chunk`, run on
+    the caster's threads).  Per Embree primitive (row 0 of each table is the dummy that
+    misses and back faces read: zeros, False; the back of primitive k is row 1 + n_prim + k
+    in two-sided tables), float32: normals, the 3 corner values as one row of 9, and
+    whether it emits (one gather per hit instead of several)."""
+
+    def __init__(self, scene, caster, X, N, reflected, emitters, samples, seed, valid_corners,
+                 reflected_back, hit_light, moments, meter, tris):
+        self.scene, self.caster, self.X, self.N = scene, caster, X, N
+        self.emitters, self.samples, self.seed = emitters, samples, seed
+        self.moments, self.meter, self.hit_light = moments, meter, hit_light
+        self.eps = scene.ray_epsilon(X, N, tris)      # (M,): each point's own precision
+        rng = np.random.default_rng(seed)
+        self.chunks = _chunks(len(X), samples, caster.threads)
+        self.starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in self.chunks]
+        self.rows_w = r4_windows(samples)   # per point: consecutive R_4 points from a random start
         p2t = caster.prim_to_tri
+        self.n_prim = len(p2t)
+        self.nrm_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
+        self.plane_ext = None
+        if moments:                       # n . v0 of every primitive's plane
+            v0 = scene.tri_vertices[p2t, 0]
+            self.plane_ext = np.r_[0.0, np.einsum("ij,ij->i", caster.prim_normal.astype(np.float64), v0)]
+        self._reflected_tables(reflected, reflected_back, valid_corners)
+        self.emits_ext = None if emitters is None else np.r_[False, emitters.pdf_area[p2t] > 0]
+        self._hit_light_tables(hit_light)
+
+    def _reflected_tables(self, reflected, reflected_back, valid_corners):
+        """``refl_ext`` the corner values (fronts, then backs if two-sided); ``valid_ext``
+        and ``partial_ext`` the readable corners and the rows with an unreadable one."""
+        p2t, n_prim = self.caster.prim_to_tri, self.n_prim
+        self.refl_ext = (None if reflected is None else np.vstack([
+            np.zeros((1, 9), np.float32), np.asarray(reflected, np.float32)[p2t].reshape(-1, 9)]))
+        self.two_sided = two_sided = reflected_back is not None and self.refl_ext is not None
+        if two_sided:
+            rb = np.asarray(reflected_back, np.float32)[p2t]
+            self.refl_ext = np.vstack([self.refl_ext,
+                                       np.tile(rb, (1, 3)) if rb.ndim == 2 else rb.reshape(-1, 9)])
+        self.valid_ext = (None if valid_corners is None or self.refl_ext is None else np.vstack([
+            np.ones((1, 3), np.float32), np.asarray(valid_corners, np.float32)[p2t]]
+            + ([np.ones((n_prim, 3), np.float32)] if two_sided else [])))
+        self.partial_ext = None if self.valid_ext is None else self.valid_ext.min(axis=1) < 1
+
+    def _hit_light_tables(self, hit_light):
+        """Next-event estimation at the hits on chosen faces (HitLight), per table row:
+        ``nee_ext`` (None if no face), ``ind_ext`` the indirect part, ``rho_ext``."""
+        self.nee_ext = self.ind_ext = self.rho_ext = None
+        if hit_light is None or self.refl_ext is None:
+            return
+        p2t, two_sided = self.caster.prim_to_tri, self.two_sided
         sides = 2 if two_sided else 1
         nee_ext = np.r_[False, hit_light.front[p2t],
                         hit_light.back[p2t] if two_sided else np.zeros(0, bool)]
         ind_rows = [np.asarray(hit_light.indirect, np.float32)[p2t].reshape(-1, 9)]
         if two_sided:
             ind_rows.append(np.asarray(hit_light.back_indirect, np.float32)[p2t].reshape(-1, 9))
-        ind_ext = np.vstack([np.zeros((1, 9), np.float32)] + ind_rows)
-        rho_ext = np.vstack([np.zeros((1, 3))] + [scene.reflectance[p2t] / np.pi] * sides)
-        if not nee_ext.any():
-            nee_ext = None
-    Le = scene.emission
+        self.ind_ext = np.vstack([np.zeros((1, 9), np.float32)] + ind_rows)
+        self.rho_ext = np.vstack([np.zeros((1, 3))] + [self.scene.reflectance[p2t] / np.pi] * sides)
+        self.nee_ext = nee_ext if nee_ext.any() else None
 
-    def work(k):
-        (a, b), start = chunks[k], starts[k]
+    def chunk(self, k):
+        """Chunk ``k``'s (E_emit, E_refl, back fraction, luminance mean square, mean 1 /
+        hit distance)."""
+        (a, b), start, samples = self.chunks[k], self.starts[k], self.samples
         m = b - a
-        d = np.matmul(rows_w[start][..., 3:], frames_of(N[a:b])).reshape(-1, 3)
-        org = np.repeat((X[a:b] + eps[a:b, None] * N[a:b]).astype(np.float32), samples, axis=0)
-        prim, hu, hv = caster.intersect_uv(org, d)
+        N = self.N[a:b]
+        d = np.matmul(self.rows_w[start][..., 3:], frames_of(N)).reshape(-1, 3)
+        org = np.repeat((self.X[a:b] + self.eps[a:b, None] * N).astype(np.float32), samples, axis=0)
+        prim, hu, hv = self.caster.intersect_uv(org, d)
         # Embree's numbering + 1: row 0 is a miss, with normal 0 (so it is no front hit).
         j = prim.astype(np.int64)
         j += 1
-        nh = np.take(nrm_ext, j, axis=0, mode="clip")
+        nh = np.take(self.nrm_ext, j, axis=0, mode="clip")
         cos_y_all = d[:, 0] * nh[:, 0]                    # (component-wise: faster than einsum)
         cos_y_all += d[:, 1] * nh[:, 1]
         cos_y_all += d[:, 2] * nh[:, 2]
@@ -327,105 +377,121 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         out_e = np.zeros((m, 3))
         out_r = np.zeros((m, 3))
         out_m2 = out_inv_t = 0.0
-        if moments:
-            # 1 / hit distance of the hits (fronts and backs), from the hit triangle's
-            # plane |n.o - n.v0| / |cos_y|: their harmonic mean tells how near other
-            # surfaces are.
-            hf = np.flatnonzero(prim >= 0)
-            jf = j[hf]
-            no = np.abs((nh[hf] * org[hf]).sum(axis=1) - np.take(plane_ext, jf, mode="clip"))
-            inv_t = np.abs(cos_y_all[hf]) / np.maximum(no, 1e-30)
-            out_inv_t = (np.bincount(hf // samples, weights=inv_t, minlength=m)
-                         / np.maximum(np.bincount(hf // samples, minlength=m), 1))
-        if reflected is not None:
-            # Reflected radiance at the hit point: barycentric blend of the hit triangle's
-            # corner values (smooth where the patch solution is smooth), one channel at a
-            # time on 1-D arrays (a (H,3) blend runs NumPy's inner loop over 3 elements:
-            # 2.5x slower).
-            if two_sided:                                 # backs read their back row
-                h = np.flatnonzero(prim >= 0)
-                jh = j[h]
-                jh[~front[h]] += n_prim
-            else:
-                h = np.flatnonzero(front)
-                jh = j[h]
-            rows = np.take(refl_ext, jh, axis=0, mode="clip")           # (H, 9)
-            bu, bv = hu[h], hv[h]
-            w0 = np.subtract(1.0, bu, dtype=np.float32)
-            w0 -= bv
-            if valid_ext is not None:
-                q = np.flatnonzero(np.take(partial_ext, jh, mode="clip"))  # hits on a buried
-                if len(q):                                                 # corner's triangle
-                    # Blend only the readable corners: renormalized barycentric weights.
-                    wq = np.take(valid_ext, jh[q], axis=0) * np.stack([w0[q], bu[q], bv[q]], axis=1)
-                    sw = wq.sum(axis=1)
-                    ok = sw > 1e-6
-                    wq = wq[ok] / sw[ok, None]
-                    q = q[ok]
-                    w0[q], bu[q], bv[q] = wq[:, 0], wq[:, 1], wq[:, 2]
-            ih = h // samples                                 # a point's rays are consecutive
-            q = None if nee_ext is None else np.flatnonzero(np.take(nee_ext, jh, mode="clip"))
-            if q is not None and len(q):
-                # Faces whose corners miss their light (a big face next to a lamp): the
-                # direct light at the hit point itself, plus the interpolated indirect.
-                hq = h[q]
-                tq = caster.prim_to_tri[prim[hq]]
-                uq, vq = hu[hq].astype(np.float64), hv[hq].astype(np.float64)
-                tv = scene.tri_vertices[tq]
-                P = (1 - uq - vq)[:, None] * tv[:, 0] + uq[:, None] * tv[:, 1] + vq[:, None] * tv[:, 2]
-                side = np.where(jh[q] > n_prim, -1.0, 1.0)
-                Eq = direct_irradiance(scene, caster, P, scene.normal[tq] * side[:, None],
-                                       hit_light.sources, samples=1, seed=seed + 7 * k + 1,
-                                       serial=True, tris=tq)
-                ind = np.take(ind_ext, jh[q], axis=0)
-                wq3 = np.stack([w0[q], bu[q], bv[q]], axis=1).astype(np.float64)
-                fixed = np.take(rho_ext, jh[q], axis=0) * Eq + np.einsum(
-                    "qk,qkc->qc", wq3, ind.reshape(-1, 3, 3))
-            at = np.empty(len(h), np.float32)
-            tmp = np.empty(len(h), np.float32)
-            lum = np.zeros(len(h), np.float32) if moments else None
-            for c in range(3):
-                np.multiply(rows[:, c], w0, out=at)
-                at += np.multiply(rows[:, 3 + c], bu, out=tmp)
-                at += np.multiply(rows[:, 6 + c], bv, out=tmp)
-                if q is not None and len(q):
-                    at[q] = fixed[:, c]
-                out_r[:, c] = np.bincount(ih, weights=at, minlength=m)
-                if moments:
-                    lum += _LUMINANCE[c] * at
-            if moments:
-                out_m2 = np.bincount(ih, weights=np.square(lum, out=lum), minlength=m) * (np.pi ** 2 / samples)
-        if emitters is not None:
-            em = np.take(emits_ext, j, mode="clip")
-            if emitters.side == "front":
-                em &= front
-            else:                                         # emitters seen from behind count
-                em &= cos_y_all != 0
-                if emitters.side == "back":
-                    em &= cos_y_all < 0
-            he = np.flatnonzero(em)
-            if len(he):
-                te = caster.prim_to_tri[prim[he]]
-                cy = np.abs(cos_y_all[he]).astype(np.float64)
-                # Hit distance from the triangle's plane (the ray hits that triangle).
-                v0 = scene.tri_vertices[te, 0]
-                dist = np.abs(np.einsum("ij,ij->i", v0 - org[he], scene.normal[te])) / cy
-                p_l = emitters.pdf_area[te] * dist ** 2 / cy
-                # (n_b / n_l) p_b against p_l: the counts of the two techniques.
-                pe = he // samples
-                p_b = emitters.mis_ratio * np.einsum("ij,ij->i", d[he], N[a:b][pe]) / np.pi
-                w = p_b * p_b / (p_b * p_b + p_l * p_l)       # Veach's power heuristic
-                for c in range(3):
-                    out_e[:, c] = np.bincount(pe, weights=Le[te, c] * w, minlength=m)
+        if self.moments:
+            out_inv_t = self._mean_inverse_distance(prim, j, nh, org, cos_y_all, m)
+        if self.refl_ext is not None:
+            out_r, out_m2 = self._reflected(k, prim, j, hu, hv, front, m)
+        if self.emitters is not None:
+            out_e = self._emitted(prim, j, d, org, cos_y_all, front, N, m)
         n_back = ((prim >= 0) & ~front).reshape(m, samples).sum(axis=1) / samples
-        if meter is not None:
-            meter.add(len(d))
+        if self.meter is not None:
+            self.meter.add(len(d))
         return out_e * (np.pi / samples), out_r * (np.pi / samples), n_back, out_m2, out_inv_t
 
-    for (a, b), (pe, pr, nb, mm, it) in zip(chunks, caster.map(work, list(range(len(chunks))))):
-        E_emit[a:b] = pe
-        E_refl[a:b] = pr
-        back[a:b] = nb
-        m2[a:b] = mm
-        inv_t[a:b] = it
-    return result()
+    def _mean_inverse_distance(self, prim, j, nh, org, cos_y_all, m):
+        """(m,) the mean 1 / hit distance of the hits (fronts and backs), from the hit
+        triangle's plane |n.o - n.v0| / |cos_y|: their harmonic mean tells how near other
+        surfaces are."""
+        hf = np.flatnonzero(prim >= 0)
+        jf = j[hf]
+        no = np.abs((nh[hf] * org[hf]).sum(axis=1) - np.take(self.plane_ext, jf, mode="clip"))
+        inv_t = np.abs(cos_y_all[hf]) / np.maximum(no, 1e-30)
+        return (np.bincount(hf // self.samples, weights=inv_t, minlength=m)
+                / np.maximum(np.bincount(hf // self.samples, minlength=m), 1))
+
+    def _reflected(self, k, prim, j, hu, hv, front, m):
+        """(m,3) the sum of the reflected radiance the rays read at their hits, and (m,)
+        the mean square of its luminance (x pi^2 / n; 0 without moments).  A barycentric
+        blend of the hit triangle's corner values (smooth where the patch solution is
+        smooth), one channel at a time on 1-D arrays (a (H,3) blend runs NumPy's inner
+        loop over 3 elements: 2.5x slower)."""
+        samples, moments = self.samples, self.moments
+        if self.two_sided:                                # backs read their back row
+            h = np.flatnonzero(prim >= 0)
+            jh = j[h]
+            jh[~front[h]] += self.n_prim
+        else:
+            h = np.flatnonzero(front)
+            jh = j[h]
+        rows = np.take(self.refl_ext, jh, axis=0, mode="clip")          # (H, 9)
+        bu, bv = hu[h], hv[h]
+        w0 = np.subtract(1.0, bu, dtype=np.float32)
+        w0 -= bv
+        if self.valid_ext is not None:
+            self._readable_weights(jh, w0, bu, bv)
+        ih = h // samples                                 # a point's rays are consecutive
+        q = None if self.nee_ext is None else np.flatnonzero(np.take(self.nee_ext, jh, mode="clip"))
+        if q is not None and len(q):
+            fixed = self._light_at_hits(k, prim, hu, hv, h[q], jh[q], w0[q], bu[q], bv[q])
+        out_r = np.zeros((m, 3))
+        at = np.empty(len(h), np.float32)
+        tmp = np.empty(len(h), np.float32)
+        lum = np.zeros(len(h), np.float32) if moments else None
+        for c in range(3):
+            np.multiply(rows[:, c], w0, out=at)
+            at += np.multiply(rows[:, 3 + c], bu, out=tmp)
+            at += np.multiply(rows[:, 6 + c], bv, out=tmp)
+            if q is not None and len(q):
+                at[q] = fixed[:, c]
+            out_r[:, c] = np.bincount(ih, weights=at, minlength=m)
+            if moments:
+                lum += _LUMINANCE[c] * at
+        if not moments:
+            return out_r, 0.0
+        return out_r, np.bincount(ih, weights=np.square(lum, out=lum), minlength=m) * (np.pi ** 2 / samples)
+
+    def _readable_weights(self, jh, w0, bu, bv):
+        """Hits on a buried corner's triangle blend only the readable corners:
+        renormalized barycentric weights (``w0``, ``bu``, ``bv`` changed in place)."""
+        q = np.flatnonzero(np.take(self.partial_ext, jh, mode="clip"))
+        if len(q) == 0:
+            return
+        wq = np.take(self.valid_ext, jh[q], axis=0) * np.stack([w0[q], bu[q], bv[q]], axis=1)
+        sw = wq.sum(axis=1)
+        ok = sw > 1e-6
+        wq = wq[ok] / sw[ok, None]
+        q = q[ok]
+        w0[q], bu[q], bv[q] = wq[:, 0], wq[:, 1], wq[:, 2]
+
+    def _light_at_hits(self, k, prim, hu, hv, hq, jq, w0, bu, bv):
+        """(q,3) the reflected radiance at the hits ``hq`` (rows ``jq``) on faces whose
+        corners miss their light (a big face next to a lamp): the direct light at the hit
+        point itself (one shadow ray per source), plus the interpolated indirect."""
+        scene = self.scene
+        tq = self.caster.prim_to_tri[prim[hq]]
+        uq, vq = hu[hq].astype(np.float64), hv[hq].astype(np.float64)
+        tv = scene.tri_vertices[tq]
+        P = (1 - uq - vq)[:, None] * tv[:, 0] + uq[:, None] * tv[:, 1] + vq[:, None] * tv[:, 2]
+        side = np.where(jq > self.n_prim, -1.0, 1.0)
+        Eq = direct_irradiance(scene, self.caster, P, scene.normal[tq] * side[:, None],
+                               self.hit_light.sources, samples=1,
+                               seed=self.seed + seeds.HIT_LIGHT_CHUNK * k + 1, serial=True, tris=tq)
+        ind = np.take(self.ind_ext, jq, axis=0)
+        wq3 = np.stack([w0, bu, bv], axis=1).astype(np.float64)
+        return np.take(self.rho_ext, jq, axis=0) * Eq + np.einsum("qk,qkc->qc", wq3, ind.reshape(-1, 3, 3))
+
+    def _emitted(self, prim, j, d, org, cos_y_all, front, N, m):
+        """(m,3) the sum of the emitters' radiance the rays see, with the power-heuristic
+        weight of the MIS pair."""
+        scene, emitters, out_e = self.scene, self.emitters, np.zeros((m, 3))
+        em = np.take(self.emits_ext, j, mode="clip")
+        if emitters.side == "front":
+            em &= front
+        else:                                         # emitters seen from behind count
+            em &= cos_y_all != 0
+            if emitters.side == "back":
+                em &= cos_y_all < 0
+        he = np.flatnonzero(em)
+        if len(he) == 0:
+            return out_e
+        te = self.caster.prim_to_tri[prim[he]]
+        cy = np.abs(cos_y_all[he]).astype(np.float64)
+        # Hit distance from the triangle's plane (the ray hits that triangle).
+        v0 = scene.tri_vertices[te, 0]
+        dist = np.abs(np.einsum("ij,ij->i", v0 - org[he], scene.normal[te])) / cy
+        p_l = emitters.pdf_area[te] * dist ** 2 / cy
+        # (n_b / n_l) p_b against p_l: the counts of the two techniques.
+        pe = he // self.samples
+        p_b = emitters.mis_ratio * np.einsum("ij,ij->i", d[he], N[pe]) / np.pi
+        w = p_b * p_b / (p_b * p_b + p_l * p_l)       # Veach's power heuristic
+        return bincount_rows(pe, scene.emission[te] * w[:, None], m)

@@ -8,6 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import seeds
+from .bins import bincount_rows
+from .color import LUMINANCE
+
 __all__ = ["group_mean", "corner_values", "smooth_corner_values", "vertex_values", "corner_radiance",
            "vertex_radiance", "corners_to_vertices"]
 
@@ -114,11 +118,8 @@ def group_mean(index, values, n, weights=None) -> np.ndarray:
     values = np.asarray(values, np.float64).reshape(len(index), -1)
     w = np.ones(len(index)) if weights is None else np.asarray(weights, np.float64)
     den = np.bincount(index, weights=w, minlength=n)
-    out = np.zeros((n, values.shape[1]))
-    safe = np.where(den > 0, den, 1.0)
-    for c in range(values.shape[1]):
-        out[:, c] = np.where(den > 0, np.bincount(index, weights=w * values[:, c], minlength=n) / safe, 0.0)
-    return out
+    safe = np.where(den > 0, den, 1.0)[:, None]
+    return np.where(den[:, None] > 0, bincount_rows(index, w[:, None] * values, n) / safe, 0.0)
 
 
 def vertex_values(scene, tri_values) -> np.ndarray:
@@ -205,7 +206,29 @@ class ShadingPoints:
             self.edges = np.zeros((0, 2), np.int64)
             self.X, self.N = pts, nrm
             return
-        # Vertex positions, welded by value.
+        key = self._keys(scene, tris, nrm, angle_deg)
+        w = np.repeat(scene.area[tris], 3)
+        corner, X = self._group(key, pts)
+        if caster is not None:
+            own = self._blocked_corners(scene, tris, caster, pts, nrm, corner, X)
+            if len(own):
+                key = self._apart(key, own)
+                corner, X = self._group(key, pts)
+        fn = np.repeat(scene.normal[tris], 3, axis=0)
+        self._finish(scene, tris, corner, X, nrm, fn, w)
+        if caster is not None and self._bent.any():
+            own = self._buried_corners(scene, tris, caster, pts, fn, corner)
+            if len(own):
+                key = self._apart(key, own)
+                nrm = nrm.copy()
+                nrm[own] = fn[own]
+                corner, X = self._group(key, pts)
+                self._finish(scene, tris, corner, X, nrm, fn, w)
+
+    @staticmethod
+    def _keys(scene, tris, nrm, angle_deg):
+        """(3F,) int64 per corner: its welded vertex position and the cell of its normal
+        in a grid over the unit sphere (an eighth of the smoothing angle)."""
         vid = scene.triangles[tris].ravel()
         used, vinv = np.unique(vid, return_inverse=True)
         _, pos_id = np.unique(scene.vertices[used], axis=0, return_inverse=True)
@@ -214,64 +237,59 @@ class ShadingPoints:
         q = min(1e4, 1.0 / (2.0 * np.sin(half)))
         code = np.rint(nrm * q).astype(np.int64) + int(np.ceil(q)) + 1
         span = 2 * int(np.ceil(q)) + 3
-        key = pos_id * span ** 3 + (code[:, 0] * span + code[:, 1]) * span + code[:, 2]
-        w = np.repeat(scene.area[tris], 3)
-        corner, X = self._group(key, pts)
-        if caster is not None:
-            # Geometry standing on the vertex (a wall whose foot runs along a floor's
-            # vertex line) parts its corners: each side sees other light, and a gather
-            # hit on either side must read its own.  A corner whose short ray to the
-            # mirror of itself across the point is blocked keeps a point of its own.
-            eps = scene.ray_epsilon(pts, nrm, np.repeat(tris, 3))
-            a = pts + 2 * eps[:, None] * nrm
-            d = 2 * (X[corner] - pts)
-            L = np.linalg.norm(d, axis=1)
-            probe = np.flatnonzero(L > 1e-3 * eps)
-            blocked = np.zeros(len(pts), bool)
-            if len(probe):
-                blocked[probe] = caster.occluded(
-                    a[probe].astype(np.float32), (d[probe] / L[probe, None]).astype(np.float32),
-                    L[probe])
-            if blocked.any():
-                own = np.flatnonzero(blocked)
-                key = key.copy()
-                key[own] = -1 - own
-                corner, X = self._group(key, pts)
-        fn = np.repeat(scene.normal[tris], 3, axis=0)
-        self._finish(scene, tris, corner, X, nrm, fn, w)
-        if caster is not None and self._bent.any():
-            # A point on the vertex of faces of different planes whose rays would start
-            # behind another surface (the top edge of a baseboard pressed against a wall:
-            # its shading normal leans into the wall) parts into its corners, each nudged
-            # into its own face and shaded with the face's normal.  Found by a short ray
-            # from each corner's own side of its face to the point's ray origin.
-            q = np.flatnonzero(self._bent[corner])              # corners of bent points
-            ep = scene.ray_epsilon(pts[q], fn[q], np.repeat(tris, 3)[q])
-            a = pts[q] + 2 * ep[:, None] * fn[q]
-            pc = corner[q]
-            to = self.X[pc] + ep[:, None] * self.N[pc]
-            d = to - a
-            L = np.linalg.norm(d, axis=1)
-            ok = L > 0
-            blocked = np.zeros(len(q), bool)
-            if ok.any():
-                blocked[ok] = caster.occluded(a[ok].astype(np.float32),
-                                              (d[ok] / L[ok, None]).astype(np.float32), L[ok])
-            buried = np.unique(pc[blocked])
-            if len(buried):
-                own = np.flatnonzero(np.isin(corner, buried))
-                key = key.copy()
-                key[own] = -1 - own
-                nrm = nrm.copy()
-                nrm[own] = fn[own]
-                corner, X = self._group(key, pts)
-                self._finish(scene, tris, corner, X, nrm, fn, w)
+        return pos_id * span ** 3 + (code[:, 0] * span + code[:, 1]) * span + code[:, 2]
+
+    @staticmethod
+    def _apart(key, own):
+        """``key`` with the corners ``own`` given points of their own."""
+        key = key.copy()
+        key[own] = -1 - own
+        return key
+
+    @staticmethod
+    def _blocked_corners(scene, tris, caster, pts, nrm, corner, X):
+        """Corners that geometry standing on the vertex parts from their point (a wall
+        whose foot runs along a floor's vertex line): each side sees other light, and a
+        gather hit on either side must read its own.  A corner whose short ray to the
+        mirror of itself across the point is blocked keeps a point of its own."""
+        eps = scene.ray_epsilon(pts, nrm, np.repeat(tris, 3))
+        a = pts + 2 * eps[:, None] * nrm
+        d = 2 * (X[corner] - pts)
+        L = np.linalg.norm(d, axis=1)
+        probe = np.flatnonzero(L > 1e-3 * eps)
+        blocked = np.zeros(len(pts), bool)
+        if len(probe):
+            blocked[probe] = caster.occluded(
+                a[probe].astype(np.float32), (d[probe] / L[probe, None]).astype(np.float32),
+                L[probe])
+        return np.flatnonzero(blocked)
+
+    def _buried_corners(self, scene, tris, caster, pts, fn, corner):
+        """The corners of the bent points (on the vertex of faces of different planes)
+        whose rays would start behind another surface (the top edge of a baseboard pressed
+        against a wall: its shading normal leans into the wall): they part into their
+        corners, each nudged into its own face and shaded with the face's normal.  Found
+        by a short ray from each corner's own side of its face to the point's ray origin."""
+        q = np.flatnonzero(self._bent[corner])              # corners of bent points
+        ep = scene.ray_epsilon(pts[q], fn[q], np.repeat(tris, 3)[q])
+        a = pts[q] + 2 * ep[:, None] * fn[q]
+        pc = corner[q]
+        to = self.X[pc] + ep[:, None] * self.N[pc]
+        d = to - a
+        L = np.linalg.norm(d, axis=1)
+        ok = L > 0
+        blocked = np.zeros(len(q), bool)
+        if ok.any():
+            blocked[ok] = caster.occluded(a[ok].astype(np.float32),
+                                          (d[ok] / L[ok, None]).astype(np.float32), L[ok])
+        buried = np.unique(pc[blocked])
+        if len(buried) == 0:
+            return np.zeros(0, np.int64)
+        return np.flatnonzero(np.isin(corner, buried))
 
     def _finish(self, scene, tris, corner, X, nrm, fn, w):
         P = len(X)
-        Nn = np.empty((P, 3))
-        for c in range(3):
-            Nn[:, c] = np.bincount(corner, weights=w * nrm[:, c], minlength=P)
+        Nn = bincount_rows(corner, w[:, None] * nrm, P)
         ln = np.linalg.norm(Nn, axis=1, keepdims=True)
         # Neighbours: points joined by a triangle edge.
         c3 = corner.reshape(-1, 3)
@@ -288,9 +306,7 @@ class ShadingPoints:
         # smooth-shaded box: one shading normal for the top and the sides): the mean of
         # their nudged points lies inside the solid; such a point sits on the vertex
         # itself, and its rays start off it along the shading normal.
-        Fm = np.zeros((P, 3))
-        for c in range(3):
-            Fm[:, c] = np.bincount(corner, weights=fn[:, c], minlength=P)
+        Fm = bincount_rows(corner, fn, P)
         Fm /= np.maximum(np.linalg.norm(Fm, axis=1, keepdims=True), 1e-300)
         bent = np.zeros(P, bool)
         np.logical_or.at(bent, corner, np.einsum("ij,ij->i", fn, Fm[corner]) < 0.999)
@@ -309,9 +325,7 @@ class ShadingPoints:
         corner = corner.ravel()
         P = int(corner.max()) + 1
         cnt = np.bincount(corner, minlength=P).astype(np.float64)
-        X = np.empty((P, 3))
-        for c in range(3):
-            X[:, c] = np.bincount(corner, weights=pts[:, c], minlength=P) / cnt
+        X = bincount_rows(corner, pts, P) / cnt[:, None]
         return corner, X
 
     def __len__(self):
@@ -340,7 +354,7 @@ def _first_pass_samples(gather_samples):
 
 def _luminance(x):
     x = np.asarray(x)
-    return x[..., 0] * 0.2126 + x[..., 1] * 0.7152 + x[..., 2] * 0.0722
+    return x[..., 0] * LUMINANCE[0] + x[..., 1] * LUMINANCE[1] + x[..., 2] * LUMINANCE[2]
 
 
 #: The neighbour filter takes a neighbour's value when the two differ by at most this
@@ -404,7 +418,7 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, *
         extra = n0 * (2 ** k - 1)
         kq = dict(kw, tris=None if kw.get("tris") is None else kw["tris"][q])
         _, Ek, m2k, _ = corner_gather(scene, caster, sp.X[q], sp.N[q], refl, None, samples=extra,
-                                      seed=seed + 1000003 * k, moments=True, meter=meter, **kq)
+                                      seed=seed + seeds.GATHER_LEVEL * k, moments=True, meter=meter, **kq)
         acc[q] += Ek * extra
         acc2[q] += m2k * extra
         n[q] += extra
@@ -431,10 +445,7 @@ def neighbour_filter(sp, E, se, near=None):
     b = np.concatenate([j[ok], i[ok]])
     P = len(E)
     den = 1.0 + np.bincount(a, minlength=P)
-    out = np.empty_like(E)
-    for c in range(E.shape[1]):
-        out[:, c] = (E[:, c] + np.bincount(a, weights=E[b, c], minlength=P)) / den
-    return out
+    return (E + bincount_rows(a, E[b], P)) / den[:, None]
 
 
 def _hit_light_faces(E_corner, E_patch):
@@ -490,105 +501,140 @@ def _contact_corners(scene, tris, max_pairs=5_000_000):
     valid = np.flatnonzero(scene.valid)
     if F == 0 or len(valid) == 0:
         return out, glow
-    tol = 8 * scene.ray_epsilon()          # the largest: the planes' bins; each pair its own
-    n = scene.normal
-    d = np.einsum("ij,ij->i", n, scene.tri_vertices[:, 0])
-
-    def key(idx, sign, shift=0):
-        """One int64 per plane: the normal to 1e-3 (11 bits a component) and the offset
-        in bins of ``tol`` (18 bits)."""
-        q = np.clip(np.round(sign * n[idx] * 1e3).astype(np.int64) + 1024, 0, 2047)
-        o = np.clip(np.floor(sign * d[idx] / tol).astype(np.int64) + shift + (1 << 17), 0, (1 << 18) - 1)
-        return (q[:, 0] << 40) | (q[:, 1] << 29) | (q[:, 2] << 18) | o
-
-    # The planes a facing partner of a query face would lie in (the offset bins either side
-    # too: an offset near a bin's edge), and the faces in those planes.
-    kf = [key(tris, -1.0, sh) for sh in (-1, 0, 1)]
-    kg = key(valid, 1.0)
-    keep = np.isin(kg, np.concatenate(kf))
-    G, kg = valid[keep], kg[keep]
-    if len(G) == 0:
+    search = _ContactSearch(scene, tris, valid)
+    if len(search.G) == 0:
         return out, glow
-    planes, gid = np.unique(kg, return_inverse=True)
-    # 2-D coordinates in a plane: drop the axis its normal is closest to.
-    other = np.array([[1, 2], [0, 2], [0, 1]])
-    tvG = scene.tri_vertices[G]
-    g2 = np.take_along_axis(tvG, other[np.argmax(np.abs(n[G]), axis=1)][:, None, :], axis=2)
-    lo, hi = g2.min(axis=1), g2.max(axis=1)                     # (g, 2) bounds
-    h = max(float(np.median((hi - lo).max(axis=1))), tol)
-    c0 = np.floor(lo / h).astype(np.int64)
-    c1 = np.floor(hi / h).astype(np.int64)
-    span = c1 - c0 + 1
-    cells = span[:, 0] * span[:, 1]
-    OFF, LIM = 1 << 19, (1 << 20) - 1
-
-    def cell_key(g_id, cx, cy):
-        return (g_id << 40) | (np.clip(cx + OFF, 0, LIM) << 20) | np.clip(cy + OFF, 0, LIM)
-
-    small = np.flatnonzero(cells <= 64)                         # faces of about the cell size
-    if int(cells[small].sum()) > max_pairs:
-        return out, glow
-    rep = np.repeat(small, cells[small])
-    k = np.arange(len(rep)) - np.repeat(np.cumsum(cells[small]) - cells[small], cells[small])
-    ck = cell_key(gid[rep], c0[rep, 0] + k // span[rep, 1], c0[rep, 1] + k % span[rep, 1])
-    order = np.argsort(ck, kind="stable")
-    ck, cg = ck[order], rep[order]                              # cell -> face (into G)
-    # Faces larger than 64 cells: against every corner in their plane.
-    big = np.flatnonzero(cells > 64)
-    big = big[np.argsort(gid[big], kind="stable")]
-    big_gid = gid[big]
-    # The query corners, in their partner plane's coordinates.
     pts = _nudged_corners(scene, tris).reshape(-1, 3)           # (3F, 3)
-    p2 = np.take_along_axis(pts, np.repeat(other[np.argmax(np.abs(n[tris]), axis=1)], 3, axis=0),
-                            axis=1)
-    pc = np.floor(p2 / h).astype(np.int64)
-    pi_l, gi_l = [], []
-    total = 0
-
-    def join(q, sorted_keys, values, query_keys):
-        """Pairs (corner, face) of the corners ``q`` with every entry of ``values`` whose
-        key (``sorted_keys``, ascending) equals the corner's."""
-        a0 = np.searchsorted(sorted_keys, query_keys, "left")
-        cnt = np.searchsorted(sorted_keys, query_keys, "right") - a0
-        start = np.repeat(a0 - (np.cumsum(cnt) - cnt), cnt)
-        return np.repeat(q, cnt), values[start + np.arange(int(cnt.sum()))]
-
-    for kfs in kf:
-        at = np.searchsorted(planes, kfs)
-        hit = at < len(planes)
-        hit[hit] = planes[at[hit]] == kfs[hit]
-        q = np.flatnonzero(np.repeat(hit, 3))                   # corners with a partner plane
-        if len(q) == 0:
-            continue
-        qg = np.repeat(at, 3)[q]
-        for p_, g_ in (join(q, ck, cg, cell_key(qg, pc[q, 0], pc[q, 1])),
-                       join(q, big_gid, big, qg)):
-            total += len(p_)
-            if total > max_pairs:
-                return out, glow
-            pi_l.append(p_)
-            gi_l.append(g_)
-    if not pi_l:
+    pairs = search.candidates(pts, max_pairs)
+    if pairs is None:
         return out, glow
-    pi, gi = np.concatenate(pi_l), np.concatenate(gi_l)
-    g = G[gi]
+    pi, gi = pairs
+    g = search.G[gi]
     tol_pair = 8 * np.minimum(scene.tri_epsilon[tris[pi // 3]], scene.tri_epsilon[g])
-    ok = np.abs(d[tris[pi // 3]] + d[g]) <= tol_pair            # the same plane, to within tol
+    ok = np.abs(search.d[tris[pi // 3]] + search.d[g]) <= tol_pair   # the same plane, to within tol
     pi, g = pi[ok], g[ok]
-    tv = scene.tri_vertices[g]
+    inside = _in_triangles(scene.tri_vertices[g], pts[pi])
+    flat = out.reshape(-1)
+    flat[pi[inside]] = True
+    np.maximum.at(glow.reshape(-1, 3), pi[inside], scene.emission[g[inside]])
+    return out, glow
+
+
+def _in_triangles(tv, p):
+    """(M,) bool: the points ``p`` (M,3) lie in the triangles ``tv`` (M,3,3) (barycentric
+    coordinates, in their plane)."""
     e1, e2 = tv[:, 1] - tv[:, 0], tv[:, 2] - tv[:, 0]
-    w = pts[pi] - tv[:, 0]
+    w = p - tv[:, 0]
     d11, d12, d22 = (np.einsum("ij,ij->i", e1, e1), np.einsum("ij,ij->i", e1, e2),
                      np.einsum("ij,ij->i", e2, e2))
     w1, w2 = np.einsum("ij,ij->i", w, e1), np.einsum("ij,ij->i", w, e2)
     det = np.maximum(d11 * d22 - d12 * d12, 1e-300)
     u = (d22 * w1 - d12 * w2) / det
     v = (d11 * w2 - d12 * w1) / det
-    inside = (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)
-    flat = out.reshape(-1)
-    flat[pi[inside]] = True
-    np.maximum.at(glow.reshape(-1, 3), pi[inside], scene.emission[g[inside]])
-    return out, glow
+    return (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)
+
+
+#: 2-D coordinates in a plane: drop the axis its normal is closest to (these two remain).
+_PLANE_AXES = np.array([[1, 2], [0, 2], [0, 1]])
+_CELL_OFF, _CELL_LIM = 1 << 19, (1 << 20) - 1
+
+
+class _ContactSearch:
+    """For :func:`_contact_corners`: the faces ``G`` (into the scene) that lie in a plane a
+    facing partner of a query face of ``tris`` would lie in, and a grid over each plane of
+    cells about a face's size with the faces whose bounds cover each cell."""
+
+    def __init__(self, scene, tris, valid):
+        self.scene, self.tris = scene, tris
+        self.tol = 8 * scene.ray_epsilon()   # the largest: the planes' bins; each pair its own
+        self.n = scene.normal
+        self.d = np.einsum("ij,ij->i", self.n, scene.tri_vertices[:, 0])
+        # The planes a facing partner of a query face would lie in (the offset bins either
+        # side too: an offset near a bin's edge), and the faces in those planes.
+        self.kf = [self._key(tris, -1.0, sh) for sh in (-1, 0, 1)]
+        kg = self._key(valid, 1.0)
+        keep = np.isin(kg, np.concatenate(self.kf))
+        self.G, kg = valid[keep], kg[keep]
+        if len(self.G):
+            self.planes, self.gid = np.unique(kg, return_inverse=True)
+
+    def _key(self, idx, sign, shift=0):
+        """One int64 per plane: the normal to 1e-3 (11 bits a component) and the offset in
+        bins of ``tol`` (18 bits)."""
+        q = np.clip(np.round(sign * self.n[idx] * 1e3).astype(np.int64) + 1024, 0, 2047)
+        o = np.clip(np.floor(sign * self.d[idx] / self.tol).astype(np.int64) + shift + (1 << 17),
+                    0, (1 << 18) - 1)
+        return (q[:, 0] << 40) | (q[:, 1] << 29) | (q[:, 2] << 18) | o
+
+    @staticmethod
+    def _cell_key(g_id, cx, cy):
+        return ((g_id << 40) | (np.clip(cx + _CELL_OFF, 0, _CELL_LIM) << 20)
+                | np.clip(cy + _CELL_OFF, 0, _CELL_LIM))
+
+    def _grid(self, max_pairs):
+        """The cell size h and, sorted by cell key, (keys, faces into G) of the faces of
+        at most 64 cells; (faces of more, sorted by plane, their planes).  None if the
+        small faces alone cover more than ``max_pairs`` cells."""
+        G, n, gid = self.G, self.n, self.gid
+        tvG = self.scene.tri_vertices[G]
+        g2 = np.take_along_axis(tvG, _PLANE_AXES[np.argmax(np.abs(n[G]), axis=1)][:, None, :], axis=2)
+        lo, hi = g2.min(axis=1), g2.max(axis=1)                     # (g, 2) bounds
+        h = max(float(np.median((hi - lo).max(axis=1))), self.tol)
+        c0 = np.floor(lo / h).astype(np.int64)
+        c1 = np.floor(hi / h).astype(np.int64)
+        span = c1 - c0 + 1
+        cells = span[:, 0] * span[:, 1]
+        small = np.flatnonzero(cells <= 64)                         # faces of about the cell size
+        if int(cells[small].sum()) > max_pairs:
+            return None
+        rep = np.repeat(small, cells[small])
+        k = np.arange(len(rep)) - np.repeat(np.cumsum(cells[small]) - cells[small], cells[small])
+        ck = self._cell_key(gid[rep], c0[rep, 0] + k // span[rep, 1], c0[rep, 1] + k % span[rep, 1])
+        order = np.argsort(ck, kind="stable")
+        # Faces larger than 64 cells: against every corner in their plane.
+        big = np.flatnonzero(cells > 64)
+        big = big[np.argsort(gid[big], kind="stable")]
+        return h, (ck[order], rep[order]), (big, gid[big])
+
+    def candidates(self, pts, max_pairs):
+        """(corner, face into G) pairs to test, the corners' points ``pts`` (3F,3); None if
+        there would be more than ``max_pairs``."""
+        grid = self._grid(max_pairs)
+        if grid is None:
+            return None
+        h, (ck, cg), (big, big_gid) = grid
+        # The query corners, in their partner plane's coordinates.
+        axes = np.repeat(_PLANE_AXES[np.argmax(np.abs(self.n[self.tris]), axis=1)], 3, axis=0)
+        pc = np.floor(np.take_along_axis(pts, axes, axis=1) / h).astype(np.int64)
+        pi_l, gi_l = [], []
+        total = 0
+        for kfs in self.kf:
+            at = np.searchsorted(self.planes, kfs)
+            hit = at < len(self.planes)
+            hit[hit] = self.planes[at[hit]] == kfs[hit]
+            q = np.flatnonzero(np.repeat(hit, 3))                   # corners with a partner plane
+            if len(q) == 0:
+                continue
+            qg = np.repeat(at, 3)[q]
+            for p_, g_ in (_join(q, ck, cg, self._cell_key(qg, pc[q, 0], pc[q, 1])),
+                           _join(q, big_gid, big, qg)):
+                total += len(p_)
+                if total > max_pairs:
+                    return None
+                pi_l.append(p_)
+                gi_l.append(g_)
+        if not pi_l:
+            return None
+        return np.concatenate(pi_l), np.concatenate(gi_l)
+
+
+def _join(q, sorted_keys, values, query_keys):
+    """Pairs (corner, value) of the corners ``q`` with every entry of ``values`` whose key
+    (``sorted_keys``, ascending) equals the corner's."""
+    a0 = np.searchsorted(sorted_keys, query_keys, "left")
+    cnt = np.searchsorted(sorted_keys, query_keys, "right") - a0
+    start = np.repeat(a0 - (np.cumsum(cnt) - cnt), cnt)
+    return np.repeat(q, cnt), values[start + np.arange(int(cnt.sum()))]
 
 
 def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg, meter=None):
@@ -616,7 +662,7 @@ def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg, meter=No
     e = np.zeros((len(pts), 3))
     if sources:
         e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
-                              seed=seed + 179424673, tris=np.repeat(backs, 3), meter=meter)
+                              seed=seed + seeds.SHADE_BACK_DIRECT, tris=np.repeat(backs, 3), meter=meter)
     e = e.reshape(-1, 3, 3)
     ind = (sol.back_irradiance_indirect[backs][:, None, :]
            + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1))
@@ -658,24 +704,60 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     than None raises progress.Cancelled.  ``stats`` (dict): receives "phases" (a list of
     {name, seconds, rays}), "points" and "rays".
     """
-    from .progress import Meter
-    from .direct import HitLight, corner_gather, direct_irradiance, light_sources
-    from .lights import EmitterLight
     from .raycast import RayCaster
 
     T = scene.n_triangles
     if T == 0:
         return np.zeros((T, 3, 3))
     tri_ok = np.flatnonzero(scene.valid & scene.receives)
-    sources = [s for s in light_sources(scene, emitters=True) if not isinstance(s, EmitterLight)]
-    emitters = EmitterLight(scene)
-    emitters = emitters if emitters.emits() else None
-    mis_rays = max(int(samples), int(mis_rays or gather_samples))
-    if emitters is not None:
-        emitters.mis = True
-        emitters.mis_ratio = mis_rays / max(int(samples), 1)
-        sources.append(emitters)
+    lights = _ShadeLights(scene, samples, mis_rays or gather_samples)
     E_dir = np.zeros((T, 3, 3))
+    E_ind = _indirect_at_corners(scene, sol, angle_deg)
+    if len(tri_ok) and (lights.sources or final_gather):
+        own = caster is None
+        caster = caster or RayCaster(scene)
+        try:
+            shade = _Shade(scene, sol, caster, tri_ok, lights, angle_deg, samples, seed,
+                           int(final_gather), gather_samples)
+            E_dir, E_ind = shade.run(E_ind, progress, stats)
+        finally:
+            if own:
+                caster.close()
+    rho_d = scene.display_reflectance
+    rho_d = rho_d if rho_d.ndim == 3 else rho_d[:, None, :]          # per corner or triangle
+    L = scene.emission[:, None, :] + rho_d / np.pi * (E_dir + E_ind)
+    if len(tri_ok):
+        _press_contact_corners(scene, tri_ok, rho_d, L)
+    L[~scene.valid] = 0.0
+    return L
+
+
+class _ShadeLights:
+    """The shade stage's sources: ``sources`` the lights and the sky, and the emissive
+    faces (``emitters``, None if nothing glows) sampled as the light half of a MIS pair
+    with ``mis_rays`` cosine rays; ``nee_sources`` the same sampled alone (for next-event
+    estimation at gather hits)."""
+
+    def __init__(self, scene, samples, mis_rays):
+        from .direct import light_sources
+        from .lights import EmitterLight
+
+        self.sources = [s for s in light_sources(scene, emitters=True)
+                        if not isinstance(s, EmitterLight)]
+        emitters = EmitterLight(scene)
+        self.emitters = emitters if emitters.emits() else None
+        self.mis_rays = max(int(samples), int(mis_rays))
+        if self.emitters is not None:
+            self.emitters.mis = True
+            self.emitters.mis_ratio = self.mis_rays / max(int(samples), 1)
+            self.sources.append(self.emitters)
+        self.nee_sources = [s for s in self.sources if not isinstance(s, EmitterLight)]
+        if self.emitters is not None:
+            self.nee_sources.append(EmitterLight(scene))     # light sampling alone
+
+
+def _indirect_at_corners(scene, sol, angle_deg):
+    """(T,3,3) the solve's indirect irradiance at the corners, plus its ambient term."""
     if sol.elements is not None:
         # Substructured solve: interpolate the elements' indirect light at the corners.
         emap, el = sol.elements
@@ -684,173 +766,246 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
         slot = np.argmax(emap.scene.triangles[e_c] == scene.triangles[:, :, None], axis=2)
         ind = ind_el[e_c, slot]
     else:
-        H_ind = sol.irradiance_indirect if sol.irradiance_indirect is not None else np.zeros((T, 3))
-        ind = corner_values(scene, H_ind, angle_deg)
+        ind = corner_values(scene, _patch_indirect(scene, sol), angle_deg)
     # The power the solve left unshot arrives, in the end, as (roughly uniform) reflected
     # light: Cohen's ambient term, so that a loose tolerance does not darken the colors.
-    ind = ind + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1)
-    if len(tri_ok) and (sources or final_gather):
-        # The light is evaluated at the shading points (one per vertex position and
-        # shading normal); the corners take their points' values, and the smoothing below
-        # averages the compatible corners of a vertex.
-        own = caster is None
-        caster = caster or RayCaster(scene)
-        try:
-            sp = ShadingPoints(scene, tri_ok, angle_deg, caster)
-            pts, nrm = sp.X, sp.N
-            P = len(sp)
-            G = int(gather_samples)
-            fg = int(final_gather)
-            sets = np.minimum(sp.count, _CORNERS_MAX)
-            plan = {"direct light": int(sets.sum()) * samples * len(sources) // 2}
-            if emitters is not None:
-                plan["glowing faces"] = int(sets.sum()) * mis_rays
-            for b in range(fg):
-                plan[f"gather {b + 1}/{fg}"] = P * (_first_pass_samples(G) if b < fg - 1 else G)
-            meter = Meter(progress, plan)
-            meter.step("direct light")
-            # A point's samples: one set per corner it stands for (at most _CORNERS_MAX);
-            # the rest of a set only where its shadow rays disagree (a penumbra).
-            e = direct_irradiance(scene, caster, pts, nrm, sources,
-                                  samples=samples * np.minimum(sp.count, _CORNERS_MAX),
-                                  seed=seed + 15485863, meter=meter, adaptive=True, tris=sp.tri)
-            back = None            # per corner: the fraction of cosine rays that hit backs
-            if emitters is not None:
-                # The other half of the MIS pair: mis_rays cosine rays.
-                meter.step("glowing faces")
-                # As many per point as the corners it stands for (at most _CORNERS_MAX),
-                # the light samples' count alike: the pair's ratio stays mis_rays / samples.
-                back = np.zeros(P)
-                for c in np.unique(sets):
-                    q = np.flatnonzero(sets == c)
-                    ge, _, back[q] = corner_gather(scene, caster, pts[q], nrm[q], None, emitters,
-                                                   samples=mis_rays * int(c), seed=seed + 32452843 + int(c),
-                                                   back_fraction=True, meter=meter, tris=sp.tri[q])
-                    e[q] += ge
-            E_dir[tri_ok] = sp.to_corners(e)
-            # What the gather rays read where they land: every corner's own estimate (not
-            # the vertex average, which would mix in triangles the box on the floor
-            # covers); patches that do not receive the bake keep their patch values
-            # (they still reflect light).
-            field_dir = np.zeros((T, 3, 3))
-            if sol.irradiance_direct is not None:
-                field_dir = corner_values(scene, sol.irradiance_direct, angle_deg)
-            field_dir[tri_ok] = E_dir[tri_ok]
-            field_ind = ind
-            E_dir = smooth_corner_values(scene, E_dir, angle_deg)
-            valid = None                   # corners a hit may read
-            if final_gather and back is None:
-                # No MIS pass to tell: a few cosine rays find the buried corners.
-                _, _, back = corner_gather(scene, caster, pts, nrm, np.zeros((T, 3, 3)), None,
-                                           samples=16, seed=seed + 86028121, back_fraction=True,
-                                           meter=meter, tris=sp.tri)
-            if back is not None:
-                # A corner whose rays nearly all hit the backs of faces is buried inside a
-                # closed object (the floor under a wall): hits do not read it, or it would
-                # darken the lit floor at the wall's foot.
-                valid = np.ones((T, 3), bool)
-                valid[tri_ok] = sp.to_corners(back < 0.9)
-            refl_back = back_ind = back_flags = None
-            if final_gather and getattr(sol, "backs", None) is not None:
-                meter.step("back sides' light", 3 * len(sol.backs) * samples * max(len(sources), 1))
-                refl_back, back_ind, back_flags = _back_corner_radiance(scene, sol, caster, samples,
-                                                                        seed, angle_deg, meter)
-            # Faces whose corners miss their direct light (a big face next to a lamp): the
-            # gather takes the direct light at its hit points there (next-event estimation).
-            # (Emissive faces' light too.)
-            front_flags = np.zeros(T, bool)
-            nee_sources = [s for s in sources if not isinstance(s, EmitterLight)]
-            if emitters is not None:
-                nee_sources.append(EmitterLight(scene))     # light sampling alone
-            if final_gather and sol.irradiance_direct is not None and nee_sources:
-                front_flags[tri_ok] = _hit_light_faces(field_dir[tri_ok], sol.irradiance_direct[tri_ok])
-                cand = np.flatnonzero(front_flags)
-                if len(cand):
-                    # The patch-level value of an emitter-lit face comes from the solve's
-                    # shots, which a loose solve makes few: confirm each candidate with
-                    # light samples on the face itself before trusting it.
-                    from .direct import patch_points, points_per_patch
-                    per = points_per_patch(scene.area[cand], 4, scene.area[tri_ok])
-                    cp, owner = patch_points(scene, cand, per, seed=seed + 86028157)
-                    meter.step("faces too large for their light", 16 * len(cp) * len(nee_sources))
-                    ec = direct_irradiance(scene, caster, cp, scene.normal[cand][owner], nee_sources,
-                                           samples=16, seed=seed + 86028161, tris=cand[owner],
-                                           meter=meter)
-                    front_flags[cand] = _hit_light_faces(field_dir[cand], group_mean(owner, ec, len(cand)))
-                # Too coarse: those among the scene's brighter faces (not a deep shadow a
-                # corner peeks out of), with no corner buried under an object standing on
-                # them (that corner is left out of the blend).
-                coarse = front_flags if valid is None else front_flags & valid.all(axis=1)
-                lit = np.maximum(field_dir.sum(axis=2).mean(axis=1), sol.irradiance_direct.sum(axis=1))
-                level = np.median(lit[tri_ok][lit[tri_ok] > 0]) if np.any(lit[tri_ok] > 0) else 0.0
-                sol.coarse_faces = np.flatnonzero(coarse & (lit > 0.5 * level))
-                # Faces that geometry standing on them cuts in two: their far corner's value
-                # does not hold on the near side.  (A corner buried inside a closed object,
-                # under a box, is already left out of the blend: no light samples there.)
-                open_faces = tri_ok if valid is None else tri_ok[valid[tri_ok].all(axis=1)]
-                front_flags[open_faces] |= _cut_faces(scene, caster, open_faces)
-            use_nee = bool(nee_sources) and (front_flags.any() or
-                                             (back_flags is not None and back_flags.any()))
-            rho_pi = scene.reflectance[:, None, :] / np.pi
-            H_ind_p = sol.irradiance_indirect if sol.irradiance_indirect is not None else np.zeros((T, 3))
-            patch_ind = np.broadcast_to((H_ind_p + np.asarray(sol.ambient, np.float64))[:, None, :], (T, 3, 3))
-            for bounce in range(int(final_gather)):
-                # Reflected radiance at every corner from the current estimate (direct light
-                # at the corners, indirect from the patches or the previous gather); the
-                # gather rays read it, interpolated, where they land.
-                refl = rho_pi * (field_dir + field_ind)
-                # At such hits: the lights' direct light there, plus the rest -- with the
-                # face's patch-level indirect light, which, like its direct light, the
-                # corners of such a face miss.
-                hit_light = None
-                if use_nee:
-                    rest = field_ind.copy()
-                    rest[front_flags] = patch_ind[front_flags]
-                    hit_light = HitLight(nee_sources, front_flags, rho_pi * rest, back_flags, back_ind)
-                kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
-                          meter=meter, tris=sp.tri)
-                last = bounce == int(final_gather) - 1
-                if meter is not None:
-                    meter.step(f"gather {bounce + 1}/{int(final_gather)}")
-                if not last:
-                    # An earlier pass only feeds the next one's hits: fewer rays.
-                    _, gr = corner_gather(scene, caster, pts, nrm, refl, None,
-                                          samples=_first_pass_samples(gather_samples),
-                                          seed=seed + 49979687 + bounce, **kw)
-                else:
-                    gr = filtered_gather(scene, caster, sp, refl, gather_samples,
-                                         seed + 49979687 + bounce, **kw)
-                field_ind = field_ind.copy()
-                field_ind[tri_ok] = sp.to_corners(gr)
-                ind = smooth_corner_values(scene, field_ind, angle_deg)
-            meter.close()
-            if stats is not None:
-                stats.update(phases=meter.phases, points=P, rays=meter.rays)
-        finally:
-            if own:
-                caster.close()
-    rho_d = scene.display_reflectance
-    rho_d = rho_d if rho_d.ndim == 3 else rho_d[:, None, :]          # per corner or triangle
-    L = scene.emission[:, None, :] + rho_d / np.pi * (E_dir + ind)
-    if len(tri_ok):
-        # Corners pressed against a surface facing them (a box's bottom on the ground):
-        # their own glow, and what they reflect of the glow of the surface they touch.
-        # Only where every corner of the vertex in that plane touches: a floor vertex on
-        # the box's outline is half covered, and the smoothing over its corners holds that.
-        contact = np.zeros((T, 3), bool)
-        glow = np.zeros((T, 3, 3))
-        contact[tri_ok], glow[tri_ok] = _contact_corners(scene, tri_ok)
-        if contact.any():
-            q = np.round(np.repeat(scene.normal, 3, axis=0) * 1e3).astype(np.int64)
-            groups = np.unique(np.column_stack([scene.triangles.ravel(), q]), axis=0,
-                               return_inverse=True)[1].ravel()
-            c = contact.ravel()
-            whole = np.bincount(groups, weights=c) == np.bincount(groups)
-            contact = (c & whole[groups]).reshape(T, 3)
-            touched = scene.emission[:, None, :] + rho_d * glow
-            L[contact] = touched[contact]
-    L[~scene.valid] = 0.0
-    return L
+    return ind + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1)
+
+
+def _patch_indirect(scene, sol):
+    """(T,3) the solve's indirect irradiance per patch (0 if it has none)."""
+    if sol.irradiance_indirect is not None:
+        return sol.irradiance_indirect
+    return np.zeros((scene.n_triangles, 3))
+
+
+class _Shade:
+    """The light at the shading points of one bake (one per vertex position and shading
+    normal; the corners take their points' values, and the smoothing averages the
+    compatible corners of a vertex): direct light, then the final gather's passes.
+
+    :meth:`run` reads like the physics; each step is a method below it."""
+
+    def __init__(self, scene, sol, caster, tri_ok, lights, angle_deg, samples, seed,
+                 final_gather, gather_samples):
+        self.scene, self.sol, self.caster, self.tri_ok = scene, sol, caster, tri_ok
+        self.lights, self.angle_deg, self.samples, self.seed = lights, angle_deg, samples, seed
+        self.passes, self.gather_samples = final_gather, int(gather_samples)
+        self.sp = ShadingPoints(scene, tri_ok, angle_deg, caster)
+        self.sets = np.minimum(self.sp.count, _CORNERS_MAX)   # sample sets per point
+        self.meter = None
+
+    def run(self, E_ind, progress=None, stats=None):
+        """(E_dir, E_ind) (T,3,3) the smoothed direct and indirect irradiance."""
+        from .progress import Meter
+
+        scene, sp, tri_ok, T = self.scene, self.sp, self.tri_ok, self.scene.n_triangles
+        self.meter = Meter(progress, self._plan())
+        e, back = self.direct_light()
+        E_dir = np.zeros((T, 3, 3))
+        E_dir[tri_ok] = sp.to_corners(e)
+        field_dir = self._direct_field(E_dir)
+        E_dir = smooth_corner_values(scene, E_dir, self.angle_deg)
+        if self.passes and back is None:
+            back = self.back_fractions()
+        valid = self.readable_corners(back)
+        backs = self.back_sides()
+        front_flags = self.hit_light_faces(field_dir, valid)
+        E_ind = self.final_gather(field_dir, E_ind, valid, front_flags, *backs)
+        self.meter.close()
+        if stats is not None:
+            stats.update(phases=self.meter.phases, points=len(sp), rays=self.meter.rays)
+        return E_dir, E_ind
+
+    def _plan(self):
+        """The progress meter's phases and their rays."""
+        P, G, fg = len(self.sp), self.gather_samples, self.passes
+        n_sets = int(self.sets.sum())
+        plan = {"direct light": n_sets * self.samples * len(self.lights.sources) // 2}
+        if self.lights.emitters is not None:
+            plan["glowing faces"] = n_sets * self.lights.mis_rays
+        for b in range(fg):
+            plan[f"gather {b + 1}/{fg}"] = P * (_first_pass_samples(G) if b < fg - 1 else G)
+        return plan
+
+    def direct_light(self):
+        """(P,3) direct irradiance at the points, and (P,) the fraction of the emitters'
+        cosine rays that hit backs (None without emitters)."""
+        from .direct import corner_gather, direct_irradiance
+
+        sp, meter, em = self.sp, self.meter, self.lights.emitters
+        meter.step("direct light")
+        # A point's samples: one set per corner it stands for (at most _CORNERS_MAX);
+        # the rest of a set only where its shadow rays disagree (a penumbra).
+        e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, self.lights.sources,
+                              samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
+                              seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
+                              tris=sp.tri)
+        if em is None:
+            return e, None
+        # The other half of the MIS pair: mis_rays cosine rays, as many per point as the
+        # corners it stands for (at most _CORNERS_MAX), the light samples' count alike:
+        # the pair's ratio stays mis_rays / samples.
+        meter.step("glowing faces")
+        back = np.zeros(len(sp))
+        for c in np.unique(self.sets):
+            q = np.flatnonzero(self.sets == c)
+            ge, _, back[q] = corner_gather(self.scene, self.caster, sp.X[q], sp.N[q], None, em,
+                                           samples=self.lights.mis_rays * int(c),
+                                           seed=self.seed + seeds.SHADE_EMITTER_RAYS + int(c),
+                                           back_fraction=True, meter=meter, tris=sp.tri[q])
+            e[q] += ge
+        return e, back
+
+    def _direct_field(self, E_dir):
+        """(T,3,3) what the gather rays read of the direct light where they land: every
+        corner's own estimate (not the vertex average, which would mix in triangles the
+        box on the floor covers); patches that do not receive the bake keep their patch
+        values (they still reflect light)."""
+        field_dir = np.zeros((self.scene.n_triangles, 3, 3))
+        if self.sol.irradiance_direct is not None:
+            field_dir = corner_values(self.scene, self.sol.irradiance_direct, self.angle_deg)
+        field_dir[self.tri_ok] = E_dir[self.tri_ok]
+        return field_dir
+
+    def back_fractions(self):
+        """(P,) the fraction of a few cosine rays per point that hit backs (when there
+        was no MIS pass to tell)."""
+        from .direct import corner_gather
+
+        T = self.scene.n_triangles
+        _, _, back = corner_gather(self.scene, self.caster, self.sp.X, self.sp.N,
+                                   np.zeros((T, 3, 3)), None, samples=16,
+                                   seed=self.seed + seeds.SHADE_BURIED, back_fraction=True,
+                                   meter=self.meter, tris=self.sp.tri)
+        return back
+
+    def readable_corners(self, back):
+        """(T,3) bool, the corners a gather hit may read (None: all).  A corner whose rays
+        nearly all hit the backs of faces is buried inside a closed object (the floor
+        under a wall): hits do not read it, or it would darken the lit floor at the
+        wall's foot."""
+        if back is None:
+            return None
+        valid = np.ones((self.scene.n_triangles, 3), bool)
+        valid[self.tri_ok] = self.sp.to_corners(back < 0.9)
+        return valid
+
+    def back_sides(self):
+        """What a gather hit on a back reads (:func:`_back_corner_radiance`), or Nones."""
+        sol = self.sol
+        if not (self.passes and sol.backs is not None):
+            return None, None, None
+        self.meter.step("back sides' light",
+                        3 * len(sol.backs) * self.samples * max(len(self.lights.sources), 1))
+        return _back_corner_radiance(self.scene, sol, self.caster, self.samples, self.seed,
+                                     self.angle_deg, self.meter)
+
+    def hit_light_faces(self, field_dir, valid):
+        """(T,) bool: faces whose corners miss their direct light (a big face next to a
+        lamp; emissive faces' light too), where the gather takes the direct light at its
+        hit points (next-event estimation).  Sets ``sol.coarse_faces``: those too coarse
+        for their light."""
+        scene, sol, tri_ok = self.scene, self.sol, self.tri_ok
+        front_flags = np.zeros(scene.n_triangles, bool)
+        if not (self.passes and sol.irradiance_direct is not None and self.lights.nee_sources):
+            return front_flags
+        front_flags[tri_ok] = _hit_light_faces(field_dir[tri_ok], sol.irradiance_direct[tri_ok])
+        cand = np.flatnonzero(front_flags)
+        if len(cand):
+            front_flags[cand] = self._confirm_missed_light(field_dir, cand)
+        # Too coarse: those among the scene's brighter faces (not a deep shadow a corner
+        # peeks out of), with no corner buried under an object standing on them (that
+        # corner is left out of the blend).
+        coarse = front_flags if valid is None else front_flags & valid.all(axis=1)
+        lit = np.maximum(field_dir.sum(axis=2).mean(axis=1), sol.irradiance_direct.sum(axis=1))
+        level = np.median(lit[tri_ok][lit[tri_ok] > 0]) if np.any(lit[tri_ok] > 0) else 0.0
+        sol.coarse_faces = np.flatnonzero(coarse & (lit > 0.5 * level))
+        # Faces that geometry standing on them cuts in two: their far corner's value does
+        # not hold on the near side.  (A corner buried inside a closed object, under a
+        # box, is already left out of the blend: no light samples there.)
+        open_faces = tri_ok if valid is None else tri_ok[valid[tri_ok].all(axis=1)]
+        front_flags[open_faces] |= _cut_faces(scene, self.caster, open_faces)
+        return front_flags
+
+    def _confirm_missed_light(self, field_dir, cand):
+        """(len(cand),) bool: the candidates that miss their light by light samples on the
+        faces themselves.  (The patch-level value of an emitter-lit face comes from the
+        solve's shots, which a loose solve makes few.)"""
+        from .direct import direct_irradiance, patch_points, points_per_patch
+
+        scene, nee = self.scene, self.lights.nee_sources
+        per = points_per_patch(scene.area[cand], 4, scene.area[self.tri_ok])
+        cp, owner = patch_points(scene, cand, per, seed=self.seed + seeds.SHADE_FACE_POINTS)
+        self.meter.step("faces too large for their light", 16 * len(cp) * len(nee))
+        ec = direct_irradiance(scene, self.caster, cp, scene.normal[cand][owner], nee,
+                               samples=16, seed=self.seed + seeds.SHADE_FACE_LIGHT,
+                               tris=cand[owner], meter=self.meter)
+        return _hit_light_faces(field_dir[cand], group_mean(owner, ec, len(cand)))
+
+    def final_gather(self, field_dir, field_ind, valid, front_flags, refl_back, back_ind,
+                     back_flags):
+        """(T,3,3) the smoothed indirect irradiance after the gather passes (``field_ind``
+        itself, the solve's, without)."""
+        from .direct import HitLight, corner_gather
+
+        scene, sp, tri_ok, meter = self.scene, self.sp, self.tri_ok, self.meter
+        ind = field_ind
+        nee = self.lights.nee_sources
+        use_nee = bool(nee) and (front_flags.any() or (back_flags is not None and back_flags.any()))
+        rho_pi = scene.reflectance[:, None, :] / np.pi
+        patch_ind = np.broadcast_to(
+            (_patch_indirect(scene, self.sol) + np.asarray(self.sol.ambient, np.float64))[:, None, :],
+            (scene.n_triangles, 3, 3))
+        for bounce in range(self.passes):
+            # Reflected radiance at every corner from the current estimate (direct light
+            # at the corners, indirect from the patches or the previous gather); the
+            # gather rays read it, interpolated, where they land.
+            refl = rho_pi * (field_dir + field_ind)
+            # At such hits: the lights' direct light there, plus the rest -- with the
+            # face's patch-level indirect light, which, like its direct light, the
+            # corners of such a face miss.
+            hit_light = None
+            if use_nee:
+                rest = field_ind.copy()
+                rest[front_flags] = patch_ind[front_flags]
+                hit_light = HitLight(nee, front_flags, rho_pi * rest, back_flags, back_ind)
+            kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
+                      meter=meter, tris=sp.tri)
+            meter.step(f"gather {bounce + 1}/{self.passes}")
+            seed = self.seed + seeds.SHADE_GATHER + bounce
+            if bounce < self.passes - 1:
+                # An earlier pass only feeds the next one's hits: fewer rays.
+                _, gr = corner_gather(scene, self.caster, sp.X, sp.N, refl, None,
+                                      samples=_first_pass_samples(self.gather_samples),
+                                      seed=seed, **kw)
+            else:
+                gr = filtered_gather(scene, self.caster, sp, refl, self.gather_samples, seed, **kw)
+            field_ind = field_ind.copy()
+            field_ind[tri_ok] = sp.to_corners(gr)
+            ind = smooth_corner_values(scene, field_ind, self.angle_deg)
+        return ind
+
+
+def _press_contact_corners(scene, tri_ok, rho_d, L):
+    """Corners pressed against a surface facing them (a box's bottom on the ground) take,
+    in ``L`` (T,3,3), their own glow and what they reflect of the glow of the surface they
+    touch.  Only where every corner of the vertex in that plane touches: a floor vertex
+    on the box's outline is half covered, and the smoothing over its corners holds that."""
+    T = scene.n_triangles
+    contact = np.zeros((T, 3), bool)
+    glow = np.zeros((T, 3, 3))
+    contact[tri_ok], glow[tri_ok] = _contact_corners(scene, tri_ok)
+    if not contact.any():
+        return
+    q = np.round(np.repeat(scene.normal, 3, axis=0) * 1e3).astype(np.int64)
+    groups = np.unique(np.column_stack([scene.triangles.ravel(), q]), axis=0,
+                       return_inverse=True)[1].ravel()
+    c = contact.ravel()
+    whole = np.bincount(groups, weights=c) == np.bincount(groups)
+    contact = (c & whole[groups]).reshape(T, 3)
+    touched = scene.emission[:, None, :] + rho_d * glow
+    L[contact] = touched[contact]
 
 
 def vertex_radiance(scene, sol, samples: int = 64, seed: int = 0, caster=None,

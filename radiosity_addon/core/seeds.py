@@ -1,0 +1,35 @@
+"""Named random streams: the offsets added to a bake's ``seed`` so that each sampling step
+draws its own numbers.  The values are fixed (a seed gives the same colors from one
+version to the next); a new stream takes a new large prime."""
+from __future__ import annotations
+
+# --- The solve ------------------------------------------------------------------------
+#: Points on the patches for their direct light (fronts), and those points' light samples.
+PATCH_POINTS, PATCH_LIGHT = 7919, 104729
+#: The same for the back sides of two-sided patches.
+BACK_PATCH_POINTS, BACK_PATCH_LIGHT = 7927, 104743
+#: The cosine rays that find which back sides get a patch of their own.
+EXPOSED_BACKS = 15731
+
+# --- The shade stage (corner colors) -----------------------------------------------------
+#: Light samples at the shading points.
+SHADE_DIRECT = 15485863
+#: The emitters' cosine rays (the other half of the MIS pair); plus the corners a point
+#: stands for.
+SHADE_EMITTER_RAYS = 32452843
+#: The few cosine rays that find the corners buried inside closed objects.
+SHADE_BURIED = 86028121
+#: Points on the faces that may miss their light, and those points' light samples.
+SHADE_FACE_POINTS, SHADE_FACE_LIGHT = 86028157, 86028161
+#: The final gather; plus the pass (0, 1, ...).
+SHADE_GATHER = 49979687
+#: The adaptive gather's extra rays: this times the level (1, 2, ...).
+GATHER_LEVEL = 1000003
+#: Light samples at the corners of the back sides (two-sided scenes).
+SHADE_BACK_DIRECT = 179424673
+#: Next-event estimation at gather hits: the seed + HIT_LIGHT_CHUNK * chunk + 1.
+HIT_LIGHT_CHUNK = 7
+
+# --- Mesh refinement ---------------------------------------------------------------------
+#: Scoring the edges after pass k: the seed + REFINE_PASS * (k + 1).
+REFINE_PASS = 7919
