@@ -29,6 +29,80 @@ def _as_array(name, value, shape_tail, dtype):
     return arr
 
 
+def _read_triangles(triangles):
+    """(T,3) int64 vertex indices; float indices must be whole numbers."""
+    try:
+        t_raw = np.asarray(triangles)
+    except Exception as exc:  # pragma: no cover - exotic input
+        raise ValueError(f"triangles: cannot be read as an integer array ({exc})") from None
+    if t_raw.dtype.kind == "f":
+        if not np.all(np.isfinite(t_raw)):
+            raise ValueError("triangles: contains NaN or inf")
+        if np.any(t_raw != np.round(t_raw)):
+            raise ValueError("triangles: indices must be integers")
+    elif t_raw.size and t_raw.dtype.kind not in "iub":
+        raise ValueError(f"triangles: indices must be integers, got dtype {t_raw.dtype}")
+    return _as_array("triangles", t_raw, (3,), np.int64)
+
+
+def _check_values(v, t, rho, le):
+    """Rows per triangle, finite values, indices in range, reflectance in [0, 1] and
+    emission >= 0."""
+    T = len(t)
+    for name, arr in (("reflectance", rho), ("emission", le)):
+        if len(arr) != T:
+            raise ValueError(f"{name}: has {len(arr)} rows but there are {T} triangles")
+    for name, arr in (("vertices", v), ("reflectance", rho), ("emission", le)):
+        if not np.all(np.isfinite(arr)):
+            bad = int(np.count_nonzero(~np.isfinite(arr).all(axis=1)))
+            raise ValueError(f"{name}: contains NaN or inf ({bad} rows)")
+    if T and (t.min() < 0 or t.max() >= len(v)):
+        raise ValueError(f"triangles: indices out of range 0..{len(v) - 1} "
+                         f"(found {int(t.min())}..{int(t.max())})")
+    if np.any(rho < 0.0) or np.any(rho > 1.0):
+        raise ValueError("reflectance: values must lie in [0, 1] "
+                         f"(found {rho.min():.4g}..{rho.max():.4g})")
+    if np.any(le < 0.0):
+        raise ValueError(f"emission: values must be >= 0 (found {le.min():.4g})")
+
+
+def _read_display(display_reflectance, T):
+    """(T,3) per triangle, or (T,3,3) per corner (textures), in [0, 1]."""
+    tail = (3, 3) if np.ndim(display_reflectance) == 3 else (3,)
+    rho_d = _as_array("display_reflectance", display_reflectance, tail, np.float64)
+    if len(rho_d) != T:
+        raise ValueError(f"display_reflectance: has {len(rho_d)} rows but there are {T} triangles")
+    if not np.all(np.isfinite(rho_d)) or np.any(rho_d < 0.0) or np.any(rho_d > 1.0):
+        raise ValueError("display_reflectance: values must be finite and lie in [0, 1]")
+    return rho_d
+
+
+def _read_corner_normal(corner_normal, T):
+    cn = _as_array("corner_normal", corner_normal, (3, 3), np.float64)
+    if len(cn) != T:
+        raise ValueError(f"corner_normal: has {len(cn)} rows but there are {T} triangles")
+    if not np.all(np.isfinite(cn)):
+        raise ValueError("corner_normal: contains NaN or inf")
+    return cn
+
+
+def _read_flags(name, value, T, dtype, default):
+    """(T,) one value per triangle (``default`` for all when None)."""
+    if value is None:
+        return np.full(T, default, dtype)
+    arr = _as_array(name, value, (), dtype)
+    if len(arr) != T:
+        raise ValueError(f"{name}: has {len(arr)} entries but there are {T} triangles")
+    return arr
+
+
+def _read_sky(sky):
+    sky = np.asarray(sky, np.float64).reshape(3)
+    if not np.all(np.isfinite(sky)) or np.any(sky < 0):
+        raise ValueError("sky: must be three finite values >= 0")
+    return sky
+
+
 class PatchScene:
     """Triangular diffuse patches in world space.
 
@@ -64,70 +138,11 @@ class PatchScene:
                  receives=None, lights=None, sky=None, two_sided_emission=False,
                  two_sided=False, display_reflectance=None, alpha=None, corner_normal=None):
         v = _as_array("vertices", vertices, (3,), np.float64)
-        try:
-            t_raw = np.asarray(triangles)
-        except Exception as exc:  # pragma: no cover - exotic input
-            raise ValueError(f"triangles: cannot be read as an integer array ({exc})") from None
-        if t_raw.dtype.kind == "f":
-            if not np.all(np.isfinite(t_raw)):
-                raise ValueError("triangles: contains NaN or inf")
-            if np.any(t_raw != np.round(t_raw)):
-                raise ValueError("triangles: indices must be integers")
-        elif t_raw.size and t_raw.dtype.kind not in "iub":
-            raise ValueError(f"triangles: indices must be integers, got dtype {t_raw.dtype}")
-        t = _as_array("triangles", t_raw, (3,), np.int64)
+        t = _read_triangles(triangles)
         T = len(t)
         rho = _as_array("reflectance", reflectance, (3,), np.float64)
         le = _as_array("emission", emission, (3,), np.float64)
-        for name, arr in (("reflectance", rho), ("emission", le)):
-            if len(arr) != T:
-                raise ValueError(f"{name}: has {len(arr)} rows but there are {T} triangles")
-        for name, arr in (("vertices", v), ("reflectance", rho), ("emission", le)):
-            if not np.all(np.isfinite(arr)):
-                bad = int(np.count_nonzero(~np.isfinite(arr).all(axis=1)))
-                raise ValueError(f"{name}: contains NaN or inf ({bad} rows)")
-        if T and (t.min() < 0 or t.max() >= len(v)):
-            raise ValueError(f"triangles: indices out of range 0..{len(v) - 1} "
-                             f"(found {int(t.min())}..{int(t.max())})")
-        if np.any(rho < 0.0) or np.any(rho > 1.0):
-            raise ValueError("reflectance: values must lie in [0, 1] "
-                             f"(found {rho.min():.4g}..{rho.max():.4g})")
-        if np.any(le < 0.0):
-            raise ValueError(f"emission: values must be >= 0 (found {le.min():.4g})")
-        if display_reflectance is None:
-            rho_d = rho
-        else:
-            # (T,3) per triangle, or (T,3,3) per corner (textures)
-            tail = (3, 3) if np.ndim(display_reflectance) == 3 else (3,)
-            rho_d = _as_array("display_reflectance", display_reflectance, tail, np.float64)
-            if len(rho_d) != T:
-                raise ValueError(f"display_reflectance: has {len(rho_d)} rows but there are {T} triangles")
-            if not np.all(np.isfinite(rho_d)) or np.any(rho_d < 0.0) or np.any(rho_d > 1.0):
-                raise ValueError("display_reflectance: values must be finite and lie in [0, 1]")
-        if corner_normal is not None:
-            cn = _as_array("corner_normal", corner_normal, (3, 3), np.float64)
-            if len(cn) != T:
-                raise ValueError(f"corner_normal: has {len(cn)} rows but there are {T} triangles")
-            if not np.all(np.isfinite(cn)):
-                raise ValueError("corner_normal: contains NaN or inf")
-            corner_normal = cn
-        if material_index is None:
-            mat = np.zeros(T, np.int64)
-        else:
-            mat = _as_array("material_index", material_index, (), np.int64)
-            if len(mat) != T:
-                raise ValueError(f"material_index: has {len(mat)} entries but there are {T} triangles")
-        if receives is None:
-            rec = np.ones(T, bool)
-        else:
-            rec = _as_array("receives", receives, (), bool)
-            if len(rec) != T:
-                raise ValueError(f"receives: has {len(rec)} entries but there are {T} triangles")
-        if sky is not None:
-            sky = np.asarray(sky, np.float64).reshape(3)
-            if not np.all(np.isfinite(sky)) or np.any(sky < 0):
-                raise ValueError("sky: must be three finite values >= 0")
-
+        _check_values(v, t, rho, le)
         self.vertices = v
         self.triangles = t
         self.reflectance = rho
@@ -136,13 +151,13 @@ class PatchScene:
         #: layer: Cycles bakes only the diffuse lobe, but the gloss still lights the room.
         #: (T,3), or (T,3,3) per corner: a texture read at each corner's UV, as Cycles'
         #: bake reads it at each vertex.
-        self.display_reflectance = rho_d
-        self.corner_normal = corner_normal
+        self.display_reflectance = rho if display_reflectance is None else _read_display(display_reflectance, T)
+        self.corner_normal = None if corner_normal is None else _read_corner_normal(corner_normal, T)
         self.emission = le
-        self.material_index = mat
-        self.receives = rec
+        self.material_index = _read_flags("material_index", material_index, T, np.int64, 0)
+        self.receives = _read_flags("receives", receives, T, bool, True)
         self.lights = list(lights) if lights else []
-        self.sky = sky
+        self.sky = None if sky is None else _read_sky(sky)
         #: emissive triangles also emit from their back (Cycles' emission shader does)
         self.two_sided_emission = bool(two_sided_emission)
         #: surfaces reflect on both sides, as Cycles' diffuse shader does: a triangle whose
@@ -154,7 +169,14 @@ class PatchScene:
         if alpha is not None and len(np.asarray(alpha.tested)) != T:
             raise ValueError(f"alpha: {len(alpha.tested)} tested flags but there are {T} triangles")
         self.alpha = alpha
+        longest = self._triangle_geometry(v, t)
+        self._bounds(v)
+        self.tri_epsilon = self._ray_offsets(longest)
 
+    def _triangle_geometry(self, v, t):
+        """Corner positions, areas, validity and unit normals of the triangles; returns
+        each one's squared longest edge."""
+        T = len(t)
         tri = v[t] if T else np.zeros((0, 3, 3))
         self.tri_vertices = tri                       # (T,3,3)
         # Coordinates beyond TRACEABLE_LIMIT (an object scaled by inf, which Blender clamps
@@ -175,25 +197,32 @@ class PatchScene:
         normal = np.zeros_like(cross)
         normal[self.valid] = cross[self.valid] / dbl[self.valid, None]
         self.normal = normal                           # (T,3) unit, zero for degenerate
+        return longest
+
+    def _bounds(self, v):
+        """Centroids, the bounding box's diagonal and the largest coordinate."""
         with np.errstate(over="ignore", invalid="ignore"):
-            self.centroid = tri.mean(axis=1) if T else np.zeros((0, 3))
+            self.centroid = self.tri_vertices.mean(axis=1) if len(self.triangles) else np.zeros((0, 3))
             if len(v):
                 lo, hi = v.min(axis=0), v.max(axis=0)
                 self.diagonal = float(np.linalg.norm(hi - lo))
                 self.extent = float(np.abs(v).max())
             else:
                 self.diagonal = self.extent = 0.0
-        # Per triangle: the offset that keeps rays leaving it off its own plane (see
-        # ray_epsilon); 0 for degenerate triangles.
+
+    def _ray_offsets(self, longest):
+        """(T,) per triangle: the offset that keeps rays leaving it off its own plane (see
+        ray_epsilon); 0 for degenerate triangles."""
+        T, tri = len(self.triangles), self.tri_vertices
         with np.errstate(over="ignore", invalid="ignore"):
-            an = np.abs(normal)
+            an = np.abs(self.normal)
             mag = np.einsum("tk,tk->t", np.abs(tri).max(axis=1), an) if T else np.zeros(0)
             size = np.sqrt(longest) if T else np.zeros(0)
             tilt = 1.0 - an.max(axis=1) if T else np.zeros(0)
             typical = float(np.median(size[self.valid])) if self.valid.any() else 0.0
             local = np.minimum(size, _SIZE_CAP * typical)
             eps = _EPS_COORD * mag + _EPS_TILT * tilt * size + _EPS_SIZE * local
-        self.tri_epsilon = np.where(self.valid & np.isfinite(eps), eps, 0.0)
+        return np.where(self.valid & np.isfinite(eps), eps, 0.0)
 
     # ------------------------------------------------------------------ info
     @property

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .formfactors import (METHODS as FF_METHODS, MATRIX_MEMORY_LIMIT, SceneTooLarge, Shooter,
-                          form_factor_matrix)
+from . import formfactors, seeds
+from .formfactors import METHODS as FF_METHODS, SceneTooLarge, Shooter, form_factor_matrix
 from .direct import direct_irradiance, light_sources, patch_points, points_per_patch
 from .lights import EmitterLight
 from .raycast import RayCaster
@@ -420,7 +420,7 @@ def _exposed_backs(scene, caster, compact, seed, samples=16, meter=None):
     # rays that land on the front of a face.
     _, e, back = corner_gather(scene, caster, scene.centroid[tri], -scene.normal[tri],
                                np.full((scene.n_triangles, 3, 3), 1 / np.pi), None,
-                               samples=samples, seed=seed + 15731, back_fraction=True, tris=tri,
+                               samples=samples, seed=seed + seeds.EXPOSED_BACKS, back_fraction=True, tris=tri,
                                meter=meter)
     sees_fronts = e[:, 0] / np.pi > 0.5 / samples
     sees_open_backs = (back > 0.5 / samples) & (back < 0.9)
@@ -504,20 +504,32 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
              "method": method, "form_factors": "matrix" if matrix is not None else form_factors}
     run = _Run(scene, compact, method, form_factors, matrix, tolerance, max_seconds, seed,
                options, stats, t0)
+    patches, res = _run_solver(run, progress)
+    stats["seconds"] = time.perf_counter() - t0
+    stats["hit_fraction"] = res["hit"]
+    return _solution(run, patches, res)
+
+
+def _run_solver(run, progress):
+    """The patches' light from lamps and sky (:class:`_ShootingPatches`), then the
+    progressive or matrix solve: (patches, the solver's result).  Adds the ray counts and
+    Embree's seconds to ``run.stats``."""
+    from .progress import Meter
+
+    scene, stats, options = run.scene, run.stats, run.options
     sources = _patch_light_sources(scene)
     caster = None
     try:
-        if sources or matrix is None:
+        if sources or run.matrix is None:
             caster = RayCaster(scene, options.get("threads"))
         # The patches' light from lamps and sky comes before the first batch (a minute at
         # 1M triangles): it reports its progress, and cancels, by rays.
-        from .progress import Meter
-        n = len(compact.index)
+        n = len(run.compact.index)
         meter = Meter(progress, {"light on the patches": 16 * n * len(sources),
                                  "back sides": 16 * n * run.with_backs}, stage="solve")
         patches = _ShootingPatches(run, caster, sources, meter)
         meter.close()
-        if method == "progressive":
+        if run.method == "progressive":
             res = _solve_progressive(run, caster, patches, progress)
         else:
             res = _solve_matrix(run, caster, patches, progress)
@@ -527,9 +539,7 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
     finally:
         if caster is not None:
             caster.close()
-    stats["seconds"] = time.perf_counter() - t0
-    stats["hit_fraction"] = res["hit"]
-    return _solution(run, patches, res)
+    return patches, res
 
 
 def _check_arguments(scene, method, form_factors, tolerance, options):
@@ -602,7 +612,7 @@ class _ShootingPatches:
             if meter is not None:
                 meter.step("light on the patches")
             self.E_lights = _patch_direct(scene, caster, compact.index, sources, run.options,
-                                          (run.seed + 7919, run.seed + 104729), meter=meter)
+                                          (run.seed + seeds.PATCH_POINTS, run.seed + seeds.PATCH_LIGHT), meter=meter)
         # Alpha cut-outs: only the part of a patch that is there reflects the light falling
         # on it (light that reaches it through rays already counts only that part).
         self.cov = scene.alpha.coverage() if getattr(scene, "alpha", None) is not None else None
@@ -622,7 +632,7 @@ class _ShootingPatches:
             if meter is not None:
                 meter.step("light on the backs", 16 * nb * len(sources))
             self.E_lights_back = _patch_direct(scene, caster, compact.index[self.backs], sources,
-                                               run.options, (run.seed + 7927, run.seed + 104743),
+                                               run.options, (run.seed + seeds.BACK_PATCH_POINTS, run.seed + seeds.BACK_PATCH_LIGHT),
                                                side=-1.0, meter=meter)
             if self.cov is not None:
                 self.E_lights_back = self.E_lights_back * self.cov[compact.index[self.backs]][:, None]
@@ -692,10 +702,11 @@ def _solve_matrix(run, caster, patches, progress):
     compact, opts, stats = run.compact, run.options, run.stats
     if run.matrix is None:
         n = len(compact.index)
-        if n * n * 8 * 2 > MATRIX_MEMORY_LIMIT:
+        if not formfactors.matrix_fits(n):
             raise SceneTooLarge(
                 f"the {run.method} solver stores the full form-factor matrix: {n} patches "
-                f"need about {n * n * 16 / 1e9:.1f} GB (limit {MATRIX_MEMORY_LIMIT / 1e9:.1f} GB); "
+                f"need about {formfactors.matrix_bytes(n) / 1e9:.1f} GB "
+                f"(limit {formfactors.MATRIX_MEMORY_LIMIT / 1e9:.1f} GB); "
                 "use method='progressive'")
         F = form_factor_matrix(run.scene, run.form_factors, opts.get("rays_per_patch", 4096), run.seed,
                                opts.get("hemicube_resolution"), caster=caster)
