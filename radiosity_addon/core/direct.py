@@ -269,10 +269,21 @@ class NearHits:
     of corners one face-length away (or of the point's own previous estimate): the light
     there changes faster than a face's blend can follow.  Tracing one bounce further, as
     Cycles does, moves the blend to where it no longer matters (the short-ray rule of
-    photon-map final gathering)."""
+    photon-map final gathering).
 
-    def __init__(self, sources, factor=1.0):
-        self.sources = list(sources)
+    ``sources``: the lights and the sky; ``scene``: its glowing faces, if any, are the
+    light half of a MIS pair with the bounce ray (one sample each, power heuristic): a
+    hit in the corner beside a glowing wall is then not capped like a light sample alone."""
+
+    def __init__(self, sources, scene=None, factor=1.0):
+        self.sources = [s for s in sources if not isinstance(s, EmitterLight)]
+        self.emitters = None
+        if scene is not None:
+            em = EmitterLight(scene)
+            if em.emits():
+                em.mis, em.mis_ratio = True, 1.0
+                self.emitters = em
+                self.sources.append(em)
         self.factor = float(factor)
 
 
@@ -397,6 +408,8 @@ class _Gather:
         edge = near.factor * np.max(np.stack([np.linalg.norm(tv[:, (i + 1) % 3] - tv[:, i], axis=1)
                                               for i in range(3)], axis=1), axis=1)
         self.size_ext = np.r_[0.0, edge, edge if two_sided else np.zeros(0)]
+        self.near_emits_ext = (None if near.emitters is None
+                               else np.r_[False, near.emitters.pdf_area[p2t] > 0])
         self.rho_near = np.vstack([np.zeros((1, 3))] + [self.scene.reflectance[p2t]] * (2 if two_sided else 1))
         if self.plane_ext is None:
             self.plane_ext = np.r_[0.0, np.einsum("ij,ij->i", self.caster.prim_normal.astype(np.float64),
@@ -560,10 +573,30 @@ class _Gather:
             w = np.stack([w0, bu, bv], axis=1).astype(np.float64)
             rows = np.take(self.refl_ext, jr, axis=0).reshape(-1, 3, 3).astype(np.float64)
             L2[r] = np.einsum("hk,hkc->hc", w, rows)
+        if self.near_emits_ext is not None:
+            L2 += self._near_emitted(prim2, j2, d2, o2, nq, cos2)
         if self.meter is not None:
             self.meter.add(len(hq))
         rho = np.take(self.rho_near, jq, axis=0)
         return rho / np.pi * Ed + rho * L2
+
+    def _near_emitted(self, prim2, j2, d2, o2, nq, cos2):
+        """(q,3) the glowing faces' radiance the near hits' bounce rays see, power-heuristic
+        weighted against the one light sample of each (NearHits.emitters)."""
+        scene, em = self.scene, self.near.emitters
+        hit = np.take(self.near_emits_ext, j2, mode="clip") & (prim2 >= 0)
+        hit &= {"front": cos2 > 0, "back": cos2 < 0, "both": cos2 != 0}[em.side]
+        out = np.zeros((len(prim2), 3))
+        he = np.flatnonzero(hit)
+        if len(he) == 0:
+            return out
+        te = self.caster.prim_to_tri[prim2[he]]
+        cy = np.abs(cos2[he])
+        dist = np.abs(np.einsum("ij,ij->i", scene.tri_vertices[te, 0] - o2[he], scene.normal[te])) / cy
+        p_l = em.pdf_area[te] * dist ** 2 / cy
+        p_b = em.mis_ratio * np.einsum("ij,ij->i", d2[he], nq[he]) / np.pi
+        out[he] = scene.emission[te] * (p_b * p_b / (p_b * p_b + p_l * p_l))[:, None]
+        return out
 
     def _emitted(self, prim, j, d, org, cos_y_all, front, N, m):
         """(m,3) the sum of the emitters' radiance the rays see, with the power-heuristic

@@ -973,7 +973,8 @@ class _Shade:
         nee = self.lights.nee_sources
         use_nee = bool(nee) and (front_flags.any() or (back_flags is not None and back_flags.any()))
         # Hits right beside a point (a room's corner, an object's foot): a local estimate.
-        near = NearHits(nee, _NEAR_FACTOR) if nee and _NEAR_FACTOR > 0 else None
+        near = (NearHits(self.lights.sources, scene, _NEAR_FACTOR)
+                if nee and _NEAR_FACTOR > 0 else None)
         rho_pi = scene.reflectance[:, None, :] / np.pi
         patch_ind = np.broadcast_to(
             (_patch_indirect(scene, self.sol) + np.asarray(self.sol.ambient, np.float64))[:, None, :],
