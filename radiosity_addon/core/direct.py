@@ -63,7 +63,7 @@ def coarse_cause(scene):
 
 
 def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
-                      meter=None, adaptive=False, tris=None):
+                      meter=None, adaptive=False, tris=None, geometric=None):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
@@ -79,6 +79,9 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     edge, not in the lit or shadowed area around it.  ``samples`` may then also be one
     count per point (each a multiple of 4 is best).
     ``tris`` (M,): the triangle each point lies on, when known (its ray offset).
+    ``geometric`` (M,3): the normal of the face each point lies on, when it differs from
+    its shading normal: light from below that face counts 0 (Cycles' rule for smooth
+    shading: the top corners of a welded, smooth box get no light from under the top).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -89,7 +92,8 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     counts = np.broadcast_to(np.maximum(np.asarray(samples, np.int64), 1), (M,))
     if not adaptive and np.any(counts != counts[0]):
         raise ValueError("per-point sample counts need adaptive=True")
-    rays = _ShadowRays(scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris)
+    rays = _ShadowRays(scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris,
+                       geometric)
     parts = [rays.chunk(0)] if serial else caster.map(rays.chunk, list(range(len(rays.chunks))))
     for (a, b), part in zip(rays.chunks, parts):
         E[a:b] = part
@@ -100,8 +104,10 @@ class _ShadowRays:
     """:func:`direct_irradiance`'s samples, one chunk of points at a time (:meth:`chunk`,
     run on the caster's threads)."""
 
-    def __init__(self, scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris):
+    def __init__(self, scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris,
+                 geometric=None):
         self.caster, self.X, self.N, self.sources = caster, X, N, sources
+        self.G = None if geometric is None else np.asarray(geometric, np.float64)
         self.counts, self.adaptive, self.meter = counts, adaptive, meter
         M = len(X)
         self.S = int(counts.max())
@@ -118,15 +124,16 @@ class _ShadowRays:
         (a, b), ns = self.chunks[k], len(self.sources)
         start_k = self.starts[k * ns:(k + 1) * ns]
         X, N, ep = self.X[a:b], self.N[a:b], self.eps[a:b]
+        G = None if self.G is None else self.G[a:b]
         # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
         org = (X + ep[:, None] * N).astype(np.float32)
         out = np.zeros((b - a, 3))
         rays = 0
         for src, start in zip(self.sources, start_k):
             if self.adaptive:
-                e, cast = self._adaptive(src, X, N, start, org, ep, self.counts[a:b])
+                e, cast = self._adaptive(src, X, N, start, org, ep, self.counts[a:b], G)
             else:
-                tot, _, c = self.shoot(src, X, N, start, 0, self.S, org, ep)
+                tot, _, c = self.shoot(src, X, N, start, 0, self.S, org, ep, G)
                 e, cast = tot / self.S, int(c.sum())
             out += e
             rays += cast
@@ -134,7 +141,7 @@ class _ShadowRays:
             self.meter.add(rays)
         return out
 
-    def _adaptive(self, src, X, N, start, org, ep, n_pt):
+    def _adaptive(self, src, X, N, start, org, ep, n_pt, G=None):
         """(m,3) the mean contribution of ``src`` and the rays cast: a first quarter of
         each point's samples (at least 8), the rest only in a penumbra."""
         m = len(X)
@@ -144,7 +151,8 @@ class _ShadowRays:
         cast = np.zeros(m)
         for f in np.unique(first):              # one call per first-round count
             q = np.flatnonzero(first == f)
-            tot[q], reached[q], cast[q] = self.shoot(src, X[q], N[q], start[q], 0, int(f), org[q], ep[q])
+            tot[q], reached[q], cast[q] = self.shoot(src, X[q], N[q], start[q], 0, int(f), org[q], ep[q],
+                                                     None if G is None else G[q])
         rays = int(cast.sum())
         # A penumbra: some shadow rays reached the source, some did not.
         more = np.flatnonzero((reached > 0) & (reached < cast) & (n_pt > first))
@@ -152,30 +160,34 @@ class _ShadowRays:
         for nq in np.unique(n_pt[more]):
             q = more[n_pt[more] == nq]
             f = int(first[q[0]])
-            tq, _, cq = self.shoot(src, X[q], N[q], start[q], f, int(nq), org[q], ep[q])
+            tq, _, cq = self.shoot(src, X[q], N[q], start[q], f, int(nq), org[q], ep[q],
+                                   None if G is None else G[q])
             tot[q] += tq
             used[q] = nq
             rays += int(cq.sum())
         return tot / used[:, None], rays
 
-    def shoot(self, src, Xp, Np, start, lo, hi, org, ep):
+    def shoot(self, src, Xp, Np, start, lo, hi, org, ep, Gp=None):
         """Samples lo..hi-1 of each point's window (``org`` the nudged origins, ``ep`` the
-        offsets): (sum of contributions (m,3), shadow rays that reached the source (m,),
-        rays cast (m,))."""
+        offsets, ``Gp`` the face normals or None): (sum of contributions (m,3), shadow
+        rays that reached the source (m,), rays cast (m,))."""
         m, n = len(Xp), hi - lo
         if m == 0 or n <= 0:
             return np.zeros((m, 3)), np.zeros(m), np.zeros(m)
         org_all = np.repeat(org, n, axis=0)
         if isinstance(src, SkyLight):
-            return self._shoot_sky(src, Np, start, lo, hi, org_all)
+            return self._shoot_sky(src, Np, start, lo, hi, org_all, Gp)
         u = self.raw[start][:, lo:hi].reshape(-1, 4)
         Xr, Nr = np.repeat(Xp, n, axis=0), np.repeat(Np, n, axis=0)
         if hasattr(src, "sample_g"):                # one color: one channel to sum
             d, dist, g, color = src.sample_g(Xr, Nr, u)
-            live = np.flatnonzero(g > 0)
+            live = g > 0
         else:
             d, dist, contrib = src.sample(Xr, Nr, u)
-            live = np.flatnonzero(contrib.max(axis=1) > 0)
+            live = contrib.max(axis=1) > 0
+        if Gp is not None:                          # from below the face: nothing
+            live &= np.einsum("ij,ij->i", d, np.repeat(Gp, n, axis=0)) > 0
+        live = np.flatnonzero(live)
         cast = np.bincount(live // n, minlength=m)
         out = np.zeros((m, 3))
         if len(live) == 0:
@@ -187,11 +199,14 @@ class _ShadowRays:
             out += bincount_rows(vis // n, contrib[vis], m)
         return out, np.bincount(vis // n, minlength=m), cast
 
-    def _shoot_sky(self, src, Np, start, lo, hi, org_all):
-        """The sky: cosine-weighted directions in the point's frame; every sample counts."""
+    def _shoot_sky(self, src, Np, start, lo, hi, org_all, Gp=None):
+        """The sky: cosine-weighted directions in the point's frame; every sample counts
+        (but those from below the face, ``Gp``)."""
         m, n = len(Np), hi - lo
         d = np.matmul(self.rows[start][:, lo:hi, 3:], frames_of(Np)).reshape(-1, 3)
         blocked = self.caster.occluded(org_all, d, np.full(len(d), 1e30), serial=True)
+        if Gp is not None:
+            blocked |= np.einsum("ij,ij->i", d, np.repeat(Gp, n, axis=0)) <= 0
         vis = n - blocked.reshape(m, n).sum(axis=1)   # a point's samples are consecutive
         out = np.zeros((m, 3))
         out += vis[:, None] * (np.pi * src.radiance)[None, :]
@@ -297,7 +312,7 @@ def _cosine_directions(normals, u1, u2):
 
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
-                  hit_light=None, moments=False, meter=None, tris=None, near=None):
+                  hit_light=None, moments=False, meter=None, tris=None, near=None, geometric=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -319,6 +334,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     counts the rays of every finished chunk (and cancels).  ``tris`` (M,): the
     triangle each point lies on, when known (its ray offset).  ``near``: a
     :class:`NearHits` (hits right beside the point take a local estimate).
+    ``geometric`` (M,3): each point's face normal, when it differs from its shading
+    normal: rays below that face read nothing (as :func:`direct_irradiance`).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -326,7 +343,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     out = [np.zeros((M, 3)), np.zeros((M, 3)), np.zeros(M), np.zeros(M), np.zeros(M)]
     if M > 0 and (reflected is not None or emitters is not None):
         g = _Gather(scene, caster, X, N, reflected, emitters, max(int(samples), 1), seed,
-                    valid_corners, reflected_back, hit_light, moments, meter, tris, near)
+                    valid_corners, reflected_back, hit_light, moments, meter, tris, near, geometric)
         for (a, b), parts in zip(g.chunks, caster.map(g.chunk, list(range(len(g.chunks))))):
             for o, p in zip(out, parts):
                 o[a:b] = p
@@ -342,10 +359,11 @@ class _Gather:
     whether it emits (one gather per hit instead of several)."""
 
     def __init__(self, scene, caster, X, N, reflected, emitters, samples, seed, valid_corners,
-                 reflected_back, hit_light, moments, meter, tris, near=None):
+                 reflected_back, hit_light, moments, meter, tris, near=None, geometric=None):
         self.scene, self.caster, self.X, self.N = scene, caster, X, N
         self.emitters, self.samples, self.seed = emitters, samples, seed
         self.moments, self.meter, self.hit_light = moments, meter, hit_light
+        self.G = None if geometric is None else np.asarray(geometric, np.float32)
         self.eps = scene.ray_epsilon(X, N, tris)      # (M,): each point's own precision
         rng = np.random.default_rng(seed)
         self.chunks = _chunks(len(X), samples, caster.threads)
@@ -424,6 +442,9 @@ class _Gather:
         d = np.matmul(self.rows_w[start][..., 3:], frames_of(N)).reshape(-1, 3)
         org = np.repeat((self.X[a:b] + self.eps[a:b, None] * N).astype(np.float32), samples, axis=0)
         prim, hu, hv = self.caster.intersect_uv(org, d)
+        if self.G is not None:                            # rays below the face: nothing
+            prim = np.where(np.einsum("ij,ij->i", d, np.repeat(self.G[a:b], samples, axis=0)) > 0,
+                            prim, -1)
         # Embree's numbering + 1: row 0 is a miss, with normal 0 (so it is no front hit).
         j = prim.astype(np.int64)
         j += 1

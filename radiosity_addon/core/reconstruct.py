@@ -174,6 +174,12 @@ def shading_normals(scene, tris):
     return np.where(ok[:, None], c, fn)
 
 
+#: A corner whose face leans more than this off its shading normal is shaded with light
+#: from above its face only (Cycles' rule), on a point of its face's plane.
+_PLANE_SPLIT_DEG = float(__import__("os").environ.get("RADIOSITY_PLANE_SPLIT", "10.0"))
+_NG_DIRECT = __import__("os").environ.get("RADIOSITY_NG_DIRECT", "0") == "1"
+
+
 class ShadingPoints:
     """The points where the shade stage evaluates light: one per vertex position and
     orientation, shared by the corners there (the faces around a vertex of a flat or
@@ -204,17 +210,19 @@ class ShadingPoints:
             self.count = np.zeros(0, np.int64)
             self.tri = np.zeros(0, np.int64)
             self.edges = np.zeros((0, 2), np.int64)
-            self.X, self.N = pts, nrm
+            self.X, self.N, self.Ng = pts, nrm, None
             return
         key = self._keys(scene, tris, nrm, angle_deg)
+        fn = np.repeat(scene.normal[tris], 3, axis=0)
+        key = self._by_plane(key, fn, nrm, angle_deg)
         w = np.repeat(scene.area[tris], 3)
         corner, X = self._group(key, pts)
         if caster is not None:
-            own = self._blocked_corners(scene, tris, caster, pts, nrm, corner, X)
+            flat = ~self._bent_points(corner, fn, nrm)[corner]     # corners of one-plane points
+            own = self._blocked_corners(scene, tris, caster, pts, nrm, corner, X, flat)
             if len(own):
                 key = self._apart(key, own)
                 corner, X = self._group(key, pts)
-        fn = np.repeat(scene.normal[tris], 3, axis=0)
         self._finish(scene, tris, corner, X, nrm, fn, w)
         if caster is not None and self._bent.any():
             own = self._buried_corners(scene, tris, caster, pts, fn, corner)
@@ -240,6 +248,25 @@ class ShadingPoints:
         return pos_id * span ** 3 + (code[:, 0] * span + code[:, 1]) * span + code[:, 2]
 
     @staticmethod
+    def _by_plane(key, fn, nrm, angle_deg):
+        """``key`` with the corners whose face leans more than _PLANE_SPLIT_DEG off their
+        shading normal (the edge of a welded, smooth-shaded box) keyed by their face's
+        plane too: light from below a face counts 0 for its corners (Cycles' rule), so
+        the top and the side of such an edge see different light."""
+        lean = np.einsum("ij,ij->i", fn, nrm) < np.cos(np.radians(_PLANE_SPLIT_DEG))
+        if not lean.any():
+            return key
+        half = np.radians(max(float(angle_deg), 1e-3)) / 16.0
+        q = min(1e4, 1.0 / (2.0 * np.sin(half)))
+        code = np.rint(fn[lean] * q).astype(np.int64) + int(np.ceil(q)) + 1
+        span = 2 * int(np.ceil(q)) + 3
+        plane = (code[:, 0] * span + code[:, 1]) * span + code[:, 2]
+        _, kk = np.unique(np.column_stack([key[lean], plane]), axis=0, return_inverse=True)
+        key = key.copy()
+        key[lean] = key.max() + 1 + kk.ravel()
+        return key
+
+    @staticmethod
     def _apart(key, own):
         """``key`` with the corners ``own`` given points of their own."""
         key = key.copy()
@@ -247,16 +274,19 @@ class ShadingPoints:
         return key
 
     @staticmethod
-    def _blocked_corners(scene, tris, caster, pts, nrm, corner, X):
+    def _blocked_corners(scene, tris, caster, pts, nrm, corner, X, flat):
         """Corners that geometry standing on the vertex parts from their point (a wall
         whose foot runs along a floor's vertex line): each side sees other light, and a
         gather hit on either side must read its own.  A corner whose short ray to the
-        mirror of itself across the point is blocked keeps a point of its own."""
+        mirror of itself across the point is blocked keeps a point of its own.  Only the
+        corners ``flat`` of points in one plane are probed: the mean of the nudged corners
+        of a bent point (a box's edge) lies inside the solid, and every probe through it
+        would be blocked (the box's corners then shadowed themselves)."""
         eps = scene.ray_epsilon(pts, nrm, np.repeat(tris, 3))
         a = pts + 2 * eps[:, None] * nrm
         d = 2 * (X[corner] - pts)
         L = np.linalg.norm(d, axis=1)
-        probe = np.flatnonzero(L > 1e-3 * eps)
+        probe = np.flatnonzero((L > 1e-3 * eps) & flat)
         blocked = np.zeros(len(pts), bool)
         if len(probe):
             blocked[probe] = caster.occluded(
@@ -272,7 +302,11 @@ class ShadingPoints:
         by a short ray from each corner's own side of its face to the point's ray origin."""
         q = np.flatnonzero(self._bent[corner])              # corners of bent points
         ep = scene.ray_epsilon(pts[q], fn[q], np.repeat(tris, 3)[q])
-        a = pts[q] + 2 * ep[:, None] * fn[q]
+        # From the vertex itself, lifted off the corner's face (its nudged point lies
+        # under the neighbouring faces' planes at a convex edge: every probe from there
+        # crossed one of them, and the box's corners parted and shadowed themselves).
+        vpos = scene.vertices[scene.triangles[tris].ravel()[q]]
+        a = vpos + 2 * ep[:, None] * fn[q]
         pc = corner[q]
         to = self.X[pc] + ep[:, None] * self.N[pc]
         d = to - a
@@ -286,6 +320,20 @@ class ShadingPoints:
         if len(buried) == 0:
             return np.zeros(0, np.int64)
         return np.flatnonzero(np.isin(corner, buried))
+
+    @staticmethod
+    def _bent_points(corner, fn, nrm):
+        """(P,) bool: points on a vertex of faces of different planes (a box's edge), or
+        whose shading normal leans more than _PLANE_SPLIT_DEG off their face (a smooth,
+        coarse face's corner): they sit on the vertex itself, not nudged into a face."""
+        P = int(corner.max()) + 1 if len(corner) else 0
+        Fm = bincount_rows(corner, fn, P)
+        Fm /= np.maximum(np.linalg.norm(Fm, axis=1, keepdims=True), 1e-300)
+        bent = np.zeros(P, bool)
+        np.logical_or.at(bent, corner, np.einsum("ij,ij->i", fn, Fm[corner]) < 0.999)
+        np.logical_or.at(bent, corner, np.einsum("ij,ij->i", fn, nrm)
+                         < np.cos(np.radians(_PLANE_SPLIT_DEG)))
+        return bent
 
     def _finish(self, scene, tris, corner, X, nrm, fn, w):
         P = len(X)
@@ -308,13 +356,25 @@ class ShadingPoints:
         # itself, and its rays start off it along the shading normal.
         Fm = bincount_rows(corner, fn, P)
         Fm /= np.maximum(np.linalg.norm(Fm, axis=1, keepdims=True), 1e-300)
-        bent = np.zeros(P, bool)
-        np.logical_or.at(bent, corner, np.einsum("ij,ij->i", fn, Fm[corner]) < 0.999)
+        bent = self._bent_points(corner, fn, nrm)
         if bent.any():
+            # On the vertex, moved only by the part of its corners' mean nudge that does
+            # not lead into the solid (the foot of a box's edge stays a hair above the
+            # floor it stands on; a point on the top edge stays on the edge).
             X = X.copy()
-            vpos = scene.vertices[scene.triangles[tris].ravel()]
-            X[bent] = vpos[first[bent]]
+            vpos = scene.vertices[scene.triangles[tris].ravel()][first[bent]]
+            Nb = np.where(ln[bent] > 0, Nn[bent] / np.maximum(ln[bent], 1e-300), nrm[first[bent]])
+            m = X[bent] - vpos
+            m -= np.minimum(np.einsum("ij,ij->i", m, Nb), 0.0)[:, None] * Nb
+            X[bent] = vpos + m
         self._bent = bent
+        # The face normal each point is limited by (light from below it counts 0): only
+        # where it leans off the shading normal (None when it never does).
+        Nn_unit = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[first])
+        lean = np.einsum("ij,ij->i", Fm, Nn_unit) < np.cos(np.radians(_PLANE_SPLIT_DEG))
+        self.Ng = None
+        if lean.any():
+            self.Ng = np.where(lean[:, None], Fm, Nn_unit)
         self.X = X
         self.N = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[first])
 
@@ -416,7 +476,7 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, *
         if len(q) == 0:
             continue
         extra = n0 * (2 ** k - 1)
-        kq = dict(kw, tris=None if kw.get("tris") is None else kw["tris"][q])
+        kq = dict(kw, **{k: None if kw.get(k) is None else kw[k][q] for k in ("tris", "geometric")})
         _, Ek, m2k, _ = corner_gather(scene, caster, sp.X[q], sp.N[q], refl, None, samples=extra,
                                       seed=seed + seeds.GATHER_LEVEL * k, moments=True, meter=meter, **kq)
         acc[q] += Ek * extra
@@ -859,7 +919,7 @@ class _Shade:
         e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, self.lights.sources,
                               samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
                               seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
-                              tris=sp.tri)
+                              tris=sp.tri, geometric=sp.Ng if _NG_DIRECT else None)
         if em is None:
             return e, None
         # The other half of the MIS pair: mis_rays cosine rays, as many per point as the
@@ -872,7 +932,8 @@ class _Shade:
             ge, _, back[q] = corner_gather(self.scene, self.caster, sp.X[q], sp.N[q], None, em,
                                            samples=self.lights.mis_rays * int(c),
                                            seed=self.seed + seeds.SHADE_EMITTER_RAYS + int(c),
-                                           back_fraction=True, meter=meter, tris=sp.tri[q])
+                                           back_fraction=True, meter=meter, tris=sp.tri[q],
+                                           geometric=None if sp.Ng is None else sp.Ng[q])
             e[q] += ge
         return e, back
 
@@ -993,7 +1054,7 @@ class _Shade:
                 rest[front_flags] = patch_ind[front_flags]
                 hit_light = HitLight(nee, front_flags, rho_pi * rest, back_flags, back_ind)
             kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
-                      meter=meter, tris=sp.tri, near=near)
+                      meter=meter, tris=sp.tri, near=near, geometric=sp.Ng)
             meter.step(f"gather {bounce + 1}/{self.passes}")
             seed = self.seed + seeds.SHADE_GATHER + bounce
             if bounce < self.passes - 1:
