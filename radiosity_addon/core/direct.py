@@ -63,7 +63,7 @@ def coarse_cause(scene):
 
 
 def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
-                      meter=None, adaptive=False, tris=None, geometric=None):
+                      meter=None, adaptive=False, tris=None, geometric=None, offset=None):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
@@ -82,6 +82,9 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     ``geometric`` (M,3): the normal of the face each point lies on, when it differs from
     its shading normal: light from below that face counts 0 (Cycles' rule for smooth
     shading: the top corners of a welded, smooth box get no light from under the top).
+    ``offset`` (M,3): the normals the shadow rays' origins are moved along (default
+    ``geometric``, else ``normals``): the face's own, so that a shading normal leaning
+    into a wall does not start the rays behind it.
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -93,7 +96,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     if not adaptive and np.any(counts != counts[0]):
         raise ValueError("per-point sample counts need adaptive=True")
     rays = _ShadowRays(scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris,
-                       geometric)
+                       geometric, offset)
     parts = [rays.chunk(0)] if serial else caster.map(rays.chunk, list(range(len(rays.chunks))))
     for (a, b), part in zip(rays.chunks, parts):
         E[a:b] = part
@@ -105,13 +108,16 @@ class _ShadowRays:
     run on the caster's threads)."""
 
     def __init__(self, scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris,
-                 geometric=None):
+                 geometric=None, offset=None):
         self.caster, self.X, self.N, self.sources = caster, X, N, sources
         self.G = None if geometric is None else np.asarray(geometric, np.float64)
         self.counts, self.adaptive, self.meter = counts, adaptive, meter
         M = len(X)
         self.S = int(counts.max())
-        self.eps = scene.ray_epsilon(X, N, tris)      # (M,): each point's own precision
+        # Rays leave off the face itself (its geometric normal, when known), as Cycles'.
+        self.off = (np.asarray(offset, np.float64) if offset is not None
+                    else N if self.G is None else self.G)
+        self.eps = scene.ray_epsilon(X, self.off, tris)   # (M,): each point's own precision
         rng = np.random.default_rng(seed)
         self.chunks = [(0, M)] if serial else _chunks(M, self.S, caster.threads)
         self.starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64)
@@ -126,7 +132,7 @@ class _ShadowRays:
         X, N, ep = self.X[a:b], self.N[a:b], self.eps[a:b]
         G = None if self.G is None else self.G[a:b]
         # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
-        org = (X + ep[:, None] * N).astype(np.float32)
+        org = (X + ep[:, None] * self.off[a:b]).astype(np.float32)
         out = np.zeros((b - a, 3))
         rays = 0
         for src, start in zip(self.sources, start_k):
@@ -364,7 +370,9 @@ class _Gather:
         self.emitters, self.samples, self.seed = emitters, samples, seed
         self.moments, self.meter, self.hit_light = moments, meter, hit_light
         self.G = None if geometric is None else np.asarray(geometric, np.float32)
-        self.eps = scene.ray_epsilon(X, N, tris)      # (M,): each point's own precision
+        # Rays leave off the face itself (its geometric normal, when known), as Cycles'.
+        self.off = N if geometric is None else np.asarray(geometric, np.float64)
+        self.eps = scene.ray_epsilon(X, self.off, tris)   # (M,): each point's own precision
         rng = np.random.default_rng(seed)
         self.chunks = _chunks(len(X), samples, caster.threads)
         self.starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in self.chunks]
@@ -440,7 +448,8 @@ class _Gather:
         m = b - a
         N = self.N[a:b]
         d = np.matmul(self.rows_w[start][..., 3:], frames_of(N)).reshape(-1, 3)
-        org = np.repeat((self.X[a:b] + self.eps[a:b, None] * N).astype(np.float32), samples, axis=0)
+        org = np.repeat((self.X[a:b] + self.eps[a:b, None] * self.off[a:b]).astype(np.float32),
+                        samples, axis=0)
         prim, hu, hv = self.caster.intersect_uv(org, d)
         if self.G is not None:                            # rays below the face: nothing
             prim = np.where(np.einsum("ij,ij->i", d, np.repeat(self.G[a:b], samples, axis=0)) > 0,

@@ -147,8 +147,11 @@ def _nudged_corners(scene, tris):
     tri = scene.tri_vertices[tris]
     to_c = tri.mean(axis=1, keepdims=True) - tri
     d = np.linalg.norm(to_c, axis=2, keepdims=True)
-    eps = scene.ray_epsilon(tri.reshape(-1, 3), None, np.repeat(tris, 3)).reshape(-1, 3, 1)
-    step = np.minimum(1e-3 * d, 4 * eps)
+    if _CYCLES_NUDGE:
+        step = np.minimum(d, 1e-4 * np.maximum(np.abs(tri).max(axis=2, keepdims=True), 1.0))
+    else:
+        eps = scene.ray_epsilon(tri.reshape(-1, 3), None, np.repeat(tris, 3)).reshape(-1, 3, 1)
+        step = np.minimum(1e-3 * d, 4 * eps)
     return tri + to_c * (step / np.maximum(d, 1e-300))
 
 
@@ -178,6 +181,9 @@ def shading_normals(scene, tris):
 #: from above its face only (Cycles' rule), on a point of its face's plane.
 _PLANE_SPLIT_DEG = float(__import__("os").environ.get("RADIOSITY_PLANE_SPLIT", "10.0"))
 _NG_DIRECT = __import__("os").environ.get("RADIOSITY_NG_DIRECT", "0") == "1"
+_CYCLES_NUDGE = __import__("os").environ.get("RADIOSITY_CNUDGE", "0") == "1"
+_NG_ALWAYS = __import__("os").environ.get("RADIOSITY_NG_ALWAYS", "1") == "1"
+_BURIED_FACE_NORMAL = __import__("os").environ.get("RADIOSITY_BURIED_FN", "0") == "1"
 
 
 class ShadingPoints:
@@ -228,8 +234,9 @@ class ShadingPoints:
             own = self._buried_corners(scene, tris, caster, pts, fn, corner)
             if len(own):
                 key = self._apart(key, own)
-                nrm = nrm.copy()
-                nrm[own] = fn[own]
+                if _BURIED_FACE_NORMAL:
+                    nrm = nrm.copy()
+                    nrm[own] = fn[own]
                 corner, X = self._group(key, pts)
                 self._finish(scene, tris, corner, X, nrm, fn, w)
 
@@ -308,7 +315,7 @@ class ShadingPoints:
         vpos = scene.vertices[scene.triangles[tris].ravel()[q]]
         a = vpos + 2 * ep[:, None] * fn[q]
         pc = corner[q]
-        to = self.X[pc] + ep[:, None] * self.N[pc]
+        to = self.X[pc] + ep[:, None] * self.Ng[pc]
         d = to - a
         L = np.linalg.norm(d, axis=1)
         ok = L > 0
@@ -372,9 +379,7 @@ class ShadingPoints:
         # where it leans off the shading normal (None when it never does).
         Nn_unit = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[first])
         lean = np.einsum("ij,ij->i", Fm, Nn_unit) < np.cos(np.radians(_PLANE_SPLIT_DEG))
-        self.Ng = None
-        if lean.any():
-            self.Ng = np.where(lean[:, None], Fm, Nn_unit)
+        self.Ng = np.where(lean[:, None] | _NG_ALWAYS, Fm, Nn_unit)
         self.X = X
         self.N = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[first])
 
@@ -919,7 +924,7 @@ class _Shade:
         e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, self.lights.sources,
                               samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
                               seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
-                              tris=sp.tri, geometric=sp.Ng if _NG_DIRECT else None)
+                              tris=sp.tri, offset=sp.Ng)
         if em is None:
             return e, None
         # The other half of the MIS pair: mis_rays cosine rays, as many per point as the
