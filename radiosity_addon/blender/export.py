@@ -414,229 +414,282 @@ def export_scene(depsgraph, *, view_layer=None, selected_only=False, attribute_n
     colors; the rest of the scene still casts and reflects light.  Raises ValueError when
     there is no mesh geometry at all.
     """
-    view_layer = view_layer or depsgraph.view_layer
-    warnings = []
-    vis = Visibility(view_layer)
-    mats = _MaterialTable()
-    sampler = _Sampler(attribute_name, warnings)
-    cache = {}
-    objects = []
-    verts, tris, rho_l, le_l, mid_l, rec_l, rhod_l = [], [], [], [], [], [], []
-    tri_obj_l, poly_l, loops_l, cn_l = [], [], [], []
-    alpha_l = []                # (global triangles, resolved alpha expression)
-    n_verts = n_tris = 0
+    ex = _Exporter(view_layer or depsgraph.view_layer, attribute_name, selected_only, light_only)
+    for item in ex.instances(depsgraph):
+        ex.add(*item)
+    ex.check_objects()
+    return ex.finish(depsgraph, two_sided_emission, two_sided)
 
-    # Curves, text and metaballs also come back as an instance of their own evaluated mesh
-    # (parent: the object itself): read that one only, or their faces would count twice.
-    own_mesh = set()
-    faceless = []               # mesh objects without faces (only vertices or edges)
-    ray_vis_off = []            # objects with Cycles' Shadow or Diffuse ray visibility off
-    for inst in depsgraph.object_instances:
-        if inst.is_instance and inst.parent is not None and inst.object.type == "MESH":
-            p = inst.parent.original
-            if p.type != "MESH" and p.type in MESHLIKE and inst.object.original == p:
-                own_mesh.add(p.as_pointer())
-    for inst in depsgraph.object_instances:
-        ob_eval = inst.object
-        if ob_eval.type not in MESHLIKE:
-            continue
-        is_inst = bool(inst.is_instance)
-        orig = ob_eval.original
-        parent = inst.parent.original if is_inst and inst.parent is not None else None
-        if not is_inst and orig.as_pointer() in own_mesh:
-            continue                                  # its mesh comes as its own instance
-        if is_inst and parent is not None and parent == orig and orig.as_pointer() in own_mesh:
-            is_inst, parent = False, None             # not an instance: the object's own mesh
-        mode, st = _object_settings(orig)
-        if parent is not None:
-            pmode, _ = _object_settings(parent)
-            mode = _stricter(mode, pmode)
-            if not parent.visible_get(view_layer=view_layer):
-                continue
-        else:
-            if not inst.show_self or not orig.visible_get(view_layer=view_layer):
-                continue
-        if mode == "EXCLUDE":
-            continue
-        # As a render would show it (its instancer too, for an instance).
-        if is_inst:
-            if (parent is not None and not vis.take(parent, instancer=True)) \
-                    or not vis.renders(orig, instanced=True):
-                continue
-        elif not vis.take(orig):
-            continue
-        if not (getattr(orig, "visible_shadow", True) and getattr(orig, "visible_diffuse", True)) \
-                and orig.name not in ray_vis_off:
-            ray_vis_off.append(orig.name)
 
-        # Read the evaluated mesh (once per shared mesh).
+class _Exporter:
+    """:func:`export_scene`'s state: the objects read so far, their arrays (one entry per
+    object or instance, concatenated by :meth:`finish`) and the warnings."""
+
+    def __init__(self, view_layer, attribute_name, selected_only, light_only):
+        self.view_layer, self.selected_only, self.light_only = view_layer, selected_only, light_only
+        self.warnings = []
+        self.vis = Visibility(view_layer)
+        self.mats = _MaterialTable()
+        self.sampler = _Sampler(attribute_name, self.warnings)
+        self.cache = {}
+        self.objects = []
+        self.parts = {k: [] for k in ("verts", "tris", "rho", "le", "mid", "rec", "rhod",
+                                      "tri_obj", "poly", "loops", "cn")}
+        self.alpha = []             # (global triangles, resolved alpha expression)
+        self.n_verts = self.n_tris = 0
+        self.faceless = []          # mesh objects without faces (only vertices or edges)
+        self.ray_vis_off = []       # objects with Cycles' Shadow or Diffuse ray visibility off
+
+    @staticmethod
+    def _own_meshes(depsgraph):
+        """Curves, text and metaballs also come back as an instance of their own evaluated
+        mesh (parent: the object itself): read that one only, or their faces would count
+        twice.  The pointers of those objects."""
+        own_mesh = set()
+        for inst in depsgraph.object_instances:
+            if inst.is_instance and inst.parent is not None and inst.object.type == "MESH":
+                p = inst.parent.original
+                if p.type != "MESH" and p.type in MESHLIKE and inst.object.original == p:
+                    own_mesh.add(p.as_pointer())
+        return own_mesh
+
+    def instances(self, depsgraph):
+        """Yields (instance, evaluated object, original, instancer or None, is an instance,
+        mode, object settings) for each object or instance a render would show and the
+        bake takes."""
+        own_mesh = self._own_meshes(depsgraph)
+        view_layer, vis = self.view_layer, self.vis
+        for inst in depsgraph.object_instances:
+            ob_eval = inst.object
+            if ob_eval.type not in MESHLIKE:
+                continue
+            is_inst = bool(inst.is_instance)
+            orig = ob_eval.original
+            parent = inst.parent.original if is_inst and inst.parent is not None else None
+            if not is_inst and orig.as_pointer() in own_mesh:
+                continue                                  # its mesh comes as its own instance
+            if is_inst and parent is not None and parent == orig and orig.as_pointer() in own_mesh:
+                is_inst, parent = False, None             # not an instance: the object's own mesh
+            mode, st = _object_settings(orig)
+            if parent is not None:
+                pmode, _ = _object_settings(parent)
+                mode = _stricter(mode, pmode)
+                if not parent.visible_get(view_layer=view_layer):
+                    continue
+            elif not inst.show_self or not orig.visible_get(view_layer=view_layer):
+                continue
+            if mode == "EXCLUDE":
+                continue
+            # As a render would show it (its instancer too, for an instance).
+            if is_inst:
+                if (parent is not None and not vis.take(parent, instancer=True)) \
+                        or not vis.renders(orig, instanced=True):
+                    continue
+            elif not vis.take(orig):
+                continue
+            if not (getattr(orig, "visible_shadow", True) and getattr(orig, "visible_diffuse", True)) \
+                    and orig.name not in self.ray_vis_off:
+                self.ray_vis_off.append(orig.name)
+            yield inst, ob_eval, orig, parent, is_inst, mode, st
+
+    def add(self, inst, ob_eval, orig, parent, is_inst, mode, st):
+        """Read the evaluated mesh (once per shared mesh) and add its triangles."""
         temp = None
         if ob_eval.type == "MESH":
             me = ob_eval.data
             key = me.as_pointer()
-            md = cache.get(key)
+            md = self.cache.get(key)
             if md is None:
-                md = cache[key] = _MeshData(me)
+                md = self.cache[key] = _MeshData(me)
         else:
             try:
                 temp = ob_eval.to_mesh()
             except RuntimeError:
                 temp = None
             if temp is None:
-                continue
+                return
             md = _MeshData(temp)
         try:
             if md.n_tris == 0:
-                if not is_inst and ob_eval.type == "MESH" and orig.name not in faceless:
-                    faceless.append(orig.name)
-                continue
-            M = np.array(inst.matrix_world, np.float64)
-            wpos = md.positions @ M[:3, :3].T + M[:3, 3]
-            if not np.isfinite(wpos).all():
-                bad = int(np.count_nonzero(~np.isfinite(wpos).all(axis=1)))
-                raise ValueError(f"object '{orig.name}' has {bad} vertices at NaN or infinite "
-                                 "coordinates (or an infinite transform): fix them, or set the "
-                                 "object to Exclude in the Radiosity panel")
-            tri_v = md.tris
-            loops = md.loops
-            mirrored = np.linalg.det(M[:3, :3]) < 0
-            if mirrored:                      # keep normals pointing outward
-                tri_v = tri_v[:, [0, 2, 1]]
-                loops = loops[:, [0, 2, 1]]
-            nt = md.n_tris
-
-            # Materials, per slot (a loop over materials, not faces).
-            slots = [s.material for s in ob_eval.material_slots]
-            if not slots and ob_eval.type == "MESH":
-                slots = list(ob_eval.data.materials)
-            rho = np.empty((nt, 3))
-            rho_d = np.empty((nt, 3))
-            le = np.empty((nt, 3))
-            mid = np.zeros(nt, np.int64)
-            textured = []            # (triangles, their colors per corner) of textured slots
-            if not slots:
-                slot_of_tri = np.zeros(nt, np.int64)
-                slots = [None]
-            else:
-                slot_of_tri = np.clip(md.tri_material, 0, len(slots) - 1)
-            for s, mat in enumerate(slots):
-                sel = np.flatnonzero(slot_of_tri == s) if len(slots) > 1 else np.arange(nt)
-                if len(sel) == 0:
-                    continue
-                gid, info = mats.get(mat)
-                sample = sampler.bind(md, sel)
-                rho[sel] = evaluate(info.reflectance, len(sel), sample)
-                rho_d[sel] = (rho[sel] if info.display is None
-                              else evaluate(info.display, len(sel), sample))
-                shown = info.reflectance if info.display is None else info.display
-                if any(srcs for _, srcs in shown):
-                    # Textures and color attributes: the baked colors read them at each
-                    # corner, as Cycles' bake reads them at each vertex.
-                    textured.append((sel, evaluate(
-                        shown, 3 * len(sel), sampler.bind(md, sel, corners=True)).reshape(-1, 3, 3)))
-                le[sel] = evaluate(info.emission, len(sel), sample)
-                mid[sel] = gid
-                if info.alpha is not None:
-                    alpha_l.append((sel + n_tris, sampler.resolve(info.alpha, md, sel, mirrored)))
-            if st is not None and st.override_reflectance:
-                rho[:] = np.asarray(st.reflectance, np.float64)
-                rho_d[:] = rho
-                textured = []
-            if light_only:                    # shown as a white surface would show it
-                rho_d[:] = 1.0
-                textured = []
-            if st is not None and st.override_emission:
-                le[:] = np.asarray(st.emission, np.float64) * st.emission_strength
-            np.clip(rho, 0.0, 1.0, out=rho)
-            np.clip(rho_d, 0.0, 1.0, out=rho_d)
-            np.maximum(le, 0.0, out=le)
-            receives = mode == "INCLUDE"
-            if not receives:   # occluder only: blocks light, reflects and emits nothing
-                rho[:] = 0.0
-                rho_d[:] = 0.0
-                le[:] = 0.0
-                textured = []
-            rho_dc = None
-            if textured:
-                rho_dc = np.repeat(rho_d[:, None, :], 3, axis=1)
-                for sel, vals in textured:
-                    rho_dc[sel] = np.clip(vals, 0.0, 1.0)
-                if mirrored:                                     # corners as in tri_v
-                    rho_dc = rho_dc[:, [0, 2, 1]]
-
-            if is_inst:
-                name = parent.name if parent is not None else orig.name
-                label = f"{name} (instance of {orig.name})"
-                mesh_name = ""
-            else:
-                name = label = orig.name
-                mesh_name = orig.data.name if orig.type == "MESH" and orig.data is not None else ""
-            entry = ExportedObject(name=name, label=label, mesh=mesh_name, instance=is_inst, mode=mode,
-                                   tri_start=n_tris, tri_stop=n_tris + nt,
-                                   vert_start=n_verts, vert_stop=n_verts + md.n_verts,
-                                   corners=md.n_corners)
-            if not is_inst:
-                _decide_write(entry, orig, selected_only, view_layer)
-            objects.append(entry)
-            verts.append(wpos)
-            tris.append(tri_v.astype(np.int64) + n_verts)
-            rho_l.append(rho)
-            rhod_l.append(rho_d if rho_dc is None else rho_dc)
-            le_l.append(le)
-            mid_l.append(mid)
-            rec_l.append(np.full(nt, receives))
-            tri_obj_l.append(np.full(nt, len(objects) - 1, np.int32))
-            poly_l.append(md.polys)
-            loops_l.append(loops)
-            cn_l.append(_world_corner_normals(md, loops, M, nt))
-            n_verts += md.n_verts
-            n_tris += nt
+                if not is_inst and ob_eval.type == "MESH" and orig.name not in self.faceless:
+                    self.faceless.append(orig.name)
+                return
+            self._add_mesh(md, inst, ob_eval, orig, parent, is_inst, mode, st)
         finally:
             if temp is not None:
                 ob_eval.to_mesh_clear()
 
-    warnings.extend(vis.warnings(MESHLIKE))
-    if faceless:
-        warnings.append("left out, no faces (only vertices or edges, or empty): "
-                        + ", ".join(faceless))
-    if ray_vis_off:
-        warnings.append("Shadow or Diffuse ray visibility (Object > Visibility) is not "
-                        "followed: these still cast shadows and reflect light: "
-                        + ", ".join(ray_vis_off))
-    if not objects:
-        raise ValueError("no mesh objects to bake: the view layer has no visible, included "
-                         "mesh geometry" + "".join(f" ({w})" for w in vis.warnings(MESHLIKE)))
-    _dedupe_shared_meshes(objects, warnings)
-    if mats.not_understood:
-        warnings.insert(0, "materials not understood, using their viewport color: "
-                        + ", ".join(sorted(set(mats.not_understood))))
-    if mats.unread:
-        warnings.insert(0, "material inputs driven by nodes the bake does not read (their own "
-                        "values used): " + ", ".join(mats.unread))
-    _warn_skipped(objects, warnings)
+    def _add_mesh(self, md, inst, ob_eval, orig, parent, is_inst, mode, st):
+        M = np.array(inst.matrix_world, np.float64)
+        wpos = md.positions @ M[:3, :3].T + M[:3, 3]
+        if not np.isfinite(wpos).all():
+            bad = int(np.count_nonzero(~np.isfinite(wpos).all(axis=1)))
+            raise ValueError(f"object '{orig.name}' has {bad} vertices at NaN or infinite "
+                             "coordinates (or an infinite transform): fix them, or set the "
+                             "object to Exclude in the Radiosity panel")
+        tri_v = md.tris
+        loops = md.loops
+        mirrored = np.linalg.det(M[:3, :3]) < 0
+        if mirrored:                      # keep normals pointing outward
+            tri_v = tri_v[:, [0, 2, 1]]
+            loops = loops[:, [0, 2, 1]]
+        nt = md.n_tris
+        rho, rho_d, le, mid, textured = self._slot_colors(md, ob_eval, mirrored)
+        receives = mode == "INCLUDE"
+        rho_d = _shown_colors(rho, rho_d, le, textured, st, self.light_only, receives, mirrored)
+        entry = self._entry(orig, parent, is_inst, mode, md)
+        self.objects.append(entry)
+        p = self.parts
+        p["verts"].append(wpos)
+        p["tris"].append(tri_v.astype(np.int64) + self.n_verts)
+        p["rho"].append(rho)
+        p["rhod"].append(rho_d)
+        p["le"].append(le)
+        p["mid"].append(mid)
+        p["rec"].append(np.full(nt, receives))
+        p["tri_obj"].append(np.full(nt, len(self.objects) - 1, np.int32))
+        p["poly"].append(md.polys)
+        p["loops"].append(loops)
+        p["cn"].append(_world_corner_normals(md, loops, M, nt))
+        self.n_verts += md.n_verts
+        self.n_tris += nt
 
-    lights = _lights.export_lights(depsgraph, view_layer, warnings)
-    scene_bl = getattr(depsgraph, "scene", None)
-    sky = _lights.world_radiance(scene_bl.world if scene_bl is not None else None, warnings)
-    le = np.concatenate(le_l)
-    alpha = None
-    if alpha_l:
-        hit_alpha = _HitAlpha(n_tris)
-        for tris_a, expr in alpha_l:
-            hit_alpha.add(tris_a, expr)
-        alpha = AlphaCutout(hit_alpha.group >= 0, hit_alpha.lookup)
-    scene = PatchScene(np.concatenate(verts), np.concatenate(tris), np.concatenate(rho_l), le,
-                       material_index=np.concatenate(mid_l), receives=np.concatenate(rec_l),
-                       lights=lights, sky=sky, two_sided_emission=two_sided_emission,
-                       two_sided=two_sided,
-                       display_reflectance=_display_reflectance(rhod_l), alpha=alpha,
-                       corner_normal=np.concatenate(cn_l))
-    emap = ExportMap(objects=objects, tri_object=np.concatenate(tri_obj_l),
-                     tri_polygon=np.concatenate(poly_l), tri_loops=np.concatenate(loops_l),
-                     materials=mats.names, warnings=warnings,
-                     emissive_triangles=int(np.count_nonzero(le.max(axis=1) > 0)),
-                     lights=len(lights), sky=sky)
-    return scene, emap
+    def _slot_colors(self, md, ob_eval, mirrored):
+        """Per triangle: reflectance, display reflectance, emission, material index, and
+        the (triangles, colors per corner) of textured slots.  A loop over material
+        slots, not faces."""
+        nt = md.n_tris
+        slots = [s.material for s in ob_eval.material_slots]
+        if not slots and ob_eval.type == "MESH":
+            slots = list(ob_eval.data.materials)
+        rho = np.empty((nt, 3))
+        rho_d = np.empty((nt, 3))
+        le = np.empty((nt, 3))
+        mid = np.zeros(nt, np.int64)
+        textured = []
+        if not slots:
+            slot_of_tri = np.zeros(nt, np.int64)
+            slots = [None]
+        else:
+            slot_of_tri = np.clip(md.tri_material, 0, len(slots) - 1)
+        for s, mat in enumerate(slots):
+            sel = np.flatnonzero(slot_of_tri == s) if len(slots) > 1 else np.arange(nt)
+            if len(sel) == 0:
+                continue
+            gid, info = self.mats.get(mat)
+            sample = self.sampler.bind(md, sel)
+            rho[sel] = evaluate(info.reflectance, len(sel), sample)
+            rho_d[sel] = (rho[sel] if info.display is None
+                          else evaluate(info.display, len(sel), sample))
+            shown = info.reflectance if info.display is None else info.display
+            if any(srcs for _, srcs in shown):
+                # Textures and color attributes: the baked colors read them at each
+                # corner, as Cycles' bake reads them at each vertex.
+                textured.append((sel, evaluate(
+                    shown, 3 * len(sel), self.sampler.bind(md, sel, corners=True)).reshape(-1, 3, 3)))
+            le[sel] = evaluate(info.emission, len(sel), sample)
+            mid[sel] = gid
+            if info.alpha is not None:
+                self.alpha.append((sel + self.n_tris, self.sampler.resolve(info.alpha, md, sel, mirrored)))
+        return rho, rho_d, le, mid, textured
+
+    def _entry(self, orig, parent, is_inst, mode, md):
+        if is_inst:
+            name = parent.name if parent is not None else orig.name
+            label = f"{name} (instance of {orig.name})"
+            mesh_name = ""
+        else:
+            name = label = orig.name
+            mesh_name = orig.data.name if orig.type == "MESH" and orig.data is not None else ""
+        entry = ExportedObject(name=name, label=label, mesh=mesh_name, instance=is_inst, mode=mode,
+                               tri_start=self.n_tris, tri_stop=self.n_tris + md.n_tris,
+                               vert_start=self.n_verts, vert_stop=self.n_verts + md.n_verts,
+                               corners=md.n_corners)
+        if not is_inst:
+            _decide_write(entry, orig, self.selected_only, self.view_layer)
+        return entry
+
+    def check_objects(self):
+        """The warnings about what was left out, not understood or not baked; raises when
+        there is nothing to bake."""
+        warnings, vis, mats = self.warnings, self.vis, self.mats
+        warnings.extend(vis.warnings(MESHLIKE))
+        if self.faceless:
+            warnings.append("left out, no faces (only vertices or edges, or empty): "
+                            + ", ".join(self.faceless))
+        if self.ray_vis_off:
+            warnings.append("Shadow or Diffuse ray visibility (Object > Visibility) is not "
+                            "followed: these still cast shadows and reflect light: "
+                            + ", ".join(self.ray_vis_off))
+        if not self.objects:
+            raise ValueError("no mesh objects to bake: the view layer has no visible, included "
+                             "mesh geometry" + "".join(f" ({w})" for w in vis.warnings(MESHLIKE)))
+        _dedupe_shared_meshes(self.objects, warnings)
+        if mats.not_understood:
+            warnings.insert(0, "materials not understood, using their viewport color: "
+                            + ", ".join(sorted(set(mats.not_understood))))
+        if mats.unread:
+            warnings.insert(0, "material inputs driven by nodes the bake does not read (their own "
+                            "values used): " + ", ".join(mats.unread))
+        _warn_skipped(self.objects, warnings)
+
+    def finish(self, depsgraph, two_sided_emission, two_sided):
+        """(PatchScene, ExportMap) with the scene's lights and sky."""
+        warnings, p = self.warnings, self.parts
+        lights = _lights.export_lights(depsgraph, self.view_layer, warnings)
+        scene_bl = getattr(depsgraph, "scene", None)
+        sky = _lights.world_radiance(scene_bl.world if scene_bl is not None else None, warnings)
+        le = np.concatenate(p["le"])
+        alpha = None
+        if self.alpha:
+            hit_alpha = _HitAlpha(self.n_tris)
+            for tris_a, expr in self.alpha:
+                hit_alpha.add(tris_a, expr)
+            alpha = AlphaCutout(hit_alpha.group >= 0, hit_alpha.lookup)
+        scene = PatchScene(np.concatenate(p["verts"]), np.concatenate(p["tris"]),
+                           np.concatenate(p["rho"]), le,
+                           material_index=np.concatenate(p["mid"]), receives=np.concatenate(p["rec"]),
+                           lights=lights, sky=sky, two_sided_emission=two_sided_emission,
+                           two_sided=two_sided,
+                           display_reflectance=_display_reflectance(p["rhod"]), alpha=alpha,
+                           corner_normal=np.concatenate(p["cn"]))
+        emap = ExportMap(objects=self.objects, tri_object=np.concatenate(p["tri_obj"]),
+                         tri_polygon=np.concatenate(p["poly"]), tri_loops=np.concatenate(p["loops"]),
+                         materials=self.mats.names, warnings=warnings,
+                         emissive_triangles=int(np.count_nonzero(le.max(axis=1) > 0)),
+                         lights=len(lights), sky=sky)
+        return scene, emap
+
+
+def _shown_colors(rho, rho_d, le, textured, st, light_only, receives, mirrored):
+    """The object's overrides, light-only and occluder rules applied to ``rho``, ``rho_d``
+    and ``le`` (in place, clipped); returns the display reflectance to keep: ``rho_d``, or
+    (nt,3,3) per corner where a slot is textured."""
+    if st is not None and st.override_reflectance:
+        rho[:] = np.asarray(st.reflectance, np.float64)
+        rho_d[:] = rho
+        textured = []
+    if light_only:                    # shown as a white surface would show it
+        rho_d[:] = 1.0
+        textured = []
+    if st is not None and st.override_emission:
+        le[:] = np.asarray(st.emission, np.float64) * st.emission_strength
+    np.clip(rho, 0.0, 1.0, out=rho)
+    np.clip(rho_d, 0.0, 1.0, out=rho_d)
+    np.maximum(le, 0.0, out=le)
+    if not receives:   # occluder only: blocks light, reflects and emits nothing
+        rho[:] = 0.0
+        rho_d[:] = 0.0
+        le[:] = 0.0
+        textured = []
+    if not textured:
+        return rho_d
+    rho_dc = np.repeat(rho_d[:, None, :], 3, axis=1)
+    for sel, vals in textured:
+        rho_dc[sel] = np.clip(vals, 0.0, 1.0)
+    if mirrored:                                     # corners as in tri_v
+        rho_dc = rho_dc[:, [0, 2, 1]]
+    return rho_dc
 
 
 def _world_corner_normals(md, loops, M, nt):
