@@ -203,132 +203,40 @@ def save_atomic(bpy, target, backup=False):
                     pass
 
 
+class _Exit(Exception):
+    """Leave :func:`main` with this exit code (its message already said)."""
+
+    def __init__(self, code):
+        super().__init__(code)
+        self.code = code
+
+
+def _fail(msg, code=EXIT_USAGE):
+    _say(msg)
+    return _Exit(code)
+
+
 def main(argv=None):
     args = build_parser().parse_args(_argv(argv))
-    if args.output and args.in_place:
-        _say("error: --output and --in-place exclude each other")
-        return EXIT_USAGE
     try:
-        import bpy
-    except ImportError as exc:
-        _say(f"error: bpy is not available ({exc}); run inside Blender or install the bpy wheel")
-        return EXIT_USAGE
-    if __package__:
-        from . import register
-        from .blender import pipeline
-    else:
-        from radiosity_addon import register
-        from radiosity_addon.blender import pipeline
-
-    if args.blend:
-        path = os.path.abspath(args.blend)
-        if os.path.isdir(path):
-            _say(f"error: {args.blend} is a folder, not a .blend file")
-            return EXIT_USAGE
-        if not os.path.isfile(path):
-            _say(f"error: file not found: {args.blend}" if not os.path.lexists(path) else
-                 f"error: {args.blend} is not a regular file")
-            return EXIT_USAGE
-        try:
-            bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
-        except RuntimeError as exc:
-            _say(f"error: cannot open {args.blend}: {str(exc).strip().splitlines()[-1]}")
-            return EXIT_USAGE
-    elif not bpy.data.filepath:
-        _say("error: no .blend file given")
-        return EXIT_USAGE
-    src = bpy.data.filepath
-    if not hasattr(bpy.types.Scene, "radiosity"):
-        register()
-
-    scene = bpy.context.scene
-    if args.scene:
-        scene = bpy.data.scenes.get(args.scene)
-        if scene is None:
-            _say(f"error: no scene named {args.scene!r} in {os.path.basename(src)}")
-            return EXIT_USAGE
-    view_layer = bpy.context.view_layer if scene == bpy.context.scene else scene.view_layers[0]
-    settings = pipeline.BakeSettings.from_scene(scene, **settings_overrides(args))
-    # Bad settings and unwritable paths fail now, before the bake, not after it.
-    try:
-        settings.validate()
-    except pipeline.BakeError as exc:
-        _say(f"error: {exc}")
-        if args.report and not _unwritable(args.report):
-            _write_report(args.report, {"ok": False, "error": str(exc), "input": src})
-        return EXIT_USAGE
-    if args.export_gltf and args.gltf_colors != "float" and not args.export_gltf.lower().endswith(".glb"):
-        _say("error: --gltf-colors 16bit/8bit need a .glb file for --export-gltf")
-        return EXIT_USAGE
-    if args.output and os.path.abspath(args.output) == os.path.abspath(src) and not args.in_place:
-        _say("error: --output is the input file; pass --in-place to overwrite it")
-        return EXIT_USAGE
-    for opt, target in (("--output", args.output), ("--report", args.report),
-                        ("--export-gltf", args.export_gltf)):
-        problem = _unwritable(target)
-        if problem:
-            _say(f"error: {opt} {target}: {problem}")
-            return EXIT_USAGE
-
-    last = [0.0, ""]
-
-    def progress(info):
-        now = time.perf_counter()
-        step = getattr(info, "step", "solve")
-        # A line every 2 s, and one as each part of the bake begins.
-        if not args.quiet and (now - last[0] >= 2.0 or step != last[1]):
-            last[0], last[1] = now, step
-            _say(progress_line(info, settings.tolerance, settings.max_seconds))
-        return None
-
-    t0 = time.perf_counter()
-    try:
-        report = pipeline.bake(scene, view_layer, settings, progress)
-    except pipeline.BakeError as exc:
-        _say(f"error: {exc}")
-        if args.report:
-            _write_report(args.report, {"ok": False, "error": str(exc), "input": src})
-        return EXIT_FAILED
-    except KeyboardInterrupt:
-        _say("error: interrupted; nothing saved")
-        if args.report:
-            _write_report(args.report, {"ok": False, "error": "interrupted", "interrupted": True,
-                                        "input": src, "output": None})
-        return EXIT_INTERRUPTED
-    for w in report.warnings:
-        _say(f"warning: {w}")
-    saved = None
-    with _HeldSignals() as held:
-        try:
-            if args.output:
-                saved = os.path.abspath(args.output)
-                save_atomic(bpy, saved)
-            elif args.in_place:
-                saved = src
-                versions = getattr(getattr(bpy.context.preferences, "filepaths", None), "save_version", 0)
-                save_atomic(bpy, src, backup=bool(versions))
-            else:
-                _say("note: nothing saved (pass --output FILE or --in-place)")
-        except (RuntimeError, OSError) as exc:
-            _say(f"error: cannot save {saved}: {str(exc).strip().splitlines()[-1]}")
-            return EXIT_FAILED
-    gltf_result = None
-    if args.export_gltf and not held.got:
-        if __package__:
-            from .blender import gltf as _gltf
-        else:
-            from radiosity_addon.blender import gltf as _gltf
-        try:
-            gltf_result = _gltf.export_gltf(
-                args.export_gltf, scene, view_layer, attribute_name=settings.attribute_name,
-                content=settings.content, selected_only=settings.selected_only,
-                colors={"float": "FLOAT", "16bit": "UNORM16", "8bit": "UNORM8"}[args.gltf_colors])
-        except _gltf.GltfError as exc:
-            _say(f"error: {exc}")
-            return EXIT_FAILED
-        for w in gltf_result["warnings"]:
+        bpy, register, pipeline = _import_blender(args)
+        src = _open_blend(bpy, args)
+        if not hasattr(bpy.types.Scene, "radiosity"):
+            register()
+        scene, view_layer = _choose_scene(bpy, args, src)
+        settings = pipeline.BakeSettings.from_scene(scene, **settings_overrides(args))
+        _check_before_bake(pipeline, args, settings, src)
+        t0 = time.perf_counter()
+        report = _bake(pipeline, scene, view_layer, settings, args, src)
+        for w in report.warnings:
             _say(f"warning: {w}")
-        _say(f"exported glTF {gltf_result['path']}")
+        with _HeldSignals() as held:
+            saved = _save(bpy, args, src)
+        gltf_result = None
+        if args.export_gltf and not held.got:
+            gltf_result = _export_gltf(args, scene, view_layer, settings)
+    except _Exit as done:
+        return done.code
     if args.report:
         data = dict(report.to_dict(), ok=held.got is None, input=src, output=saved, gltf=gltf_result,
                     total_seconds=time.perf_counter() - t0,
@@ -342,6 +250,140 @@ def main(argv=None):
                                      if saved else ""))
         return EXIT_INTERRUPTED
     return EXIT_OK
+
+
+def _import_blender(args):
+    """(bpy, register, pipeline), or _Exit when bpy is missing or the options clash."""
+    if args.output and args.in_place:
+        raise _fail("error: --output and --in-place exclude each other")
+    try:
+        import bpy
+    except ImportError as exc:
+        raise _fail(f"error: bpy is not available ({exc}); run inside Blender or install the bpy wheel")
+    if __package__:
+        from . import register
+        from .blender import pipeline
+    else:
+        from radiosity_addon import register
+        from radiosity_addon.blender import pipeline
+    return bpy, register, pipeline
+
+
+def _open_blend(bpy, args):
+    """Open ``args.blend`` (or keep the file Blender has loaded): its path."""
+    if args.blend:
+        path = os.path.abspath(args.blend)
+        if os.path.isdir(path):
+            raise _fail(f"error: {args.blend} is a folder, not a .blend file")
+        if not os.path.isfile(path):
+            raise _fail(f"error: file not found: {args.blend}" if not os.path.lexists(path) else
+                        f"error: {args.blend} is not a regular file")
+        try:
+            bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
+        except RuntimeError as exc:
+            raise _fail(f"error: cannot open {args.blend}: {str(exc).strip().splitlines()[-1]}")
+    elif not bpy.data.filepath:
+        raise _fail("error: no .blend file given")
+    return bpy.data.filepath
+
+
+def _choose_scene(bpy, args, src):
+    """(scene, view layer) to bake: ``--scene`` or the file's active one."""
+    scene = bpy.context.scene
+    if args.scene:
+        scene = bpy.data.scenes.get(args.scene)
+        if scene is None:
+            raise _fail(f"error: no scene named {args.scene!r} in {os.path.basename(src)}")
+    view_layer = bpy.context.view_layer if scene == bpy.context.scene else scene.view_layers[0]
+    return scene, view_layer
+
+
+def _check_before_bake(pipeline, args, settings, src):
+    """Bad settings and unwritable paths fail now, before the bake, not after it."""
+    try:
+        settings.validate()
+    except pipeline.BakeError as exc:
+        _say(f"error: {exc}")
+        if args.report and not _unwritable(args.report):
+            _write_report(args.report, {"ok": False, "error": str(exc), "input": src})
+        raise _Exit(EXIT_USAGE)
+    if args.export_gltf and args.gltf_colors != "float" and not args.export_gltf.lower().endswith(".glb"):
+        raise _fail("error: --gltf-colors 16bit/8bit need a .glb file for --export-gltf")
+    if args.output and os.path.abspath(args.output) == os.path.abspath(src) and not args.in_place:
+        raise _fail("error: --output is the input file; pass --in-place to overwrite it")
+    for opt, target in (("--output", args.output), ("--report", args.report),
+                        ("--export-gltf", args.export_gltf)):
+        problem = _unwritable(target)
+        if problem:
+            raise _fail(f"error: {opt} {target}: {problem}")
+
+
+def _progress_printer(args, settings):
+    """The bake's progress callback: a line every 2 s, and one as each part begins."""
+    last = [0.0, ""]
+
+    def progress(info):
+        now = time.perf_counter()
+        step = getattr(info, "step", "solve")
+        if not args.quiet and (now - last[0] >= 2.0 or step != last[1]):
+            last[0], last[1] = now, step
+            _say(progress_line(info, settings.tolerance, settings.max_seconds))
+        return None
+    return progress
+
+
+def _bake(pipeline, scene, view_layer, settings, args, src):
+    """The bake's report; a failed or interrupted bake writes its report and exits."""
+    try:
+        return pipeline.bake(scene, view_layer, settings, _progress_printer(args, settings))
+    except pipeline.BakeError as exc:
+        _say(f"error: {exc}")
+        if args.report:
+            _write_report(args.report, {"ok": False, "error": str(exc), "input": src})
+        raise _Exit(EXIT_FAILED)
+    except KeyboardInterrupt:
+        _say("error: interrupted; nothing saved")
+        if args.report:
+            _write_report(args.report, {"ok": False, "error": "interrupted", "interrupted": True,
+                                        "input": src, "output": None})
+        raise _Exit(EXIT_INTERRUPTED)
+
+
+def _save(bpy, args, src):
+    """Save the baked file (``--output`` or ``--in-place``): its path, or None."""
+    saved = None
+    try:
+        if args.output:
+            saved = os.path.abspath(args.output)
+            save_atomic(bpy, saved)
+        elif args.in_place:
+            saved = src
+            versions = getattr(getattr(bpy.context.preferences, "filepaths", None), "save_version", 0)
+            save_atomic(bpy, src, backup=bool(versions))
+        else:
+            _say("note: nothing saved (pass --output FILE or --in-place)")
+    except (RuntimeError, OSError) as exc:
+        raise _fail(f"error: cannot save {saved}: {str(exc).strip().splitlines()[-1]}", EXIT_FAILED)
+    return saved
+
+
+def _export_gltf(args, scene, view_layer, settings):
+    """``--export-gltf``: the exporter's result (path, warnings, ...)."""
+    if __package__:
+        from .blender import gltf as _gltf
+    else:
+        from radiosity_addon.blender import gltf as _gltf
+    try:
+        gltf_result = _gltf.export_gltf(
+            args.export_gltf, scene, view_layer, attribute_name=settings.attribute_name,
+            content=settings.content, selected_only=settings.selected_only,
+            colors={"float": "FLOAT", "16bit": "UNORM16", "8bit": "UNORM8"}[args.gltf_colors])
+    except _gltf.GltfError as exc:
+        raise _fail(f"error: {exc}", EXIT_FAILED)
+    for w in gltf_result["warnings"]:
+        _say(f"warning: {w}")
+    _say(f"exported glTF {gltf_result['path']}")
+    return gltf_result
 
 
 def run(argv=None):
