@@ -229,52 +229,60 @@ def _unlit_material(name, attribute, base=None, alpha=None):
     attr.layer_name = attribute
     color = attr.outputs["Color"]
     if base is not None:
-        coef, tex_node = base
-        if tex_node is not None:
-            tex = nt.nodes.new("ShaderNodeTexImage")
-            tex.image = tex_node.image
-            tex.interpolation = tex_node.interpolation
-            tex.extension = tex_node.extension
-            src = _materials._linked_from(tex_node.inputs["Vector"])
-            if src is not None and src[0].bl_idname == "ShaderNodeUVMap":
-                uv = nt.nodes.new("ShaderNodeUVMap")
-                uv.uv_map = src[0].uv_map
-                nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])
-            color = _multiply(nt, tex.outputs["Color"], color)
-        if not np.allclose(coef, 1.0):
-            rgb = nt.nodes.new("ShaderNodeRGB")
-            rgb.outputs[0].default_value = (*np.clip(coef, 0.0, None)[:3], 1.0)
-            color = _multiply(nt, color, rgb.outputs[0])
+        color = _times_base_color(nt, color, *base)
     if alpha is None:
         nt.links.new(color, bg.inputs["Color"])
         nt.links.new(bg.outputs["Background"], out.inputs["Surface"])
     else:
         nt.nodes.remove(bg)
-        image, uvname, interp, ext = alpha
-        tex = next((n for n in _image_nodes(nt) if n.image == image), None)
-        if tex is None:
-            tex = nt.nodes.new("ShaderNodeTexImage")
-            tex.image, tex.interpolation, tex.extension = image, interp, ext
-            if uvname:
-                uv = nt.nodes.new("ShaderNodeUVMap")
-                uv.uv_map = uvname
-                nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])
-        # Output <- Mix(alpha, Transparent, Mix(Is Camera Ray, Transparent, Emission(color))):
-        # the exporter's alpha and "light path" unlit patterns, which it reads together.
-        emit = nt.nodes.new("ShaderNodeEmission")
-        nt.links.new(color, emit.inputs["Color"])
-        path = nt.nodes.new("ShaderNodeLightPath")
-        camera = nt.nodes.new("ShaderNodeMixShader")
-        nt.links.new(path.outputs["Is Camera Ray"], camera.inputs[0])
-        nt.links.new(nt.nodes.new("ShaderNodeBsdfTransparent").outputs[0], camera.inputs[1])
-        nt.links.new(emit.outputs[0], camera.inputs[2])
-        mix = nt.nodes.new("ShaderNodeMixShader")
-        nt.links.new(tex.outputs["Alpha"], mix.inputs[0])
-        nt.links.new(nt.nodes.new("ShaderNodeBsdfTransparent").outputs[0], mix.inputs[1])
-        nt.links.new(camera.outputs[0], mix.inputs[2])
-        nt.links.new(mix.outputs[0], out.inputs["Surface"])
+        _cut_out_by_alpha(nt, color, out, *alpha)
     out.is_active_output = True
     return mat
+
+
+def _times_base_color(nt, color, coef, tex_node):
+    """``color`` x the image of ``tex_node`` (a copy, with its UV map) x ``coef``."""
+    if tex_node is not None:
+        tex = nt.nodes.new("ShaderNodeTexImage")
+        tex.image = tex_node.image
+        tex.interpolation = tex_node.interpolation
+        tex.extension = tex_node.extension
+        src = _materials._linked_from(tex_node.inputs["Vector"])
+        if src is not None and src[0].bl_idname == "ShaderNodeUVMap":
+            uv = nt.nodes.new("ShaderNodeUVMap")
+            uv.uv_map = src[0].uv_map
+            nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])
+        color = _multiply(nt, tex.outputs["Color"], color)
+    if not np.allclose(coef, 1.0):
+        rgb = nt.nodes.new("ShaderNodeRGB")
+        rgb.outputs[0].default_value = (*np.clip(coef, 0.0, None)[:3], 1.0)
+        color = _multiply(nt, color, rgb.outputs[0])
+    return color
+
+
+def _cut_out_by_alpha(nt, color, out, image, uvname, interp, ext):
+    """Output <- Mix(alpha, Transparent, Mix(Is Camera Ray, Transparent, Emission(color))):
+    the exporter's alpha and "light path" unlit patterns, which it reads together."""
+    tex = next((n for n in _image_nodes(nt) if n.image == image), None)
+    if tex is None:
+        tex = nt.nodes.new("ShaderNodeTexImage")
+        tex.image, tex.interpolation, tex.extension = image, interp, ext
+        if uvname:
+            uv = nt.nodes.new("ShaderNodeUVMap")
+            uv.uv_map = uvname
+            nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])
+    emit = nt.nodes.new("ShaderNodeEmission")
+    nt.links.new(color, emit.inputs["Color"])
+    path = nt.nodes.new("ShaderNodeLightPath")
+    camera = nt.nodes.new("ShaderNodeMixShader")
+    nt.links.new(path.outputs["Is Camera Ray"], camera.inputs[0])
+    nt.links.new(nt.nodes.new("ShaderNodeBsdfTransparent").outputs[0], camera.inputs[1])
+    nt.links.new(emit.outputs[0], camera.inputs[2])
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    nt.links.new(tex.outputs["Alpha"], mix.inputs[0])
+    nt.links.new(nt.nodes.new("ShaderNodeBsdfTransparent").outputs[0], mix.inputs[1])
+    nt.links.new(camera.outputs[0], mix.inputs[2])
+    nt.links.new(mix.outputs[0], out.inputs["Surface"])
 
 
 def _multiply(nt, a, b):
@@ -340,53 +348,106 @@ def export_gltf(filepath, scene=None, view_layer=None, *, attribute_name="Radios
     targets = baked_objects(view_layer, attribute_name, selected_only)
     if not targets:
         raise GltfError(f"no visible mesh has the baked attribute '{attribute_name}': bake first")
-    warnings = []
-    temp = {}                       # original material pointer (or None) -> temp material
-    slots_saved = []                # (object, slot index, material, link)
-    appended = []                   # meshes that got a temporary slot
-    attrs_saved = []
-    meshes = []
-    sel_saved = [(ob, ob.select_get(view_layer=view_layer)) for ob in view_layer.objects if ob is not None]
-    active_saved = view_layer.objects.active
-    simplified = []
-    no_alpha = []
+    mats = _TempMaterials(attribute_name, content)
+    state = _ExportState(view_layer, targets)
+    opts = _exporter_options(filepath)
+    state.save_slots()               # every slot as it is now, before any is changed
+    try:
+        state.apply(mats, scene)
+        try:
+            with bpy.context.temp_override(scene=scene, view_layer=view_layer):
+                bpy.ops.export_scene.gltf(**opts)
+        except RuntimeError as exc:
+            raise GltfError(f"Blender's glTF exporter failed: {str(exc).strip().splitlines()[-1]}") from None
+    finally:
+        state.restore(mats)
+    warnings = mats.warnings()
+    result = {"path": os.path.abspath(filepath), "objects": [ob.name for ob in targets],
+              "materials": len(mats.temp), "colors": colors, "exposure": 0.0, "warnings": warnings}
+    if filepath.lower().endswith(".glb"):
+        result["exposure"] = _check_glb(filepath, colors, warnings)
+    return result
 
-    def temp_for(mat):
+
+class _TempMaterials:
+    """One temporary unlit material per original material (or None), made on first use;
+    remembers what could not be carried over (for the warnings)."""
+
+    def __init__(self, attribute_name, content):
+        self.attribute_name, self.content = attribute_name, content
+        self.temp = {}              # original material pointer (or None) -> temp material
+        self.simplified = []
+        self.no_alpha = []
+
+    def get(self, mat):
         key = None if mat is None else mat.as_pointer()
-        if key not in temp:
+        if key not in self.temp:
             base = None
-            if content == "LIGHT":
+            if self.content == "LIGHT":
                 base = _base_color(mat)
                 if base is None:
                     base = (np.ones(3), None)
-                    simplified.append(mat.name)
+                    self.simplified.append(mat.name)
             alpha = _alpha_image(mat)
-            if alpha is not None and (content != "LIGHT" or alpha == "other"):
-                no_alpha.append(mat.name)
+            if alpha is not None and (self.content != "LIGHT" or alpha == "other"):
+                self.no_alpha.append(mat.name)
                 alpha = None
             name = f"{mat.name if mat is not None else 'Baked'} ({_TAG})"
-            temp[key] = _unlit_material(name, attribute_name, base, alpha)
-        return temp[key]
+            self.temp[key] = _unlit_material(name, self.attribute_name, base, alpha)
+        return self.temp[key]
 
-    opts = _exporter_options(filepath)
-    # Every slot as it is now, before any is changed (meshes may be shared).
-    for ob in targets:
-        for i, slot in enumerate(ob.material_slots):
-            slots_saved.append((ob, i, slot.material, slot.link))
-    try:
+    def remove_all(self):
+        for mat in self.temp.values():
+            bpy.data.materials.remove(mat)
+
+    def warnings(self):
+        out = []
+        if self.simplified:
+            out.append("glTF: base color not a constant or one image texture, exported as white "
+                       "(the baked light alone): " + ", ".join(sorted(set(self.simplified))))
+        if self.no_alpha:
+            out.append("glTF: alpha cut-outs are exported with Light Only bakes (as the base "
+                       "color texture's alpha) only; opaque here: " + ", ".join(sorted(set(self.no_alpha))))
+        return out
+
+
+class _ExportState:
+    """What the export changes on the baked objects -- material slots, a temporary slot
+    on meshes without one, the active and render color attributes, the selection -- and
+    puts back (:meth:`restore`)."""
+
+    def __init__(self, view_layer, targets):
+        self.view_layer, self.targets = view_layer, targets
+        self.slots_saved = []       # (object, slot index, material, link)
+        self.appended = []          # meshes that got a temporary slot
+        self.attrs_saved = []
+        self.meshes = []
+        self.sel_saved = [(ob, ob.select_get(view_layer=view_layer))
+                          for ob in view_layer.objects if ob is not None]
+        self.active_saved = view_layer.objects.active
+
+    def save_slots(self):
+        for ob in self.targets:
+            for i, slot in enumerate(ob.material_slots):
+                self.slots_saved.append((ob, i, slot.material, slot.link))
+
+    def apply(self, mats, scene):
+        """The baked attribute active and rendered, unlit materials in every slot, only
+        the targets (and the camera) selected."""
+        attribute_name, targets, view_layer = mats.attribute_name, self.targets, self.view_layer
         for ob in targets:
             me = ob.data
-            if me not in meshes:
-                meshes.append(me)
+            if me not in self.meshes:
+                self.meshes.append(me)
                 ca = me.color_attributes
-                attrs_saved.append((me, ca.active_color_name, _writeback._render_name(me)))
+                self.attrs_saved.append((me, ca.active_color_name, _writeback._render_name(me)))
                 _writeback.set_active_and_render(me, attribute_name)
-            if len(ob.material_slots) == 0 and me not in appended:
-                me.materials.append(temp_for(None))
-                appended.append(me)
-        for ob, i, mat, _link in slots_saved:
-            ob.material_slots[i].material = temp_for(mat)
-        for ob, _ in sel_saved:
+            if len(ob.material_slots) == 0 and me not in self.appended:
+                me.materials.append(mats.get(None))
+                self.appended.append(me)
+        for ob, i, mat, _link in self.slots_saved:
+            ob.material_slots[i].material = mats.get(mat)
+        for ob, _ in self.sel_saved:
             ob.select_set(False)
         for ob in targets:
             ob.select_set(True)
@@ -394,54 +455,45 @@ def export_gltf(filepath, scene=None, view_layer=None, *, attribute_name="Radios
         if cam is not None and cam.name in view_layer.objects:
             cam.select_set(True)                     # engines and viewers like a camera
         view_layer.objects.active = targets[0]
-        try:
-            with bpy.context.temp_override(scene=scene, view_layer=view_layer):
-                bpy.ops.export_scene.gltf(**opts)
-        except RuntimeError as exc:
-            raise GltfError(f"Blender's glTF exporter failed: {str(exc).strip().splitlines()[-1]}") from None
-    finally:
-        for ob, i, mat, _link in reversed(slots_saved):
+
+    def restore(self, mats):
+        for ob, i, mat, _link in reversed(self.slots_saved):
             ob.material_slots[i].material = mat
-        for me in appended:
+        for me in self.appended:
             me.materials.pop(index=len(me.materials) - 1)
-        for me, active, render in attrs_saved:
+        for me, active, render in self.attrs_saved:
             ca = me.color_attributes
             if active and ca.get(active) is not None:
                 ca.active_color_name = active
             if render is not None and ca.find(render) >= 0:
                 ca.render_color_index = ca.find(render)
-        for mat in temp.values():
-            bpy.data.materials.remove(mat)
-        for ob, sel in sel_saved:
+        mats.remove_all()
+        for ob, sel in self.sel_saved:
             ob.select_set(sel)
-        view_layer.objects.active = active_saved
-    if simplified:
-        warnings.append("glTF: base color not a constant or one image texture, exported as white "
-                        "(the baked light alone): " + ", ".join(sorted(set(simplified))))
-    if no_alpha:
-        warnings.append("glTF: alpha cut-outs are exported with Light Only bakes (as the base "
-                        "color texture's alpha) only; opaque here: " + ", ".join(sorted(set(no_alpha))))
-    result = {"path": os.path.abspath(filepath), "objects": [ob.name for ob in targets],
-              "materials": len(temp), "colors": colors, "exposure": 0.0, "warnings": warnings}
-    if filepath.lower().endswith(".glb"):
-        js, binary = read_glb(filepath)
-        users = color_accessors(js)
-        missing = sorted({n.get("name", "") for n in js.get("nodes", []) if "mesh" in n} -
-                         {n for names in users.values() for n in names})
-        if missing:
-            warnings.append("glTF: no COLOR_0 written for " + ", ".join(missing))
-        not_float = [a for a in users if js["accessors"][a]["componentType"] != 5126]
-        if colors == "FLOAT" and not_float:
-            warnings.append("glTF: this Blender's exporter wrote COLOR_0 as normalized integers: "
-                            "values above 1 are clipped (lower the Exposure before exporting)")
-        if colors != "FLOAT":
-            js, binary, stops, clipped = requantize_colors(js, binary, colors)
-            write_glb(filepath, js, binary)
-            result["exposure"] = stops
-            if stops:
-                warnings.append(f"glTF: {colors[5:]}-bit colors written at exposure {stops:+g} stops "
-                                f"(multiply by {2 ** -stops:g} in the engine for the baked values)")
-            if clipped:
-                warnings.append(f"glTF: {colors[5:]}-bit colors clipped at 1 on: " + ", ".join(
-                    f"{n} ({100 * f:.1f} % of its vertices)" for n, f in sorted(clipped.items())))
-    return result
+        self.view_layer.objects.active = self.active_saved
+
+
+def _check_glb(filepath, colors, warnings):
+    """Check the written .glb's COLOR_0 (and requantize it for 8/16-bit colors): the
+    exposure in stops it was written at."""
+    js, binary = read_glb(filepath)
+    users = color_accessors(js)
+    missing = sorted({n.get("name", "") for n in js.get("nodes", []) if "mesh" in n} -
+                     {n for names in users.values() for n in names})
+    if missing:
+        warnings.append("glTF: no COLOR_0 written for " + ", ".join(missing))
+    not_float = [a for a in users if js["accessors"][a]["componentType"] != 5126]
+    if colors == "FLOAT" and not_float:
+        warnings.append("glTF: this Blender's exporter wrote COLOR_0 as normalized integers: "
+                        "values above 1 are clipped (lower the Exposure before exporting)")
+    if colors == "FLOAT":
+        return 0.0
+    js, binary, stops, clipped = requantize_colors(js, binary, colors)
+    write_glb(filepath, js, binary)
+    if stops:
+        warnings.append(f"glTF: {colors[5:]}-bit colors written at exposure {stops:+g} stops "
+                        f"(multiply by {2 ** -stops:g} in the engine for the baked values)")
+    if clipped:
+        warnings.append(f"glTF: {colors[5:]}-bit colors clipped at 1 on: " + ", ".join(
+            f"{n} ({100 * f:.1f} % of its vertices)" for n, f in sorted(clipped.items())))
+    return stops
