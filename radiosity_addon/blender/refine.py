@@ -230,58 +230,14 @@ class _Session:
         vl = self.view_layer
         if self.st.refine == "IN_PLACE":
             self.work = list(targets)
-            for ob in targets:
-                me = ob.data
-                if me.name not in self.backups:
-                    bk = me.copy()
-                    bk.name = me.name + ".radiosity_backup"
-                    self.backups[me.name] = bk
+            self._back_up_meshes(targets)
             return
-        # A visible object made by an earlier COPY bake is replaced: its original is
-        # refined afresh.
-        copies = {}                                   # source object -> its visible copies
-        for ob in vl.objects:
-            src = _source_of(ob)
-            if src is not None and ob.visible_get(view_layer=vl):
-                copies.setdefault(src, []).append(ob)
-        sources = []
-        for ob in targets:
-            src = _source_of(ob) or ob
-            if src not in sources:
-                sources.append(src)
-        # Other users of those meshes (visible, or copied before) would be written into the
-        # original mesh: they get copies (sharing the copied mesh) too.
-        meshes = {s.data for s in sources}
-        for ob in vl.objects:
-            if (ob.type == "MESH" and ob.data in meshes and ob not in sources and _source_of(ob) is None
-                    and (ob.visible_get(view_layer=vl) or ob in copies)):
-                sources.append(ob)
+        sources, copies = self._sources(targets)
         self.stale = [cp for src in sources for cp in copies.get(src, [])]
         mesh_copy = {}
         active = vl.objects.active
         for src in sources:
-            me = mesh_copy.get(src.data)
-            if me is None:
-                me = mesh_copy[src.data] = src.data.copy()
-                me.name = src.data.name + COPY_SUFFIX
-            cp = src.copy()
-            cp.data = me
-            cp.name = src.name + COPY_SUFFIX
-            cp[SOURCE_PROP] = src.name
-            # Renders show the copy as they showed what it replaces: the earlier copy (its
-            # source was hidden from renders by that bake), else the source itself.
-            prev = [s for s in self.stale if s.get(SOURCE_PROP) == src.name]
-            cp.hide_render = prev[0].hide_render if prev else src.hide_render
-            cols = list(src.users_collection) or [self.scene.collection]
-            for col in cols:
-                col.objects.link(cp)
-            self.created.append(cp)
-            selected = src.select_get(view_layer=vl) or any(
-                s.select_get(view_layer=vl) for s in self.stale if s.get(SOURCE_PROP) == src.name)
-            if selected:
-                cp.select_set(True, view_layer=vl)
-            if active is not None and (active == src or active.get(SOURCE_PROP) == src.name):
-                vl.objects.active = cp
+            self._make_copy(src, mesh_copy, active)
         for ob in sources + self.stale:
             self.hidden.append((ob, ob.hide_get(view_layer=vl), ob.hide_render))
             ob.hide_set(True, view_layer=vl)
@@ -292,6 +248,65 @@ class _Session:
             if applied:
                 self.warnings.append("applied topology-changing modifiers on the refined copies: "
                                      + ", ".join(applied))
+
+    def _back_up_meshes(self, targets):
+        """IN_PLACE: a backup copy of each target's mesh (for abort)."""
+        for ob in targets:
+            me = ob.data
+            if me.name not in self.backups:
+                bk = me.copy()
+                bk.name = me.name + ".radiosity_backup"
+                self.backups[me.name] = bk
+
+    def _sources(self, targets):
+        """(the objects to copy, {source: its visible copies of an earlier COPY bake}).
+        A visible copy of an earlier COPY bake is replaced: its original is refined afresh.
+        Other users of those meshes (visible, or copied before) would be written into the
+        original mesh: they get copies (sharing the copied mesh) too."""
+        vl = self.view_layer
+        copies = {}                                   # source object -> its visible copies
+        for ob in vl.objects:
+            src = _source_of(ob)
+            if src is not None and ob.visible_get(view_layer=vl):
+                copies.setdefault(src, []).append(ob)
+        sources = []
+        for ob in targets:
+            src = _source_of(ob) or ob
+            if src not in sources:
+                sources.append(src)
+        meshes = {s.data for s in sources}
+        for ob in vl.objects:
+            if (ob.type == "MESH" and ob.data in meshes and ob not in sources and _source_of(ob) is None
+                    and (ob.visible_get(view_layer=vl) or ob in copies)):
+                sources.append(ob)
+        return sources, copies
+
+    def _make_copy(self, src, mesh_copy, active):
+        """The refined copy of ``src`` (sharing one copied mesh per source mesh,
+        ``mesh_copy``), linked where ``src`` is, selected and active as it was."""
+        vl = self.view_layer
+        me = mesh_copy.get(src.data)
+        if me is None:
+            me = mesh_copy[src.data] = src.data.copy()
+            me.name = src.data.name + COPY_SUFFIX
+        cp = src.copy()
+        cp.data = me
+        cp.name = src.name + COPY_SUFFIX
+        cp[SOURCE_PROP] = src.name
+        # Renders show the copy as they showed what it replaces: the earlier copy (its
+        # source was hidden from renders by that bake), else the source itself.
+        prev = [s for s in self.stale if s.get(SOURCE_PROP) == src.name]
+        cp.hide_render = prev[0].hide_render if prev else src.hide_render
+        cols = list(src.users_collection) or [self.scene.collection]
+        for col in cols:
+            col.objects.link(cp)
+        self.created.append(cp)
+        selected = src.select_get(view_layer=vl) or any(
+            s.select_get(view_layer=vl) for s in self.stale if s.get(SOURCE_PROP) == src.name)
+        if selected:
+            cp.select_set(True, view_layer=vl)
+        if active is not None and (active == src or active.get(SOURCE_PROP) == src.name):
+            vl.objects.active = cp
 
     def abort(self):
         """Put everything back as it was before the refinement."""

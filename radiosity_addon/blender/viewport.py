@@ -155,47 +155,57 @@ def add_preview(material, attribute_name, light_only=False):
     out.name = out.label = PREVIEW_TAG + " Output"
     x, y = (prev.location.x, prev.location.y - 300) if prev is not None else (300, 0)
     attr.location, emit.location, out.location = (x - 400, y), (x - 200, y), (x, y)
-    base = base_color_socket(tree, prev) if light_only else None
     if light_only:
-        mix = tree.nodes.new("ShaderNodeMix")
-        mix.name = mix.label = PREVIEW_TAG + " Multiply"
-        mix.data_type = "RGBA"
-        mix.blend_type = "MULTIPLY"
-        mix.location = (x - 300, y - 150)
-        _socket(mix.inputs, "Factor_Float").default_value = 1.0
-        a, b = _socket(mix.inputs, "A_Color"), _socket(mix.inputs, "B_Color")
-        if base is not None and base.is_linked:
-            link = base.links[0]
-            tree.links.new(link.from_socket, a)
-        elif base is not None:
-            a.default_value = tuple(base.default_value)
-        else:
-            a.default_value = (1.0, 1.0, 1.0, 1.0)
-        tree.links.new(attr.outputs["Color"], b)
-        tree.links.new(_socket(mix.outputs, "Result_Color"), emit.inputs["Color"])
+        _light_times_base(tree, attr, emit, base_color_socket(tree, prev), x, y)
     else:
         tree.links.new(attr.outputs["Color"], emit.inputs["Color"])
     shader = emit.outputs["Emission"]
     glow = emission_sockets(tree, prev) if light_only else None
     if glow is not None:
-        # A Light Only bake holds no glow: the material's own emission is added.
-        own = tree.nodes.new("ShaderNodeEmission")
-        own.name = own.label = PREVIEW_TAG + " Glow"
-        own.location = (x - 200, y - 150)
-        _copy_input(tree, glow[0], own.inputs["Color"])
-        _copy_input(tree, glow[1], own.inputs["Strength"])
-        add = tree.nodes.new("ShaderNodeAddShader")
-        add.name = add.label = PREVIEW_TAG + " Add"
-        add.location = (x - 100, y)
-        tree.links.new(shader, add.inputs[0])
-        tree.links.new(own.outputs["Emission"], add.inputs[1])
-        shader = add.outputs[0]
+        shader = _plus_own_glow(tree, shader, glow, x, y)
     tree.links.new(shader, out.inputs["Surface"])
     for node in tree.nodes:
         if node.bl_idname == "ShaderNodeOutputMaterial":
             node.is_active_output = node is out
     out.is_active_output = True
     return True
+
+
+def _light_times_base(tree, attr, emit, base, x, y):
+    """Emission color <- Multiply(the base color ``base`` (its link or value; white if
+    None), the attribute)."""
+    mix = tree.nodes.new("ShaderNodeMix")
+    mix.name = mix.label = PREVIEW_TAG + " Multiply"
+    mix.data_type = "RGBA"
+    mix.blend_type = "MULTIPLY"
+    mix.location = (x - 300, y - 150)
+    _socket(mix.inputs, "Factor_Float").default_value = 1.0
+    a, b = _socket(mix.inputs, "A_Color"), _socket(mix.inputs, "B_Color")
+    if base is not None and base.is_linked:
+        link = base.links[0]
+        tree.links.new(link.from_socket, a)
+    elif base is not None:
+        a.default_value = tuple(base.default_value)
+    else:
+        a.default_value = (1.0, 1.0, 1.0, 1.0)
+    tree.links.new(attr.outputs["Color"], b)
+    tree.links.new(_socket(mix.outputs, "Result_Color"), emit.inputs["Color"])
+
+
+def _plus_own_glow(tree, shader, glow, x, y):
+    """``shader`` + an Emission fed as the material's own (``glow``: its color and
+    strength sockets): a Light Only bake holds no glow.  The sum's output."""
+    own = tree.nodes.new("ShaderNodeEmission")
+    own.name = own.label = PREVIEW_TAG + " Glow"
+    own.location = (x - 200, y - 150)
+    _copy_input(tree, glow[0], own.inputs["Color"])
+    _copy_input(tree, glow[1], own.inputs["Strength"])
+    add = tree.nodes.new("ShaderNodeAddShader")
+    add.name = add.label = PREVIEW_TAG + " Add"
+    add.location = (x - 100, y)
+    tree.links.new(shader, add.inputs[0])
+    tree.links.new(own.outputs["Emission"], add.inputs[1])
+    return add.outputs[0]
 
 
 def remove_preview(material):
