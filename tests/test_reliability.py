@@ -6,6 +6,7 @@ and any existing attribute.  Core tests run without bpy; the others skip without
 """
 
 import hashlib
+import importlib.util
 import json
 import os
 import subprocess
@@ -17,10 +18,11 @@ import pytest
 from conftest import REPO, color_array, cornell_box, emission, grid_mesh
 
 from radiosity_addon.core import PatchScene, PointLight, corner_radiance, solve
-from radiosity_addon.core.raycast import RayCaster, embree_available
+from radiosity_addon.core.raycast import RayCaster
 from radiosity_addon.core.scenes import _box_faces, grid, merge, room_with_boxes
 
-needs_embree = pytest.mark.skipif(not embree_available(), reason="embreex is not installed")
+needs_embree = pytest.mark.skipif(importlib.util.find_spec("embreex") is None,
+                                  reason="embreex is not installed")
 
 
 # ---------------------------------------------------------------- helpers

@@ -42,6 +42,7 @@ import bmesh
 import bpy
 import numpy as np
 
+from ..core import seeds
 from ..core.edges import (Probe as _Probe, Topology, choose, edge_lengths, edge_scores,
                           probe_points, quad_centers as _centers, quad_edge_pairs)
 from . import export as _export
@@ -630,7 +631,7 @@ class Refinement:
             return None
         st = self.settings
         return self.session.scoring(job, st.refine_threshold, st.refine_min_edge, int(st.direct_samples),
-                                    st.seed + 7919 * (self.info["passes"] + 1), st.exposure)
+                                    st.seed + seeds.REFINE_PASS * (self.info["passes"] + 1), st.exposure)
 
     def _stop_before_scoring(self, report):
         st = self.settings

@@ -14,6 +14,7 @@ import bpy
 import numpy as np
 
 from ..core import corner_values, vertex_values
+from ..core.bins import bincount_rows
 
 COLOR_TYPES = ("FLOAT_COLOR", "BYTE_COLOR")
 DOMAINS = ("CORNER", "POINT")
@@ -72,8 +73,7 @@ def object_colors(scene, emap, tri_radiance=None, *, domain="CORNER", exposure=0
                 lv = loop_vert[has]
                 n = np.bincount(lv, minlength=nv)
                 rgba = np.ones((nv, 4), np.float64)
-                for c in range(3):
-                    rgba[:, c] = np.bincount(lv, weights=rgb[has, c], minlength=nv) / np.maximum(n, 1)
+                rgba[:, :3] = bincount_rows(lv, rgb[has], nv) / np.maximum(n, 1)[:, None]
             out[o.name] = rgba
     else:
         vv = vertex_values(scene, tri_radiance)                      # (V,3) previews
@@ -98,9 +98,7 @@ def _loop_colors(scene, emap, o, cv):
     w = np.repeat(scene.valid[s].astype(np.float64), 3)
     vals = cv[s].reshape(-1, 3)
     cnt = np.bincount(idx, weights=w, minlength=o.corners)
-    rgb = np.zeros((o.corners, 3))
-    for c in range(3):
-        rgb[:, c] = np.bincount(idx, weights=w * vals[:, c], minlength=o.corners)
+    rgb = bincount_rows(idx, w[:, None] * vals, o.corners)
     has = cnt > 0
     rgb[has] /= cnt[has, None]
     return rgb, has

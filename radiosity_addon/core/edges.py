@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .bins import bincount_rows
 from .color import to_display
 
 __all__ = ["Topology", "Probe", "edge_lengths", "probe_points", "edge_scores",
@@ -45,8 +46,7 @@ class Probe:
 def probe_points(topo, pos, face_normal):
     """Points (nudged a hair into their face, as the corner bake does) and normals."""
     cnt = np.maximum(topo.face_size, 1)[:, None]
-    centroid = np.stack([np.bincount(topo.corner_face, weights=pos[topo.corner_vert][:, c],
-                                     minlength=len(topo.face_size)) for c in range(3)], 1) / cnt
+    centroid = bincount_rows(topo.corner_face, pos[topo.corner_vert], len(topo.face_size)) / cnt
     cen_l = centroid[topo.corner_face]
     a = pos[topo.corner_vert]
     m = 0.5 * (a + pos[topo.corner_vert[topo.next_corner]])
@@ -76,8 +76,7 @@ def edge_scores(topo, colors, probe=None, face_rho=None, scale=1.0):
     cnt = np.maximum(topo.face_size, 1)[:, None]
 
     def face_mean(x):
-        return np.stack([np.bincount(topo.corner_face, weights=x[:, c], minlength=F)
-                         for c in range(3)], 1) / cnt
+        return bincount_rows(topo.corner_face, x, F) / cnt
     cmean = face_mean(colors)
     dface = probe.face - face_mean(probe.corner)
     actf = np.maximum(cmean + k * dface, 0.0)

@@ -8,7 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-__all__ = ["AlphaCutout", "RayCaster", "embree_available"]
+__all__ = ["AlphaCutout", "RayCaster"]
 
 _MIN_RAYS_PER_THREAD = 32768
 #: At most this many transparent surfaces a ray passes through (Cycles' default
@@ -82,14 +82,6 @@ def _import_embree():
             f"{exc}. Install embreex 4.4 for this Python, or use the extension zip "
             "built for your platform, which bundles it.") from exc
     return rtcore_scene, TriangleMesh
-
-
-def embree_available() -> bool:
-    try:
-        _import_embree()
-        return True
-    except RuntimeError:
-        return False
 
 
 def _rays(x):
