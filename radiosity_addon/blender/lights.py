@@ -128,11 +128,7 @@ def convert_light(light, M, what, warnings):
             power = power * (4.0 * math.pi * r * r if r > 0 else 4.0)
         kw = {}
         if r > 0 and not getattr(light, "use_soft_falloff", True):
-            if "soft_falloff" in getattr(core.PointLight, "__dataclass_fields__", {}):
-                kw["soft_falloff"] = False
-            else:
-                warnings.append(f"{what}: 'Soft Falloff' off is baked as if on "
-                                "(differs near the light)")
+            kw["soft_falloff"] = False
         if kind == "POINT":
             return core.PointLight(position=pos, power=power, radius=r, **kw)
         if abs(sx - sy) > 1e-4 * max(sx, sy):
@@ -194,7 +190,7 @@ def export_lights(depsgraph, view_layer, warnings):
                 continue
             what = f"light '{orig.name}'"
         st = getattr(orig, "radiosity", None)
-        if st is not None and getattr(st, "mode", "INCLUDE") == "EXCLUDE":
+        if st is not None and st.mode == "EXCLUDE":
             continue
         if not _cycles_visible(orig):
             continue

@@ -520,7 +520,7 @@ class BakeJob:
     # -- helpers -------------------------------------------------------------
     def _warn_coarse(self, solution):
         """Name the receiving objects with faces too large for the light on them."""
-        tris = getattr(solution, "coarse_faces", None)
+        tris = solution.coarse_faces
         if tris is None or len(tris) == 0 or self.settings.refine != "OFF":
             return
         objs = self.emap.objects

@@ -243,7 +243,7 @@ class PatchScene:
             return True
         if self.sky is not None and np.any(self.sky > 0):
             return True
-        return any(getattr(light, "emits", lambda: True)() for light in self.lights)
+        return any(light.emits() for light in self.lights)
 
     def ray_epsilon(self, points=None, normals=None, tris=None):
         """Offset along the normal that keeps ray origins off their own surface.

@@ -349,7 +349,7 @@ class EmitterLight:
     mis_ratio = 1.0
 
     def __init__(self, scene, side=None):
-        self.side = side or ("both" if getattr(scene, "two_sided_emission", False) else "front")
+        self.side = side or ("both" if scene.two_sided_emission else "front")
         if self.side not in ("front", "back", "both"):
             raise ValueError(f"side must be front, back or both, got {side!r}")
         power = scene.emitted_power().sum(1)

@@ -152,7 +152,7 @@ class RayCaster:
         self._tracer = None
         # Alpha cut-outs: Embree primitive -> tested; None when the scene has none (then
         # every query is the plain Embree call).
-        self._alpha = getattr(scene, "alpha", None)
+        self._alpha = scene.alpha
         self._prim_tested = None
         if self._alpha is not None and len(self.prim_to_tri):
             tested = self._alpha.tested[self.prim_to_tri]

@@ -615,7 +615,7 @@ class _ShootingPatches:
                                           (run.seed + seeds.PATCH_POINTS, run.seed + seeds.PATCH_LIGHT), meter=meter)
         # Alpha cut-outs: only the part of a patch that is there reflects the light falling
         # on it (light that reaches it through rays already counts only that part).
-        self.cov = scene.alpha.coverage() if getattr(scene, "alpha", None) is not None else None
+        self.cov = scene.alpha.coverage() if scene.alpha is not None else None
         if self.cov is not None:
             self.E_lights = self.E_lights * self.cov[compact.index][:, None]
         reflected = compact.rho * self.E_lights
