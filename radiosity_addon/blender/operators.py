@@ -239,15 +239,19 @@ def _finish(op, context, report):
     return {"FINISHED"}
 
 
-class RADIOSITY_OT_bake(bpy.types.Operator):
-    """Compute radiosity for the scene and bake it into a color attribute"""
-    bl_idname = "radiosity.bake"
-    bl_label = "Bake Radiosity"
-    bl_options = {"REGISTER", "UNDO"}
+class _WhenIdle:
+    """Operators that need a scene and no bake running."""
 
     @classmethod
     def poll(cls, context):
         return context.scene is not None and _ACTIVE is None
+
+
+class RADIOSITY_OT_bake(_WhenIdle, bpy.types.Operator):
+    """Compute radiosity for the scene and bake it into a color attribute"""
+    bl_idname = "radiosity.bake"
+    bl_label = "Bake Radiosity"
+    bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
         try:
@@ -351,15 +355,11 @@ class RADIOSITY_OT_cancel(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class RADIOSITY_OT_clear(bpy.types.Operator):
+class RADIOSITY_OT_clear(_WhenIdle, bpy.types.Operator):
     """Remove the baked color attribute from the objects (the selected ones with Selected Only)"""
     bl_idname = "radiosity.clear"
     bl_label = "Clear Bake"
     bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context):
-        return context.scene is not None and _ACTIVE is None
 
     def execute(self, context):
         name = context.scene.radiosity.attribute_name
@@ -392,7 +392,7 @@ class RADIOSITY_OT_preview_material(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class RADIOSITY_OT_export_gltf(bpy.types.Operator, ExportHelper):
+class RADIOSITY_OT_export_gltf(_WhenIdle, bpy.types.Operator, ExportHelper):
     """Export the baked objects as glTF for game engines and web viewers: the baked colors as COLOR_0, unlit materials"""
     bl_idname = "radiosity.export_gltf"
     bl_label = "Export glTF"
@@ -407,10 +407,6 @@ class RADIOSITY_OT_export_gltf(bpy.types.Operator, ExportHelper):
                 "(values still above 1 are clipped, and named in a warning)"),
                ("UNORM8", "8-bit", "Normalized 8-bit integers, under an exposure that fits them")],
         default="FLOAT")
-
-    @classmethod
-    def poll(cls, context):
-        return context.scene is not None and _ACTIVE is None
 
     def execute(self, context):
         st = context.scene.radiosity

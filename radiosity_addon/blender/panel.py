@@ -5,10 +5,35 @@ import bpy
 from . import operators as _operators
 
 
-class VIEW3D_PT_radiosity(bpy.types.Panel):
+class _Sidebar:
+    """Where the Radiosity panels live: the 3D View's sidebar, tab "Radiosity"."""
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "Radiosity"
+
+
+def _settings_column(layout):
+    """A column of properties, labels beside the fields."""
+    col = layout.column()
+    col.use_property_split = True
+    col.use_property_decorate = False
+    return col
+
+
+def _props(layout, st, names):
+    for name in names:
+        layout.prop(st, name)
+
+
+def _stats(box, rows):
+    """A two-column grid of (label, value) rows."""
+    grid = box.grid_flow(columns=2, even_columns=True, align=True)
+    for label, value in rows:
+        grid.label(text=label)
+        grid.label(text=value)
+
+
+class VIEW3D_PT_radiosity(_Sidebar, bpy.types.Panel):
     bl_label = "Radiosity"
 
     def draw(self, context):
@@ -22,66 +47,35 @@ class VIEW3D_PT_radiosity(bpy.types.Panel):
             row.operator("radiosity.bake", icon="RENDER_STILL")
             row.operator("radiosity.clear", text="", icon="TRASH")
 
-        col = layout.column()
-        col.use_property_split = True
-        col.use_property_decorate = False
-        col.prop(st, "quality")
-        col.prop(st, "method")
-        col.prop(st, "form_factors")
-        col.prop(st, "rays_per_patch")
-        col.prop(st, "tolerance")
-        col.prop(st, "direct_samples")
-        col.prop(st, "final_gather")
+        col = _settings_column(layout)
+        _props(col, st, ("quality", "method", "form_factors", "rays_per_patch", "tolerance",
+                         "direct_samples", "final_gather"))
         sub = col.column()
         sub.active = st.final_gather
-        sub.prop(st, "gather_samples")
-        sub.prop(st, "gather_bounces")
-        col.prop(st, "element_size")
-        col.prop(st, "two_sided_emission")
-        col.prop(st, "two_sided")
-        col.prop(st, "max_seconds")
-        col.prop(st, "seed")
-        col.prop(st, "selected_only")
+        _props(sub, st, ("gather_samples", "gather_bounces"))
+        _props(col, st, ("element_size", "two_sided_emission", "two_sided", "max_seconds", "seed",
+                         "selected_only"))
 
         if st.last_status:
             box = layout.box()
             box.label(text=st.last_status if len(st.last_status) < 60 else "Last bake", icon="INFO")
-            grid = box.grid_flow(columns=2, even_columns=True, align=True)
-            grid.label(text="Patches")
-            grid.label(text=f"{st.last_patches}")
-            grid.label(text="Rays")
-            grid.label(text=f"{st.last_rays / 1e6:.2f} M")
-            grid.label(text="Shots")
-            grid.label(text=f"{st.last_shots}")
-            grid.label(text="Time")
-            grid.label(text=f"{st.last_seconds:.1f} s")
-            grid.label(text="Energy left")
-            grid.label(text=f"{100 * st.last_residual:.2f} %")
+            _stats(box, [("Patches", f"{st.last_patches}"),
+                         ("Rays", f"{st.last_rays / 1e6:.2f} M"),
+                         ("Shots", f"{st.last_shots}"),
+                         ("Time", f"{st.last_seconds:.1f} s"),
+                         ("Energy left", f"{100 * st.last_residual:.2f} %")])
 
 
-class VIEW3D_PT_radiosity_output(bpy.types.Panel):
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Radiosity"
+class VIEW3D_PT_radiosity_output(_Sidebar, bpy.types.Panel):
     bl_label = "Output"
     bl_parent_id = "VIEW3D_PT_radiosity"
 
     def draw(self, context):
         layout = self.layout
         st = context.scene.radiosity
-        col = layout.column()
-        col.use_property_split = True
-        col.use_property_decorate = False
-        col.prop(st, "attribute_name")
-        col.prop(st, "content")
-        col.prop(st, "domain")
-        col.prop(st, "data_type")
-        col.prop(st, "exposure")
-        col.prop(st, "smoothing_angle")
-        col.prop(st, "apply_modifiers")
-        col.prop(st, "max_memory_gb")
-        col.prop(st, "threads")
-        col.prop(st, "show_in_viewport")
+        _props(_settings_column(layout), st, (
+            "attribute_name", "content", "domain", "data_type", "exposure", "smoothing_angle",
+            "apply_modifiers", "max_memory_gb", "threads", "show_in_viewport"))
         row = layout.row(align=True)
         row.operator("radiosity.show_in_viewport", icon="SHADING_SOLID")
         op = row.operator("radiosity.preview_material", text="Add Preview", icon="MATERIAL")
@@ -91,10 +85,7 @@ class VIEW3D_PT_radiosity_output(bpy.types.Panel):
         layout.operator("radiosity.export_gltf", icon="EXPORT")
 
 
-class VIEW3D_PT_radiosity_refine(bpy.types.Panel):
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Radiosity"
+class VIEW3D_PT_radiosity_refine(_Sidebar, bpy.types.Panel):
     bl_label = "Refine Mesh"
     bl_parent_id = "VIEW3D_PT_radiosity"
     bl_options = {"DEFAULT_CLOSED"}
@@ -102,34 +93,24 @@ class VIEW3D_PT_radiosity_refine(bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         st = context.scene.radiosity
-        col = layout.column()
-        col.use_property_split = True
-        col.use_property_decorate = False
+        col = _settings_column(layout)
         col.prop(st, "refine")
         sub = col.column()
         sub.active = st.refine != "OFF"
         sub.prop(st, "refine_method")
         adaptive = sub.column()
         adaptive.active = st.refine_method == "ADAPTIVE"
-        adaptive.prop(st, "refine_threshold")
-        adaptive.prop(st, "refine_passes")
-        sub.prop(st, "refine_min_edge")
-        sub.prop(st, "refine_max_edge")
-        sub.prop(st, "refine_max_vertices")
+        _props(adaptive, st, ("refine_threshold", "refine_passes"))
+        _props(sub, st, ("refine_min_edge", "refine_max_edge", "refine_max_vertices"))
         if st.last_refine_status:
             box = layout.box()
-            grid = box.grid_flow(columns=2, even_columns=True, align=True)
-            grid.label(text="Vertices before")
-            grid.label(text=f"{st.last_vertices_before}")
-            grid.label(text="Vertices after")
-            grid.label(text=f"{st.last_vertices_after} (+{st.last_vertices_after - st.last_vertices_before})")
+            added = st.last_vertices_after - st.last_vertices_before
+            _stats(box, [("Vertices before", f"{st.last_vertices_before}"),
+                         ("Vertices after", f"{st.last_vertices_after} (+{added})")])
             box.label(text=st.last_refine_status.split("(")[-1].rstrip(")"), icon="INFO")
 
 
-class VIEW3D_PT_radiosity_object(bpy.types.Panel):
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Radiosity"
+class VIEW3D_PT_radiosity_object(_Sidebar, bpy.types.Panel):
     bl_label = "Object"
     bl_parent_id = "VIEW3D_PT_radiosity"
 
@@ -141,9 +122,7 @@ class VIEW3D_PT_radiosity_object(bpy.types.Panel):
         layout = self.layout
         st = context.object.radiosity
         layout.label(text=context.object.name, icon="OBJECT_DATA")
-        col = layout.column()
-        col.use_property_split = True
-        col.use_property_decorate = False
+        col = _settings_column(layout)
         col.prop(st, "mode")
         sub = col.column()
         sub.active = st.mode == "INCLUDE"
@@ -154,8 +133,7 @@ class VIEW3D_PT_radiosity_object(bpy.types.Panel):
         sub.prop(st, "override_emission")
         c = sub.column()
         c.active = st.override_emission
-        c.prop(st, "emission")
-        c.prop(st, "emission_strength")
+        _props(c, st, ("emission", "emission_strength"))
 
 
 classes = (VIEW3D_PT_radiosity, VIEW3D_PT_radiosity_output, VIEW3D_PT_radiosity_refine,

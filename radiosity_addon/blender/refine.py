@@ -215,6 +215,14 @@ def _apply_modifiers(objects, view_layer):
     return _pipeline.apply_topology_modifiers(objects, _pipeline._depsgraph(view_layer))
 
 
+def _remove_object(ob):
+    """Remove ``ob``, and its mesh if nothing else uses it."""
+    me = ob.data
+    bpy.data.objects.remove(ob)
+    if me is not None and me.users == 0:
+        bpy.data.meshes.remove(me)
+
+
 # ---------------------------------------------------------------- one refinement session
 class _Session:
     def __init__(self, scene, view_layer, st):
@@ -312,10 +320,7 @@ class _Session:
     def abort(self):
         """Put everything back as it was before the refinement."""
         for cp in self.created:
-            me = cp.data
-            bpy.data.objects.remove(cp)
-            if me is not None and me.users == 0:
-                bpy.data.meshes.remove(me)
+            _remove_object(cp)
         self.created = []
         for ob, hidden, hide_render in self.hidden:
             ob.hide_set(hidden, view_layer=self.view_layer)
@@ -336,10 +341,7 @@ class _Session:
             bpy.data.meshes.remove(bk)
         self.backups = {}
         for ob in self.stale:
-            me = ob.data
-            bpy.data.objects.remove(ob)
-            if me is not None and me.users == 0:
-                bpy.data.meshes.remove(me)
+            _remove_object(ob)
         self.stale = []
         for cp in self.created:    # take the plain names freed by the stale copies
             want = cp.get(SOURCE_PROP, "") + COPY_SUFFIX

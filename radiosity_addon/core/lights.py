@@ -57,8 +57,17 @@ def _disk(u):
     return r * np.cos(phi), r * np.sin(phi)
 
 
+class _OneColor:
+    """A source of one color: ``sample_g`` gives (directions, distances, the geometric
+    factor per sample, the color); ``sample`` the same with (M,3) contributions."""
+
+    def sample(self, X, N, u):
+        d, dist, g, color = self.sample_g(X, N, u)
+        return d, dist, np.asarray(g)[:, None] * color[None, :]
+
+
 @dataclass
-class PointLight:
+class PointLight(_OneColor):
     """Point light of ``power`` watts (RGB, color and exposure applied): intensity P/(4 pi).
 
     With a radius r > 0 it is Cycles' soft light: with ``soft_falloff`` (Blender's
@@ -85,10 +94,6 @@ class PointLight:
         """Intensity along ``dirs`` (unit, from the light toward the receiver) relative
         to P / (4 pi): 1 for a point light."""
         return 1.0
-
-    def sample(self, X, N, u):
-        d, dist, g, color = self.sample_g(X, N, u)
-        return d, dist, np.asarray(g)[:, None] * color[None, :]
 
     def sample_g(self, X, N, u):
         c = self.position
@@ -168,7 +173,7 @@ class SpotLight(PointLight):
 
 
 @dataclass
-class SunLight:
+class SunLight(_OneColor):
     """Distant light: ``irradiance`` W/m^2 (strength x color x 2^exposure) on a surface
     facing it; ``direction`` is where the light travels; ``angle`` its angular diameter."""
     direction: np.ndarray
@@ -184,10 +189,6 @@ class SunLight:
 
     def emits(self):
         return bool(np.any(self.irradiance > 0))
-
-    def sample(self, X, N, u):
-        d, dist, g, color = self.sample_g(X, N, u)
-        return d, dist, g[:, None] * color[None, :]
 
     def sample_g(self, X, N, u):
         """Uniform directions in the sun's cone, float32 (what the shadow rays take), one
@@ -220,7 +221,7 @@ class SunLight:
 
 
 @dataclass
-class AreaLight:
+class AreaLight(_OneColor):
     """One-sided area light of ``power`` watts: radiance P / (pi A) toward the local -Z.
 
     ``matrix``: the light object's 4x4 world matrix (its scale scales the size);
@@ -259,10 +260,6 @@ class AreaLight:
 
     def emits(self):
         return bool(np.any(self.power > 0))
-
-    def sample(self, X, N, u):
-        d, dist, g, color = self.sample_g(X, N, u)
-        return d, dist, g[:, None] * color[None, :]
 
     def sample_g(self, X, N, u):
         if self.shape in ("SQUARE", "RECTANGLE") and self._orthogonal():
@@ -398,7 +395,7 @@ class EmitterLight:
         return d, dist, sc.emission[t] * g[:, None]
 
 
-class SkyLight:
+class SkyLight(_OneColor):
     """Uniform background radiance seen along every unblocked direction (the World)."""
 
     def __init__(self, radiance):
@@ -406,10 +403,6 @@ class SkyLight:
 
     def emits(self):
         return bool(np.any(self.radiance > 0))
-
-    def sample(self, X, N, u):
-        d, dist, g, color = self.sample_g(X, N, u)
-        return d, dist, g[:, None] * color[None, :]
 
     def sample_g(self, X, N, u):
         # Cosine-weighted directions: each escaping sample carries pi * L / n.
