@@ -8,7 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-__all__ = ["AlphaCutout", "RayCaster", "embree_available"]
+__all__ = ["AlphaCutout", "RayCaster"]
 
 _MIN_RAYS_PER_THREAD = 32768
 #: At most this many transparent surfaces a ray passes through (Cycles' default
@@ -84,14 +84,6 @@ def _import_embree():
     return rtcore_scene, TriangleMesh
 
 
-def embree_available() -> bool:
-    try:
-        _import_embree()
-        return True
-    except RuntimeError:
-        return False
-
-
 def _rays(x):
     """(M,3) float32 for embreex: rows may be strided (embreex reads any row stride, so
     origins and directions can be views into one (M,6) array), the 3 values of a row not."""
@@ -160,7 +152,7 @@ class RayCaster:
         self._tracer = None
         # Alpha cut-outs: Embree primitive -> tested; None when the scene has none (then
         # every query is the plain Embree call).
-        self._alpha = getattr(scene, "alpha", None)
+        self._alpha = scene.alpha
         self._prim_tested = None
         if self._alpha is not None and len(self.prim_to_tri):
             tested = self._alpha.tested[self.prim_to_tri]
