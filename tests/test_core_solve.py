@@ -143,7 +143,8 @@ def test_budgets():
     sc = box_room(3)
     s = solve(sc, tolerance=0.0, max_shots=10, batch_rays=1000)
     assert s.stats["shots"] <= 10 and s.stats["stop_reason"] == "shot limit"
-    s = solve(sc, tolerance=0.0, max_seconds=0.3)
+    # A bigger box, so that it cannot run out of energy to shoot within the time limit.
+    s = solve(box_room(10), tolerance=0.0, max_seconds=0.3)
     assert s.stats["stop_reason"] == "time limit" and s.stats["seconds"] < 3.0
     s = solve(sc, tolerance=0.05, max_shots=10 ** 6, max_seconds=60.0)   # neither budget runs out
     assert s.stats["stop_reason"] == "converged" and not s.stats["cancelled"]

@@ -71,8 +71,10 @@ def subdivide(scene: PatchScene, element_size: float, max_elements: int = 4_000_
     tri = scene.tri_vertices
     T = scene.n_triangles
     edges = np.stack([np.linalg.norm(tri[:, (k + 1) % 3] - tri[:, k], axis=1) for k in range(3)], 1)
-    n = np.maximum(1, np.ceil(edges.max(1) / element_size)).astype(np.int64)
-    n[~scene.valid] = 1
+    longest = np.where(scene.valid, edges.max(1), 0.0)
+    if not np.all(np.isfinite(longest)):
+        raise ValueError("faces too large to split into elements (non-finite edge lengths)")
+    n = np.maximum(1, np.ceil(longest / element_size)).astype(np.int64)
     total = int((n * n).sum())
     if total > max_elements:
         raise ValueError(f"element_size {element_size:g} would make {total} elements "
@@ -174,7 +176,7 @@ def auto_element_size(scene: PatchScene, fraction: float = AUTO_FRACTION,
     ok = ok[~np.any(scene.emission[ok] > 0, axis=1)]
     tri = scene.tri_vertices[ok]
     size = float(fraction) * float(np.linalg.norm(hi - lo))
-    if not size > 0:
+    if not (size > 0 and np.isfinite(size)):
         return 0.0
     longest = np.max(np.stack([np.linalg.norm(tri[:, (k + 1) % 3] - tri[:, k], axis=1)
                                for k in range(3)], axis=1), axis=1)

@@ -147,11 +147,8 @@ def _nudged_corners(scene, tris):
     tri = scene.tri_vertices[tris]
     to_c = tri.mean(axis=1, keepdims=True) - tri
     d = np.linalg.norm(to_c, axis=2, keepdims=True)
-    if _CYCLES_NUDGE:
-        step = np.minimum(d, 1e-4 * np.maximum(np.abs(tri).max(axis=2, keepdims=True), 1.0))
-    else:
-        eps = scene.ray_epsilon(tri.reshape(-1, 3), None, np.repeat(tris, 3)).reshape(-1, 3, 1)
-        step = np.minimum(1e-3 * d, 4 * eps)
+    eps = scene.ray_epsilon(tri.reshape(-1, 3), None, np.repeat(tris, 3)).reshape(-1, 3, 1)
+    step = np.minimum(1e-3 * d, 4 * eps)
     return tri + to_c * (step / np.maximum(d, 1e-300))
 
 
@@ -179,11 +176,7 @@ def shading_normals(scene, tris):
 
 #: A corner whose face leans more than this off its shading normal is shaded with light
 #: from above its face only (Cycles' rule), on a point of its face's plane.
-_PLANE_SPLIT_DEG = float(__import__("os").environ.get("RADIOSITY_PLANE_SPLIT", "10.0"))
-_NG_DIRECT = __import__("os").environ.get("RADIOSITY_NG_DIRECT", "0") == "1"
-_CYCLES_NUDGE = __import__("os").environ.get("RADIOSITY_CNUDGE", "0") == "1"
-_NG_ALWAYS = __import__("os").environ.get("RADIOSITY_NG_ALWAYS", "1") == "1"
-_BURIED_FACE_NORMAL = __import__("os").environ.get("RADIOSITY_BURIED_FN", "0") == "1"
+_PLANE_SPLIT_DEG = 10.0
 
 
 class ShadingPoints:
@@ -234,9 +227,6 @@ class ShadingPoints:
             own = self._buried_corners(scene, tris, caster, pts, fn, corner)
             if len(own):
                 key = self._apart(key, own)
-                if _BURIED_FACE_NORMAL:
-                    nrm = nrm.copy()
-                    nrm[own] = fn[own]
                 corner, X = self._group(key, pts)
                 self._finish(scene, tris, corner, X, nrm, fn, w)
 
@@ -375,11 +365,9 @@ class ShadingPoints:
             m -= np.minimum(np.einsum("ij,ij->i", m, Nb), 0.0)[:, None] * Nb
             X[bent] = vpos + m
         self._bent = bent
-        # The face normal each point is limited by (light from below it counts 0): only
-        # where it leans off the shading normal (None when it never does).
-        Nn_unit = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[first])
-        lean = np.einsum("ij,ij->i", Fm, Nn_unit) < np.cos(np.radians(_PLANE_SPLIT_DEG))
-        self.Ng = np.where(lean[:, None] | _NG_ALWAYS, Fm, Nn_unit)
+        # The face normal each point is limited by: a bounce from below it counts 0 and
+        # its rays leave along it (Cycles' rule for a smooth surface's diffuse bounce).
+        self.Ng = Fm
         self.X = X
         self.N = np.where(ln > 0, Nn / np.maximum(ln, 1e-300), nrm[first])
 
@@ -812,11 +800,29 @@ def _element_radiance(scene, sol, angle_deg, samples, seed, caster, final_gather
         caster = None
     L = corner_radiance(emap.scene, el, angle_deg, samples, seed, caster, final_gather,
                         gather_samples, mis_rays, progress, stats)
-    if el.coarse_faces is not None:
-        sol.coarse_faces = np.unique(emap.parent[el.coarse_faces])
     out = emap.parent_corners(L)
     out[~scene.valid] = 0.0
+    sol.coarse_faces = _coarse_parents(scene, emap, el, L, out)
     return out
+
+
+def _coarse_parents(scene, emap, el, L, out):
+    """The scene's faces whose vertex colors cannot hold the light on them: parents of the
+    element faces found too coarse, and split faces whose corners' blend ``out`` misses
+    their elements' mean light by a factor of 2 (a lamp's hot spot in the middle of a big
+    floor: the elements see it, the floor's four corners do not)."""
+    T = scene.n_triangles
+    w = emap.scene.area * emap.scene.valid
+    own = group_mean(emap.parent, np.asarray(L, np.float64).mean(axis=1), T, w)
+    miss = _hit_light_faces(out, own) & scene.valid & ~(scene.emission.sum(axis=1) > 0)
+    lit = np.maximum(out.sum(axis=2).mean(axis=1), own.sum(axis=1))
+    pos = lit[scene.valid & (lit > 0)]
+    level = float(np.median(pos)) if len(pos) else 0.0
+    miss &= lit > 0.5 * level
+    found = [np.flatnonzero(miss)]
+    if el.coarse_faces is not None:
+        found.append(np.asarray(emap.parent[el.coarse_faces]))
+    return np.unique(np.concatenate(found))
 
 
 class _ShadeLights:
@@ -860,7 +866,7 @@ def _patch_indirect(scene, sol):
 
 #: Gather hits nearer than this times the longest edge of the face they land on take a
 #: local estimate (direct light there + one more bounce: direct.NearHits).
-_NEAR_FACTOR = float(__import__("os").environ.get("RADIOSITY_NEAR", "1.0"))
+_NEAR_FACTOR = 1.0
 
 
 class _Shade:

@@ -1002,7 +1002,9 @@ def _solve_on_elements(scene, method, form_factors, tolerance, max_seconds, seed
     wrapped = None
     if progress is not None:
         def wrapped(info):
-            el = info.solution
+            el = getattr(info, "solution", None)
+            if el is None:  # a StageProgress of the solve's set-up: nothing to map
+                return progress(info)
             parent = Solution(_to_parents(emap, el.radiosity, T), _to_parents(emap, el.unshot, T),
                               dict(el.stats), ambient=el.ambient, reflectance=scene.reflectance)
             return progress(ProgressInfo(info.iteration, info.shots, info.rays, info.residual,
