@@ -276,11 +276,14 @@ def test_modal_worker_cancelled_in_the_shade_stage_restores(bpy_clean, cornell):
     runner._progress = progress
     runner.start()
     assert runner.done.wait(60) and runner.error is None
-    assert steps and steps[0] == "direct light" and runner.colors is None
+    # The ray index is built first (no cancel point), then Esc stops the shade stage at
+    # its first step.
+    assert steps[:2] == ["building the ray index", "placing shading points"]
+    assert steps[-1] == "placing shading points" and runner.colors is None
     item, _ = runner.drain()
-    assert item["step"] == "direct light"
+    assert item["step"] in steps
     text = operators.status_text(item, 0.02)
-    assert "shading (direct light)" in text and "Esc" in text
+    assert f"shading ({item['step']})" in text and "Esc" in text
     assert operators.SOLVE_SHARE <= operators.bar_fraction(item, 0.02) <= 1.0
     report = job.finish(runner.solution)
     assert report.cancelled

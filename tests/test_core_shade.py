@@ -72,12 +72,13 @@ def test_shade_stage_reports_progress_by_step_and_phases():
     assert np.all(np.isfinite(L)) and L.mean() > 0
     assert seen and all(isinstance(i, StageProgress) for i in seen)
     steps = [i.step for i in seen]
-    assert steps[0] == "direct light" and "gather 1/2" in steps and "gather 2/2" in steps
+    assert steps[0] == "placing shading points" and steps[1] == "direct light"
+    assert "gather 1/2" in steps and "gather 2/2" in steps
     fr = [i.fraction for i in seen]
     assert all(0.0 <= f <= 1.0 for f in fr)
     names = [p["name"] for p in stats["phases"]]
-    assert names == ["direct light", "gather 1/2", "gather 2/2"]
-    assert all(p["rays"] > 0 and p["seconds"] >= 0 for p in stats["phases"])
+    assert names == ["placing shading points", "direct light", "gather 1/2", "gather 2/2"]
+    assert all(p["rays"] > 0 and p["seconds"] >= 0 for p in stats["phases"][1:])
     assert stats["rays"] == sum(p["rays"] for p in stats["phases"])
     assert stats["points"] == 6 * 49
 

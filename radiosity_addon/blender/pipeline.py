@@ -474,6 +474,7 @@ class BakeJob:
         try:
             # (A substructured solve is shaded on its element scene.)
             lit = solution.elements[0].scene if solution.elements is not None else self.patch_scene
+            _tell(progress, "shade", "building the ray index", 0.0, 0.0)
             with RayCaster(lit, st.threads or None) as caster:
                 out = core.corner_radiance(
                     self.patch_scene, solution, float(np.degrees(st.smoothing_angle)),

@@ -774,7 +774,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
         caster = caster or RayCaster(scene)
         try:
             shade = _Shade(scene, sol, caster, tri_ok, lights, angle_deg, samples, seed,
-                           int(final_gather), gather_samples)
+                           int(final_gather), gather_samples, progress)
             E_dir, E_ind = shade.run(E_ind, progress, stats)
         finally:
             if own:
@@ -877,20 +877,25 @@ class _Shade:
     :meth:`run` reads like the physics; each step is a method below it."""
 
     def __init__(self, scene, sol, caster, tri_ok, lights, angle_deg, samples, seed,
-                 final_gather, gather_samples):
+                 final_gather, gather_samples, progress=None):
+        from .progress import Meter
+
         self.scene, self.sol, self.caster, self.tri_ok = scene, sol, caster, tri_ok
         self.lights, self.angle_deg, self.samples, self.seed = lights, angle_deg, samples, seed
         self.passes, self.gather_samples = final_gather, int(gather_samples)
+        # The points take a few seconds on a million triangles: a step of their own.
+        self.meter = Meter(progress)
+        self.meter.step("placing shading points", len(tri_ok))
+        self.meter.check()
         self.sp = ShadingPoints(scene, tri_ok, angle_deg, caster)
         self.sets = np.minimum(self.sp.count, _CORNERS_MAX)   # sample sets per point
-        self.meter = None
+        self.meter.plan.update(self._plan())
 
     def run(self, E_ind, progress=None, stats=None):
         """(E_dir, E_ind) (T,3,3) the smoothed direct and indirect irradiance."""
         from .progress import Meter
 
         scene, sp, tri_ok, T = self.scene, self.sp, self.tri_ok, self.scene.n_triangles
-        self.meter = Meter(progress, self._plan())
         e, back = self.direct_light()
         E_dir = np.zeros((T, 3, 3))
         E_dir[tri_ok] = sp.to_corners(e)
