@@ -164,3 +164,48 @@ def test_smooth_box_pressed_against_a_wall_keeps_its_top_edge_lit():
     vals = L[top][on_wall].sum(axis=1)
     front = L[top][~on_wall].sum(axis=1)
     assert vals.min() > 0.3 * front.mean(), (vals, front.mean())
+
+
+def _penumbra_scene():
+    """A 1 x 1 floor (40 x 40 quads) half shaded by a square blocker 0.3 above it, lit by
+    a soft lamp (radius 0.2) over the blocker's edge: a wide penumbra across the floor."""
+    fv, ft = scenes.grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 40, 40)
+    bv, bt = scenes.grid([-1, -0.5, 0.3], [0, 2, 0], [1.5, 0, 0], 1, 1)       # faces down
+    T = len(ft) + len(bt)
+    sc = PatchScene(np.vstack([fv, bv]), np.vstack([ft, bt + len(fv)]), np.full((T, 3), 0.5),
+                    np.zeros((T, 3)), lights=[PointLight([0.5, 0.5, 0.8], [30.0] * 3, radius=0.2)])
+    return sc, np.arange(len(ft))
+
+
+def test_adaptive_shadow_samples_are_unbiased_in_a_penumbra():
+    """The adaptive direct light spends the rest of a point's samples only near a
+    penumbra.  Deciding that from the point's own first samples biased it: the dark end
+    of a penumbra (a first round that happened to see none of the lamp stopped there) came
+    out at 0.43 of its light, its bright end up to +0.5 %, a short block's top on the
+    Cornell box +24 %.  Deciding from the neighbours' samples leaves it unbiased."""
+    from radiosity_addon.core.direct import direct_irradiance
+
+    sc, tris = _penumbra_scene()
+    with RayCaster(sc) as caster:
+        sp = ShadingPoints(sc, tris, 30.0, caster)
+        full = direct_irradiance(sc, caster, sp.X, sp.N, sc.lights, samples=4096, seed=99)[:, 0]
+        p = full / full.max()
+        est, own = [], []
+        for seed in range(16):
+            kw = dict(samples=32, seed=seed, adaptive=True)
+            est.append(direct_irradiance(sc, caster, sp.X, sp.N, sc.lights,
+                                         neighbours=sp.corner.reshape(-1, 3), **kw)[:, 0])
+            own.append(direct_irradiance(sc, caster, sp.X, sp.N, sc.lights, **kw)[:, 0])
+    est, own = np.mean(est, axis=0), np.mean(own, axis=0)
+    for lo, hi in ((0.001, 0.2), (0.2, 0.8), (0.8, 0.999)):
+        m = (p > lo) & (p < hi)
+        assert m.sum() > 30
+        r, r_own = est[m].mean() / full[m].mean(), own[m].mean() / full[m].mean()
+        print(f"\n[adaptive] penumbra {lo}-{hi}: {r:.4f} of the full count's light "
+              f"(deciding from its own samples: {r_own:.4f})")
+        assert abs(r - 1) < 0.01
+    dark = (p > 0.001) & (p < 0.2)
+    assert own[dark].mean() / full[dark].mean() < 0.97        # the old rule, for the record
+    # Lit points far from the penumbra take only the first round, and are right.
+    lit = p >= 0.999
+    assert np.allclose(est[lit], full[lit], rtol=0.03)

@@ -63,7 +63,8 @@ def coarse_cause(scene):
 
 
 def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
-                      meter=None, adaptive=False, tris=None, geometric=None, offset=None):
+                      meter=None, adaptive=False, tris=None, geometric=None, offset=None,
+                      neighbours=None):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
@@ -77,7 +78,12 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     (some reach the source, some do not: a penumbra) takes the rest.  A point that sees
     all of a source, or none of it, is done: the cost of a sharp sun shadow is then in its
     edge, not in the lit or shadowed area around it.  ``samples`` may then also be one
-    count per point (each a multiple of 4 is best).
+    count per point (each a multiple of 4 is best).  ``neighbours`` (K,3): the points of
+    each triangle they shade.  With it, a point takes the rest when its *neighbours'*
+    first rounds disagree (one of them in a penumbra, or some fully lit and some fully
+    shadowed), not its own: a decision made from the point's own samples biased its
+    estimate toward half-lit (the penumbra on the short block's top of the Cornell box came
+    out 24 % too bright); one made from others' samples leaves it unbiased.
     ``tris`` (M,): the triangle each point lies on, when known (its ray offset).
     ``geometric`` (M,3): the normal of the face each point lies on, when it differs from
     its shading normal: light from below that face counts 0 (Cycles' rule for smooth
@@ -97,10 +103,39 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
         raise ValueError("per-point sample counts need adaptive=True")
     rays = _ShadowRays(scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris,
                        geometric, offset)
-    parts = [rays.chunk(0)] if serial else caster.map(rays.chunk, list(range(len(rays.chunks))))
+    ks = list(range(len(rays.chunks)))
+    run = (lambda f: [f(0)]) if serial else (lambda f: caster.map(f, ks))
+    if adaptive and neighbours is not None and len(neighbours):
+        first = run(rays.first_round)
+        more = [_penumbra_near(np.concatenate([f[j][1] for f in first]),
+                               np.concatenate([f[j][2] for f in first]), neighbours)
+                for j in range(len(sources))]
+        rays.more = [m & (counts > rays.first) for m in more]
+        rest = run(rays.rest_round)
+        for (a, b), f, r in zip(rays.chunks, first, rest):
+            for j in range(len(sources)):
+                E[a:b] += (f[j][0] + r[j][0]) / r[j][1][:, None]
+        return E
+    parts = run(rays.chunk)
     for (a, b), part in zip(rays.chunks, parts):
         E[a:b] = part
     return E
+
+
+def _penumbra_near(reached, cast, neighbours):
+    """(M,) bool: points next to a penumbra -- one of the other points of a triangle they
+    share saw the source in part, or those points disagree (some saw all of it, some
+    none).  The point's own samples do not count (that would bias its estimate)."""
+    M = len(reached)
+    state = np.where(reached <= 0, 0, np.where(reached >= cast, 1, 2))   # none, all, part
+    t = np.asarray(neighbours, np.int64)
+    flags = np.zeros((M, 3), bool)                   # a neighbour in part / none / all
+    for k in range(3):
+        for o in ((k + 1) % 3, (k + 2) % 3):
+            so = state[t[:, o]]
+            for c, code in ((0, 2), (1, 0), (2, 1)):
+                np.logical_or.at(flags[:, c], t[:, k][so == code], True)
+    return flags[:, 0] | (flags[:, 1] & flags[:, 2])
 
 
 class _ShadowRays:
@@ -124,6 +159,57 @@ class _ShadowRays:
                        for a, b in self.chunks for _ in sources]
         self.raw = r4_windows(self.S, raw=True)       # (starts, S, 4): the sample points
         self.rows = r4_windows(self.S)                # the same, as [1, b, c, x, y, z]
+        # The adaptive first round's count per point (at least 8, a quarter of them).
+        self.first = np.maximum(np.minimum(8, counts), counts // 4)
+        self.more = None                              # per source: (M,) points taking the rest
+
+    def _chunk_args(self, k):
+        (a, b), ns = self.chunks[k], len(self.sources)
+        G = None if self.G is None else self.G[a:b]
+        org = (self.X[a:b] + self.eps[a:b, None] * self.off[a:b]).astype(np.float32)
+        return a, b, self.starts[k * ns:(k + 1) * ns], G, org
+
+    def first_round(self, k):
+        """Per source, for the points of chunk ``k``: (sum of contributions (m,3), shadow
+        rays that reached it (m,), rays cast (m,)) of the first round."""
+        a, b, start_k, G, org = self._chunk_args(k)
+        X, N, ep, first = self.X[a:b], self.N[a:b], self.eps[a:b], self.first[a:b]
+        out, rays = [], 0
+        for src, start in zip(self.sources, start_k):
+            m = b - a
+            tot, reached, cast = np.zeros((m, 3)), np.zeros(m), np.zeros(m)
+            for f in np.unique(first):
+                q = np.flatnonzero(first == f)
+                tot[q], reached[q], cast[q] = self.shoot(src, X[q], N[q], start[q], 0, int(f),
+                                                         org[q], ep[q], None if G is None else G[q])
+            out.append((tot, reached, cast))
+            rays += int(cast.sum())
+        if self.meter is not None:
+            self.meter.add(rays)
+        return out
+
+    def rest_round(self, k):
+        """Per source, for chunk ``k``: (sum of the rest's contributions (m,3), samples
+        used per point (m,)): the rest of each point's samples where ``self.more``."""
+        a, b, start_k, G, org = self._chunk_args(k)
+        X, N, ep = self.X[a:b], self.N[a:b], self.eps[a:b]
+        n_pt, first = self.counts[a:b], self.first[a:b]
+        out, rays = [], 0
+        for j, (src, start) in enumerate(zip(self.sources, start_k)):
+            more = np.flatnonzero(self.more[j][a:b])
+            tot, used = np.zeros((b - a, 3)), first.astype(np.float64)
+            for nq in np.unique(n_pt[more]):
+                for f in np.unique(first[more][n_pt[more] == nq]):
+                    q = more[(n_pt[more] == nq) & (first[more] == f)]
+                    tq, _, cq = self.shoot(src, X[q], N[q], start[q], int(f), int(nq), org[q], ep[q],
+                                           None if G is None else G[q])
+                    tot[q] += tq
+                    used[q] = nq
+                    rays += int(cq.sum())
+            out.append((tot, used))
+        if self.meter is not None:
+            self.meter.add(rays)
+        return out
 
     def chunk(self, k):
         """(m,3) the direct irradiance at the points of chunk ``k``."""

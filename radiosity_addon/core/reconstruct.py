@@ -935,7 +935,7 @@ class _Shade:
         e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, self.lights.sources,
                               samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
                               seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
-                              tris=sp.tri, offset=sp.Ng)
+                              tris=sp.tri, offset=sp.Ng, neighbours=sp.corner.reshape(-1, 3))
         if em is None:
             return e, None
         # The other half of the MIS pair: mis_rays cosine rays, as many per point as the
