@@ -110,9 +110,16 @@ def subdivide(scene: PatchScene, element_size: float, max_elements: int = 4_000_
         el_tris[rows] = et.reshape(-1, 3)
         el_bary[rows] = np.broadcast_to(eb, (len(sel),) + eb.shape).reshape(-1, 3, 3)
         corner_el[sel] = start[sel][:, None] + np.asarray(ctri)[None, :]
-    V = np.concatenate(verts)
-    # Per-corner attributes (shading normals, textured colours) interpolated at the
-    # element corners, as the renderer interpolates them across the parent.
+    el = _element_scene(scene, np.concatenate(verts), el_tris, parent, el_bary)
+    # Sub-triangles of a valid parent are valid; degenerate parents stay degenerate.
+    el.valid &= scene.valid[parent]
+    return ElementMap(el, parent, corner_el, el_bary)
+
+
+def _element_scene(scene, V, el_tris, parent, el_bary):
+    """The PatchScene of the elements: the parents' materials and lights, per-corner
+    attributes (shading normals, textured colours) interpolated at the element corners,
+    as the renderer interpolates them across the parent."""
     rho_d = scene.display_reflectance
     if rho_d.ndim == 3:
         rho_d = np.einsum("ekj,ejc->ekc", el_bary, rho_d[parent])
@@ -123,14 +130,12 @@ def subdivide(scene: PatchScene, element_size: float, max_elements: int = 4_000_
         cn = np.einsum("ekj,ejc->ekc", el_bary, scene.corner_normal[parent])
         ln = np.linalg.norm(cn, axis=2, keepdims=True)
         cn = np.where(ln > 1e-12, cn / np.maximum(ln, 1e-12), scene.normal[parent][:, None, :])
-    el = PatchScene(V, el_tris, scene.reflectance[parent], scene.emission[parent],
-                    material_index=scene.material_index[parent], receives=scene.receives[parent],
-                    lights=scene.lights, sky=scene.sky,
-                    two_sided_emission=scene.two_sided_emission, two_sided=scene.two_sided,
-                    display_reflectance=rho_d, corner_normal=cn, alpha=_alpha(scene, parent, el_bary))
-    # Sub-triangles of a valid parent are valid; degenerate parents stay degenerate.
-    el.valid &= scene.valid[parent]
-    return ElementMap(el, parent, corner_el, el_bary)
+    return PatchScene(V, el_tris, scene.reflectance[parent], scene.emission[parent],
+                      material_index=scene.material_index[parent], receives=scene.receives[parent],
+                      lights=scene.lights, sky=scene.sky,
+                      two_sided_emission=scene.two_sided_emission, two_sided=scene.two_sided,
+                      display_reflectance=rho_d, corner_normal=cn,
+                      alpha=_alpha(scene, parent, el_bary))
 
 
 def _alpha(scene, parent, el_bary):
