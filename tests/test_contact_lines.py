@@ -150,6 +150,13 @@ def test_turned_box_on_a_floor_whose_grid_does_not_follow_it(bpy_clean):
     near = (_inside_box(p_floor, center, size, rot, pad=0.3)
             & ~_inside_box(p_floor, center, size, rot, pad=0.0))
     check_contact(bpy, [floor, cube], {"Box": foot, "Floor": near}, "turned box")
+    # Floor vertices buried under the box get no light, as in Cycles (its rays from there
+    # meet the box's inside); before, they took a few percent of the lit floor.
+    buried = _inside_box(p_floor, center, size, rot, pad=-0.02)
+    assert buried.sum() >= 4
+    x = color_array(floor.data, "Radiosity")[:, :3]
+    ref = cycles_bake(bpy, [floor], samples=64, seed=1)["Floor"]
+    assert np.all(ref[buried] < 1e-6) and np.all(x[buried] == 0.0), x[buried]
 
 
 def test_wall_standing_on_the_ground(bpy_clean):

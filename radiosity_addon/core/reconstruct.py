@@ -907,6 +907,13 @@ class _Shade:
         backs = self.back_sides()
         front_flags = self.hit_light_faces(field_dir, valid)
         E_ind = self.final_gather(field_dir, E_ind, valid, front_flags, *backs)
+        if valid is not None:
+            # Corners buried inside a closed object that no light reaches (the floor under
+            # a block) get none, as in Cycles, whose rays from there all meet the object's
+            # inside.  (Backs lit by a light right beside them -- a ceiling just above a
+            # glowing panel's back -- are not buried.)
+            dark = ~valid & ~(E_dir.max(axis=2) > 0)
+            E_ind[dark] = 0.0
         self.meter.close()
         if stats is not None:
             stats.update(phases=self.meter.phases, points=len(sp), rays=self.meter.rays)
