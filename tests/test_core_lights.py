@@ -468,3 +468,23 @@ def test_square_light_close_to_a_surface_is_sampled_quietly():
                         for s in range(40)])
     assert abs(est.mean() / want - 1) < 0.01, (est.mean(), want)
     assert est.std() / want < 0.05, est.std() / want            # measured 0.025
+
+
+def test_frames_of_is_the_cross_product_frame():
+    """frames_of (written out per component for speed) is the orthonormal, right-handed
+    frame t = a x n / |a x n|, b = n x t, bit for bit, axis-aligned normals included."""
+    from radiosity_addon.core.sampling import frames_of
+
+    rng = np.random.default_rng(5)
+    n = rng.normal(size=(5000, 3))
+    n[:6] = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, 0, -1], [0.9, 0.43588989, 0], [0.91, 0, 0.41]]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    f = frames_of(n)
+    a = np.where(np.abs(n[:, :1]) > 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
+    t = np.cross(a, n)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    ref = np.stack([t, np.cross(n, t), n], axis=1).astype(np.float32)
+    assert np.array_equal(f, ref)
+    ff = f.astype(np.float64)
+    assert np.allclose(ff @ ff.transpose(0, 2, 1), np.eye(3), atol=1e-6)
+    assert np.allclose(np.linalg.det(ff), 1.0, atol=1e-5)

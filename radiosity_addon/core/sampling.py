@@ -149,10 +149,20 @@ def r4_windows(n: int, raw: bool = False):
 def frames_of(normals: np.ndarray) -> np.ndarray:
     """(M,3,3) float32 rows (t, b, n): an orthonormal frame around each unit normal."""
     n = np.asarray(normals, np.float64)
-    a = np.where(np.abs(n[:, :1]) > 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
-    t = np.cross(a, n)
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    return np.stack([t, np.cross(n, t), n], axis=1).astype(np.float32)
+    nx, ny, nz = n[:, 0], n[:, 1], n[:, 2]
+    # t = a x n / |a x n| with a = (0,1,0) where |n_x| > 0.9, else (1,0,0); b = n x t.
+    # Written out per component (np.cross on (M,3) rows costs 2.5x as much; same bits).
+    big = np.abs(nx) > 0.9
+    t0, t1, t2 = np.where(big, nz, 0.0), np.where(big, 0.0, -nz), np.where(big, -nx, ny)
+    s = np.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    t0, t1, t2 = t0 / s, t1 / s, t2 / s
+    out = np.empty((len(n), 3, 3), np.float32)
+    out[:, 0, 0], out[:, 0, 1], out[:, 0, 2] = t0, t1, t2
+    out[:, 1, 0] = ny * t2 - nz * t1
+    out[:, 1, 1] = nz * t0 - nx * t2
+    out[:, 1, 2] = nx * t1 - ny * t0
+    out[:, 2] = n
+    return out
 
 
 def morton_keys(points: np.ndarray, bits: int = 10) -> np.ndarray:
