@@ -498,9 +498,9 @@ def test_world_over_open_plane_with_occluder_matches_cycles(bpy_clean):
 
 def test_welded_smooth_shaded_box_matches_cycles(bpy_clean):
     """A welded, smooth-shaded box (every vertex shared by three faces, one vertex normal):
-    Cycles shades each corner with that normal, so must the bake.  Measured: 13.3 % (94 %
-    with the faces' own normals); the bright top vertex +5 %, the dim bottom ones facing
-    away from the lamp up to 33 % off (a difference with Cycles the README lists)."""
+    Cycles shades each corner with that normal, so must the bake.  Measured: 0.5 % (94 %
+    with the faces' own normals; 13.3 % before the shading points took Cycles' rules:
+    light from below a corner's own face counts 0, rays leave along the face normal)."""
     bpy = bpy_clean
     floor_plane(bpy)
     bpy.ops.mesh.primitive_cube_add(size=0.5, location=(0.1, 0.0, 0.3))       # 5 cm up
@@ -510,7 +510,7 @@ def test_welded_smooth_shaded_box_matches_cycles(bpy_clean):
     bpy.ops.object.select_all(action="DESELECT")
     add_light(bpy, "POINT", loc=(0.6, -0.5, 1.1), energy=150.0, shadow_soft_size=0.1)
     err, ratio, x, r = compare(bpy, [cube], samples=1024)
-    assert err < 0.2 and abs(ratio - 1) < 0.06, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+    assert err < 0.04 and abs(ratio - 1) < 0.03, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
 
 
 def cornell_diffuse(bpy, n=8, strength=15.0):
@@ -616,3 +616,38 @@ def test_a_light_or_the_world_alone_is_enough(bpy_clean):
     bpy.context.scene.world = world
     ours, _ = addon_bake(bpy, [plane])
     np.testing.assert_allclose(ours["Floor"], RHO * 0.5, rtol=0.02)
+
+
+def test_coarse_cornell_box_with_smooth_welded_blocks(bpy_clean, tmp_path):
+    """The Cornell box as commonly distributed (one quad a wall, the light a quad 2.8 mm
+    under the ceiling, each block one welded, smooth-shaded mesh), per vertex against
+    two Cycles seeds, noise-corrected.  The two blocks' nearest corners are 3.5 cm
+    apart: the short block's corner reads most of its bounce light off the tall block's
+    side, where the light at the gather's hits must be shaded with the normal
+    interpolated across the smooth face, as Cycles shades it.  With the face normal
+    there: 16.3 %, mean ratio 0.939; now 12.2 %, 0.955 (issue 12 asks 5 %)."""
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "benchmarks"))
+    import scenes
+
+    bpy = bpy_clean
+    path = str(tmp_path / "coarse.blend")
+    scenes.make_cornell(path, 1, welded=True, light_drop_mm=2.8)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    obs = [o for o in bpy.context.scene.objects if o.type == "MESH" and o.name != "Light"]
+    r1 = cycles_bake(bpy, obs, samples=4096, seed=1)
+    r2 = cycles_bake(bpy, obs, samples=4096, seed=2)
+    from radiosity_addon.blender.pipeline import BakeSettings, bake
+
+    st = BakeSettings.from_scene(bpy.context.scene, domain="POINT", show_in_viewport=False)
+    bake(bpy.context.scene, settings=st)
+    X = np.concatenate([color_array(o.data, st.attribute_name)[:, :3] for o in obs]).astype(np.float64)
+    A = np.concatenate([r1[o.name] for o in obs])
+    B = np.concatenate([r2[o.name] for o in obs])
+    R = 0.5 * (A + B)
+    err = float(np.sqrt(max(np.mean((X - A) * (X - B)), 0.0)) / R.mean())
+    ratio = float(X.mean() / R.mean())
+    print(f"\n[accuracy] coarse Cornell box: noise-corrected RMSE {err:.4f}, add-on/Cycles {ratio:.4f}")
+    assert err < 0.145 and ratio > 0.945, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"

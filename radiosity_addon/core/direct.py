@@ -474,6 +474,33 @@ class _Gather:
         self.emits_ext = None if emitters is None else np.r_[False, emitters.pdf_area[p2t] > 0]
         self._hit_light_tables(hit_light)
         self._near_tables(near)
+        self._shading_normal_tables()
+
+    def _shading_normal_tables(self):
+        """``sn_ext`` (n_prim, 3, 3): each primitive's corner shading normals, where a
+        smooth face's differ from its face normal (else None): the light taken at a hit
+        (near hits, faces too large for their light) is shaded like Cycles shades it, with
+        the normal interpolated across the hit face."""
+        self.sn_ext = None
+        if self.scene.corner_normal is None or (self.nee_ext is None and self.size_ext is None):
+            return
+        from .reconstruct import shading_normals
+
+        p2t = self.caster.prim_to_tri
+        sn = shading_normals(self.scene, p2t).reshape(-1, 3, 3)
+        if np.any(np.einsum("pkc,pc->pk", sn, self.scene.normal[p2t]) < 1 - 1e-6):
+            self.sn_ext = sn
+
+    def _hit_normals(self, prim_q, uq, vq, face_n):
+        """(q,3) the shading normal at the hits (``face_n``: their face normal, turned to
+        the side hit): interpolated from the corners on smooth faces, else ``face_n``."""
+        if self.sn_ext is None:
+            return face_n
+        c = self.sn_ext[prim_q]
+        n = ((1 - uq - vq)[:, None] * c[:, 0] + uq[:, None] * c[:, 1] + vq[:, None] * c[:, 2])
+        n *= np.sign(np.einsum("ij,ij->i", n, face_n))[:, None]        # the side hit
+        ln = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.where(ln > 1e-9, n / np.maximum(ln, 1e-30), face_n)
 
     def _reflected_tables(self, reflected, reflected_back, valid_corners):
         """``refl_ext`` the corner values (fronts, then backs if two-sided); ``valid_ext``
@@ -650,9 +677,11 @@ class _Gather:
         tv = scene.tri_vertices[tq]
         P = (1 - uq - vq)[:, None] * tv[:, 0] + uq[:, None] * tv[:, 1] + vq[:, None] * tv[:, 2]
         side = np.where(jq > self.n_prim, -1.0, 1.0)
-        Eq = direct_irradiance(scene, self.caster, P, scene.normal[tq] * side[:, None],
+        fq = scene.normal[tq] * side[:, None]
+        Eq = direct_irradiance(scene, self.caster, P, self._hit_normals(prim[hq], uq, vq, fq),
                                self.hit_light.sources, samples=1,
-                               seed=self.seed + seeds.HIT_LIGHT_CHUNK * k + 1, serial=True, tris=tq)
+                               seed=self.seed + seeds.HIT_LIGHT_CHUNK * k + 1, serial=True, tris=tq,
+                               geometric=None if self.sn_ext is None else fq)
         ind = np.take(self.ind_ext, jq, axis=0)
         wq3 = np.stack([w0, bu, bv], axis=1).astype(np.float64)
         return np.take(self.rho_ext, jq, axis=0) * Eq + np.einsum("qk,qkc->qc", wq3, ind.reshape(-1, 3, 3))
@@ -667,13 +696,17 @@ class _Gather:
         tv = scene.tri_vertices[tq]
         P = (1 - uq - vq)[:, None] * tv[:, 0] + uq[:, None] * tv[:, 1] + vq[:, None] * tv[:, 2]
         nq = scene.normal[tq] * np.where(jq > self.n_prim, -1.0, 1.0)[:, None]
-        Ed = direct_irradiance(scene, caster, P, nq, self.near.sources, samples=1,
+        sq = self._hit_normals(prim[hq], uq, vq, nq)
+        smooth = self.sn_ext is not None
+        Ed = direct_irradiance(scene, caster, P, sq, self.near.sources, samples=1,
                                seed=self.seed + seeds.HIT_LIGHT_CHUNK * k + seeds.NEAR_LIGHT,
-                               serial=True, tris=tq)
+                               serial=True, tris=tq, geometric=nq if smooth else None)
         rng = np.random.default_rng(self.seed + seeds.HIT_LIGHT_CHUNK * k + seeds.NEAR_BOUNCE)
-        d2 = _cosine_directions(nq, rng.random(len(hq)), rng.random(len(hq)))
+        d2 = _cosine_directions(sq, rng.random(len(hq)), rng.random(len(hq)))
         o2 = P + scene.ray_epsilon(P, nq, tq)[:, None] * nq
         prim2, u2, v2 = caster.intersect_uv(o2.astype(np.float32), d2.astype(np.float32))
+        if smooth:                               # bounces below the hit face: nothing
+            prim2 = np.where(np.einsum("ij,ij->i", d2, nq) > 0, prim2, -1)
         j2 = prim2.astype(np.int64) + 1
         cos2 = -(d2 * np.take(self.nrm_ext, j2, axis=0, mode="clip")).sum(axis=1)
         r = np.flatnonzero((prim2 >= 0) & ((cos2 > 0) | self.two_sided))
@@ -690,7 +723,7 @@ class _Gather:
             rows = np.take(self.refl_ext, jr, axis=0).reshape(-1, 3, 3).astype(np.float64)
             L2[r] = np.einsum("hk,hkc->hc", w, rows)
         if self.near_emits_ext is not None:
-            L2 += self._near_emitted(prim2, j2, d2, o2, nq, cos2)
+            L2 += self._near_emitted(prim2, j2, d2, o2, sq, cos2)
         if self.meter is not None:
             self.meter.add(len(hq))
         rho = np.take(self.rho_near, jq, axis=0)
