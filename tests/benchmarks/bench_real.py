@@ -83,6 +83,10 @@ def targets():
     return out
 
 
+#: vertex classes whose Cycles reference is an artefact, left out of the second total
+REFERENCE_ARTEFACTS = ("decal coplanar with a top",)
+
+
 def geometry_key(obs, samples, seed):
     h = hashlib.sha1()
     h.update(f"v{REF_KEY} s{samples} seed{seed} {bpy.app.version_string}".encode())
@@ -179,6 +183,18 @@ def run_scene(key, name, workdir, samples_override=None):
     allR1 = np.concatenate([R1d[n] for n in names])
     allR2 = np.concatenate([R2d[n] for n in names])
     total = measure(allX, allR1, allR2)
+    # The same without the classes where Cycles' own answer is an artefact of exactly
+    # coplanar faces (its rays start on both surfaces at once and bake 0 there).
+    keep = {n: np.ones(len(Xs[n]), bool) for n in names}
+    for cls, members in meta.get("classes", {}).items():
+        if cls in REFERENCE_ARTEFACTS:
+            for o, idx in members.items():
+                if o in keep:
+                    keep[o][idx] = False
+    clean = (measure(np.concatenate([Xs[n][keep[n]] for n in names]),
+                     np.concatenate([R1d[n][keep[n]] for n in names]),
+                     np.concatenate([R2d[n][keep[n]] for n in names]))
+             if not all(k.all() for k in keep.values()) else None)
     per_obj = {n: measure(Xs[n], R1d[n], R2d[n]) for n in names}
     classes = {}
     for cls, members in meta.get("classes", {}).items():
@@ -217,7 +233,7 @@ def run_scene(key, name, workdir, samples_override=None):
             "cycles_seconds": [t1, t2], "cycles_cached": [c1, c2],
             "addon_wall_seconds": wall, "addon_report_seconds": report.get("seconds"),
             "addon_phases": phases, "rays": report.get("rays"), "warnings": report.get("warnings", []),
-            "total": total, "objects_measures": per_obj, "classes": classes, "worst_vertices": worst_v}
+            "total": total, "total_without_artefacts": clean, "objects_measures": per_obj, "classes": classes, "worst_vertices": worst_v}
 
 
 def fmt_pct(v):
@@ -231,6 +247,10 @@ def print_scene(r):
           f"{r['vertices']} vertices", flush=True)
     print(f"   RMSE {fmt_pct(t['rmse'])}  mean ratio {t['ratio']:.3f}  (Cycles noise per bake "
           f"{100 * t['noise']:.2f}% at {r['cycles_samples']} samples)")
+    c = r.get("total_without_artefacts")
+    if c:
+        print(f"   without {', '.join(REFERENCE_ARTEFACTS)} (Cycles bakes it 0, an artefact of coplanar faces): "
+              f"RMSE {fmt_pct(c['rmse']).strip()}  mean ratio {c['ratio']:.3f}")
     print(f"   add-on {r['addon_wall_seconds']:.1f} s wall (report {r['addon_report_seconds'] or 0:.1f} s)"
           f"  |  Cycles {cyc}")
     if r["missing_objects"]:
