@@ -18,7 +18,8 @@ tests/test_accuracy.py (light set into the ceiling).  For each box, light exclud
 3. the add-on: its error at default settings, and the time of the first setting of a
    quality ladder (cheapest first) whose error is <= 2 % (BENCH_TARGET); the ladder stops
    ("not reached", with the best error seen and that rung's time) when a rung takes over
-   BENCH_MAX_ADDON_SECONDS (120) or the ladder over BENCH_MAX_ADDON_TOTAL (400);
+   BENCH_MAX_ADDON_SECONDS (120) or the ladder over BENCH_MAX_ADDON_TOTAL (400); when the
+   default settings reach the target for less, they are the add-on's time;
 4. Cycles: the time of the first sample count (doubled from a start predicted from the
    references' own noise) whose error is <= 2 %.
 
@@ -191,6 +192,11 @@ def table(box, sizes, title):
         r1, r2, noise, t_ref = references(box, n, walls)
         td, ed, rd = addon_default(walls, r1, r2)
         (ta, ea, sa), oka = addon(walls, r1, r2)
+        if ed <= TARGET and (not oka or td < ta):
+            # The default settings reach the target and cost less: they are the time.
+            st = _settings()
+            times = [td] + [_bake_once(walls, st)[0] for _ in range(REPEATS - 1)]
+            (ta, ea, sa), oka = (float(np.median(times)), ed, "default settings"), True
         (tc, ec, sc), okc = cycles(walls, r1, r2, noise)
         ratio = f"{tc / ta:>7.1f}x" if (oka and okc) else "     n/a"
         print(f"{f'{n}x{n}':>10} {len(r1):>8} | {td:>9.2f} {ed:>6.2%} {rd:>6.3f} | {ta:>8.2f} {ea:>6.2%} "
