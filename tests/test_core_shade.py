@@ -77,7 +77,7 @@ def test_shade_stage_reports_progress_by_step_and_phases():
     fr = [i.fraction for i in seen]
     assert all(0.0 <= f <= 1.0 for f in fr)
     names = [p["name"] for p in stats["phases"]]
-    assert names == ["placing shading points", "direct light", "gather 1/2", "gather 2/2"]
+    assert names == ["placing shading points", "direct light", "face centres", "gather 1/2", "gather 2/2"]
     assert all(p["rays"] > 0 and p["seconds"] >= 0 for p in stats["phases"][1:])
     assert stats["rays"] == sum(p["rays"] for p in stats["phases"])
     assert stats["points"] == 6 * 49

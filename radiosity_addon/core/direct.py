@@ -404,7 +404,8 @@ def _cosine_directions(normals, u1, u2):
 
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
-                  hit_light=None, moments=False, meter=None, tris=None, near=None, geometric=None):
+                  hit_light=None, moments=False, meter=None, tris=None, near=None, geometric=None,
+                  reflected_bubble=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -428,6 +429,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     :class:`NearHits` (hits right beside the point take a local estimate).
     ``geometric`` (M,3): each point's face normal, when it differs from its shading
     normal: rays below that face read nothing (as :func:`direct_irradiance`).
+    ``reflected_bubble`` (T,3): added to ``reflected``'s blend at a hit, times 27 u v w of
+    its barycentric coordinates (the value at the face's centre less its corners' mean).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -435,7 +438,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     out = [np.zeros((M, 3)), np.zeros((M, 3)), np.zeros(M), np.zeros(M), np.zeros(M)]
     if M > 0 and (reflected is not None or emitters is not None):
         g = _Gather(scene, caster, X, N, reflected, emitters, max(int(samples), 1), seed,
-                    valid_corners, reflected_back, hit_light, moments, meter, tris, near, geometric)
+                    valid_corners, reflected_back, hit_light, moments, meter, tris, near, geometric,
+                    reflected_bubble)
         for (a, b), parts in zip(g.chunks, caster.map(g.chunk, list(range(len(g.chunks))))):
             for o, p in zip(out, parts):
                 o[a:b] = p
@@ -451,7 +455,8 @@ class _Gather:
     whether it emits (one gather per hit instead of several)."""
 
     def __init__(self, scene, caster, X, N, reflected, emitters, samples, seed, valid_corners,
-                 reflected_back, hit_light, moments, meter, tris, near=None, geometric=None):
+                 reflected_back, hit_light, moments, meter, tris, near=None, geometric=None,
+                 reflected_bubble=None):
         self.scene, self.caster, self.X, self.N = scene, caster, X, N
         self.emitters, self.samples, self.seed = emitters, samples, seed
         self.moments, self.meter, self.hit_light = moments, meter, hit_light
@@ -471,6 +476,10 @@ class _Gather:
             v0 = scene.tri_vertices[p2t, 0]
             self.plane_ext = np.r_[0.0, np.einsum("ij,ij->i", caster.prim_normal.astype(np.float64), v0)]
         self._reflected_tables(reflected, reflected_back, valid_corners)
+        self.bub_ext = None
+        if reflected_bubble is not None and self.refl_ext is not None:
+            self.bub_ext = np.zeros((len(self.refl_ext), 3), np.float32)
+            self.bub_ext[1:1 + self.n_prim] = np.asarray(reflected_bubble, np.float32)[p2t]
         self.emits_ext = None if emitters is None else np.r_[False, emitters.pdf_area[p2t] > 0]
         self._hit_light_tables(hit_light)
         self._near_tables(near)
@@ -638,11 +647,18 @@ class _Gather:
         out_r = np.zeros((m, 3))
         at = np.empty(len(h), np.float32)
         tmp = np.empty(len(h), np.float32)
+        bub = bw = None
+        if self.bub_ext is not None:
+            bub = np.take(self.bub_ext, jh, axis=0, mode="clip")
+            bw = 27.0 * w0 * bu * bv
         lum = np.zeros(len(h), np.float32) if moments else None
         for c in range(3):
             np.multiply(rows[:, c], w0, out=at)
             at += np.multiply(rows[:, 3 + c], bu, out=tmp)
             at += np.multiply(rows[:, 6 + c], bv, out=tmp)
+            if bub is not None:
+                at += np.multiply(bub[:, c], bw, out=tmp)
+                np.maximum(at, 0.0, out=at)
             if q is not None and len(q):
                 at[q] = fixed[:, c]
             if qn is not None:

@@ -864,6 +864,9 @@ def _patch_indirect(scene, sol):
     return np.zeros((scene.n_triangles, 3))
 
 
+#: Light samples per source at each face's centre (:meth:`_Shade.face_centres`).
+_CENTRE_SAMPLES = 16
+
 #: Gather hits nearer than this times the longest edge of the face they land on take a
 #: local estimate (direct light there + one more bounce: direct.NearHits).
 _NEAR_FACTOR = 1.0
@@ -906,7 +909,8 @@ class _Shade:
         valid = self.readable_corners(back)
         backs = self.back_sides()
         front_flags = self.hit_light_faces(field_dir, valid)
-        E_ind = self.final_gather(field_dir, E_ind, valid, front_flags, *backs)
+        bubble = self.face_centres(field_dir, valid) if self.passes else None
+        E_ind = self.final_gather(field_dir, E_ind, valid, front_flags, *backs, bubble=bubble)
         if valid is not None:
             # Corners buried inside a closed object that no light reaches (the floor under
             # a block) get none, as in Cycles, whose rays from there all meet the object's
@@ -926,6 +930,8 @@ class _Shade:
         plan = {"direct light": n_sets * self.samples * len(self.lights.sources) // 2}
         if self.lights.emitters is not None:
             plan["glowing faces"] = n_sets * self.lights.mis_rays
+        if fg:
+            plan["face centres"] = len(self.tri_ok) * _CENTRE_SAMPLES * (len(self.lights.sources) + 1)
         for b in range(fg):
             plan[f"gather {b + 1}/{fg}"] = P * (_first_pass_samples(G) if b < fg - 1 else G)
         return plan
@@ -959,6 +965,43 @@ class _Shade:
                                            geometric=None if sp.Ng is None else sp.Ng[q])
             e[q] += ge
         return e, back
+
+    def face_centres(self, field_dir, valid):
+        """(T,3) the direct light at each face's centre less the mean of its corners': the
+        height of the cubic bubble 27 u v w that the gather's hits add to the corners'
+        linear blend.  A hit between the corners then reads the light's curvature across
+        the face (brightest in a face's middle under a lamp, a shadow across it), not
+        only its corners (a coarse wall read 6 % dark at the Cornell box's 8 quads a wall).
+        Zero on faces with a corner the hits may not read, or a centre they cannot see."""
+        from .direct import corner_gather, direct_irradiance
+
+        scene, tris, T = self.scene, self.tri_ok, self.scene.n_triangles
+        sources, em = self.lights.sources, self.lights.emitters
+        bubble = np.zeros((T, 3))
+        if not sources or len(tris) == 0:
+            return None
+        n_cos = 0 if em is None else max(int(round(_CENTRE_SAMPLES * em.mis_ratio)), 1)
+        self.meter.step("face centres", len(tris) * (_CENTRE_SAMPLES * len(sources) + n_cos))
+        C = scene.tri_vertices[tris].mean(axis=1)
+        fn = scene.normal[tris]
+        Nc = shading_normals(scene, tris).reshape(-1, 3, 3).sum(axis=1)
+        Nc /= np.maximum(np.linalg.norm(Nc, axis=1, keepdims=True), 1e-30)
+        Ec = direct_irradiance(scene, self.caster, C, Nc, sources, samples=_CENTRE_SAMPLES,
+                               seed=self.seed + seeds.SHADE_CENTRES, meter=self.meter,
+                               tris=tris, offset=fn, geometric=fn)
+        hidden = np.zeros(len(tris), bool)
+        if em is not None:          # the glowing faces' cosine rays: the MIS pair's other half
+            ge, _, back = corner_gather(scene, self.caster, C, Nc, None, em, samples=n_cos,
+                                        seed=self.seed + seeds.SHADE_CENTRES + 1, meter=self.meter,
+                                        tris=tris, geometric=fn, back_fraction=True)
+            Ec += ge
+            # A centre that sees mostly backs is hidden (the ceiling over a panel hung a
+            # hair below it, lit by the panel's back): no hit reads it.
+            hidden = back >= 0.5
+        bubble[tris] = np.where(hidden[:, None], 0.0, Ec - field_dir[tris].mean(axis=1))
+        if valid is not None:
+            bubble[~valid.all(axis=1)] = 0.0
+        return bubble
 
     def _direct_field(self, E_dir):
         """(T,3,3) what the gather rays read of the direct light where they land: every
@@ -1047,7 +1090,7 @@ class _Shade:
         return _hit_light_faces(field_dir[cand], group_mean(owner, ec, len(cand)))
 
     def final_gather(self, field_dir, field_ind, valid, front_flags, refl_back, back_ind,
-                     back_flags):
+                     back_flags, bubble=None):
         """(T,3,3) the smoothed indirect irradiance after the gather passes (``field_ind``
         itself, the solve's, without)."""
         from .direct import HitLight, NearHits, corner_gather
@@ -1077,7 +1120,8 @@ class _Shade:
                 rest[front_flags] = patch_ind[front_flags]
                 hit_light = HitLight(nee, front_flags, rho_pi * rest, back_flags, back_ind)
             kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
-                      meter=meter, tris=sp.tri, near=near, geometric=sp.Ng)
+                      meter=meter, tris=sp.tri, near=near, geometric=sp.Ng,
+                      reflected_bubble=None if bubble is None else rho_pi[:, 0, :] * bubble)
             meter.step(f"gather {bounce + 1}/{self.passes}")
             seed = self.seed + seeds.SHADE_GATHER + bounce
             if bounce < self.passes - 1:

@@ -21,6 +21,8 @@ SHADE_EMITTER_RAYS = 32452843
 SHADE_BURIED = 86028121
 #: Points on the faces that may miss their light, and those points' light samples.
 SHADE_FACE_POINTS, SHADE_FACE_LIGHT = 86028157, 86028161
+#: Light samples at the face centres (what the gather's hits read between the corners).
+SHADE_CENTRES = 104395301
 #: The final gather; plus the pass (0, 1, ...).
 SHADE_GATHER = 49979687
 #: The adaptive gather's extra rays: this times the level (1, 2, ...).
