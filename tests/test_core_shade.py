@@ -209,3 +209,51 @@ def test_adaptive_shadow_samples_are_unbiased_in_a_penumbra():
     # Lit points far from the penumbra take only the first round, and are right.
     lit = p >= 0.999
     assert np.allclose(est[lit], full[lit], rtol=0.03)
+
+
+def _room_with_shaded_lamp(n=8, lamp=(0.8, 0.8, 0.55)):
+    """A closed 1 m box and, near one corner, a point lamp inside an open lamp shade (a
+    tube 2.5 cm around it, 9 cm tall, facing inward): the inside of the shade is a small
+    face hundreds of times as bright as the walls, which most gather rays miss."""
+    room = scenes._box_faces([0, 0, 0], [1.0, 1.0, 1.0], n, inward=True)
+    seg, rings, r = 20, 4, 0.025
+    a = 2 * np.pi * np.arange(seg) / seg
+    z = lamp[2] - 0.04 + 0.09 * np.arange(rings + 1) / rings
+    V = np.array([[lamp[0] + r * np.cos(t), lamp[1] + r * np.sin(t), zz] for zz in z for t in a])
+    T = []
+    for i in range(rings):
+        for j in range(seg):
+            p, q = i * seg + j, i * seg + (j + 1) % seg
+            T += [[p, p + seg, q], [q, p + seg, q + seg]]        # normals toward the axis
+    v, t, part = scenes.merge(room + [(V, np.array(T))])
+    rho = np.full((len(t), 3), 0.7)
+    return PatchScene(v, t, rho, np.zeros((len(t), 3)), material_index=part,
+                      lights=[PointLight(list(lamp), [25.0, 25.0, 25.0], radius=0.004)]), part
+
+
+def _walls(sc, part, seed, gather_samples=256):
+    sol = solve(sc, tolerance=0.01, seed=seed)
+    L = corners_to_vertices(sc, corner_radiance(sc, sol, samples=16, seed=seed, final_gather=2,
+                                                gather_samples=gather_samples))
+    on_walls = np.zeros(len(sc.vertices), bool)
+    on_walls[sc.triangles[part < 6].ravel()] = True
+    return L[on_walls].mean(axis=1)
+
+
+def test_bright_faces_are_shot_not_only_gathered(monkeypatch):
+    """The walls around a lamp shade: gather rays that find the shade's inside made
+    fireflies (two seeds differed by 26 % per vertex with the gather alone, 1.3 % now); shooting
+    from it as well, joined by MIS, leaves the same mean as a converged gather."""
+    from radiosity_addon.core import bright
+
+    sc, part = _room_with_shaded_lamp()
+    a, b = _walls(sc, part, 0), _walls(sc, part, 1)
+    spread = np.sqrt(np.mean((a - b) ** 2) / 2) / np.mean(a + b) * 2
+    monkeypatch.setattr(bright, "BRIGHT_FACTOR", np.inf)           # the gather alone
+    a0, b0 = _walls(sc, part, 0), _walls(sc, part, 1)
+    spread0 = np.sqrt(np.mean((a0 - b0) ** 2) / 2) / np.mean(a0 + b0) * 2
+    ref = _walls(sc, part, 7, gather_samples=4096)                 # converged gather
+    assert spread < 0.5 * spread0, (spread, spread0)
+    # (the reference's own mean is about 1.5 % noisy: ~4k of its rays find the shade)
+    assert abs(np.mean(a + b) / (2 * np.mean(ref)) - 1) < 0.04
+    assert np.sqrt(np.mean(((a + b) / 2 - ref) ** 2)) / np.mean(ref) < 0.6 * spread0

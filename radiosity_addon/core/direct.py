@@ -405,7 +405,7 @@ def _cosine_directions(normals, u1, u2):
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
                   hit_light=None, moments=False, meter=None, tris=None, near=None, geometric=None,
-                  reflected_bubble=None):
+                  reflected_bubble=None, bright=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -431,6 +431,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     normal: rays below that face read nothing (as :func:`direct_irradiance`).
     ``reflected_bubble`` (T,3): added to ``reflected``'s blend at a hit, times 27 u v w of
     its barycentric coordinates (the value at the face's centre less its corners' mean).
+    ``bright`` (rows, k): hits on the bright faces that are also shot onto the points
+    (:mod:`.bright`) count with the gather's MIS weight 1 / (1 + rows[row] k[point]).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -439,7 +441,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     if M > 0 and (reflected is not None or emitters is not None):
         g = _Gather(scene, caster, X, N, reflected, emitters, max(int(samples), 1), seed,
                     valid_corners, reflected_back, hit_light, moments, meter, tris, near, geometric,
-                    reflected_bubble)
+                    reflected_bubble, bright)
         for (a, b), parts in zip(g.chunks, caster.map(g.chunk, list(range(len(g.chunks))))):
             for o, p in zip(out, parts):
                 o[a:b] = p
@@ -456,8 +458,14 @@ class _Gather:
 
     def __init__(self, scene, caster, X, N, reflected, emitters, samples, seed, valid_corners,
                  reflected_back, hit_light, moments, meter, tris, near=None, geometric=None,
-                 reflected_bubble=None):
+                 reflected_bubble=None, bright=None):
         self.scene, self.caster, self.X, self.N = scene, caster, X, N
+        self.bright = None
+        self.shot_ext = None
+        if bright is not None and reflected is not None:
+            self.bright = (np.asarray(bright[0], np.float64), np.asarray(bright[1], np.float64))
+            if len(bright) > 2 and bright[2] is not None:
+                self.shot_ext = np.vstack([np.zeros((1, 9), np.float32), bright[2]])
         self.emitters, self.samples, self.seed = emitters, samples, seed
         self.moments, self.meter, self.hit_light = moments, meter, hit_light
         self.G = None if geometric is None else np.asarray(geometric, np.float32)
@@ -652,6 +660,15 @@ class _Gather:
             bub = np.take(self.bub_ext, jh, axis=0, mode="clip")
             bw = 27.0 * w0 * bu * bv
         lum = np.zeros(len(h), np.float32) if moments else None
+        qb = wb = None
+        if self.bright is not None and len(h):
+            s = np.take(self.bright[0], jh, mode="clip")
+            qb = np.flatnonzero(s > 0)
+            wb = (1.0 / (1.0 + s[qb] * self.bright[1][self.chunks[k][0] + ih[qb]])).astype(np.float32)
+        if qb is not None and qn is not None and len(qb):
+            is_near = np.zeros(len(h), bool)
+            is_near[qn] = True
+            wb[is_near[qb]] = 1.0
         for c in range(3):
             np.multiply(rows[:, c], w0, out=at)
             at += np.multiply(rows[:, 3 + c], bu, out=tmp)
@@ -663,6 +680,8 @@ class _Gather:
                 at[q] = fixed[:, c]
             if qn is not None:
                 at[qn] = near_val[:, c]
+            if qb is not None and len(qb):
+                at[qb] *= wb                    # (near hits: all the gather's, wb = 1)
             out_r[:, c] = np.bincount(ih, weights=at, minlength=m)
             if moments:
                 lum += _LUMINANCE[c] * at
@@ -738,6 +757,12 @@ class _Gather:
             w = np.stack([w0, bu, bv], axis=1).astype(np.float64)
             rows = np.take(self.refl_ext, jr, axis=0).reshape(-1, 3, 3).astype(np.float64)
             L2[r] = np.einsum("hk,hkc->hc", w, rows)
+            if self.shot_ext is not None:        # a bright face's light: from the shot rays
+                L2[r[np.take(self.bright[0], jr, mode="clip") > 0]] = 0.0
+        if self.shot_ext is not None:
+            fr = np.flatnonzero(jq <= self.n_prim)
+            wq = np.stack([1 - uq[fr] - vq[fr], uq[fr], vq[fr]], axis=1)
+            L2[fr] += np.einsum("hk,hkc->hc", wq, self.shot_ext[jq[fr]].reshape(-1, 3, 3))
         if self.near_emits_ext is not None:
             L2 += self._near_emitted(prim2, j2, d2, o2, sq, cos2)
         if self.meter is not None:

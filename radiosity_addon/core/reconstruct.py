@@ -10,6 +10,7 @@ import numpy as np
 
 from . import seeds
 from .bins import bincount_rows
+from .bright import BrightFaces
 from .color import LUMINANCE
 
 __all__ = ["group_mean", "corner_values", "smooth_corner_values", "vertex_values", "corner_radiance",
@@ -470,6 +471,8 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, *
             continue
         extra = n0 * (2 ** k - 1)
         kq = dict(kw, **{k: None if kw.get(k) is None else kw[k][q] for k in ("tris", "geometric")})
+        if kw.get("bright") is not None:
+            kq["bright"] = (kw["bright"][0], kw["bright"][1][q]) + tuple(kw["bright"][2:])
         _, Ek, m2k, _ = corner_gather(scene, caster, sp.X[q], sp.N[q], refl, None, samples=extra,
                                       seed=seed + seeds.GATHER_LEVEL * k, moments=True, meter=meter, **kq)
         acc[q] += Ek * extra
@@ -1119,9 +1122,20 @@ class _Shade:
                 rest = field_ind.copy()
                 rest[front_flags] = patch_ind[front_flags]
                 hit_light = HitLight(nee, front_flags, rho_pi * rest, back_flags, back_ind)
+            bub = None if bubble is None else rho_pi[:, 0, :] * bubble
+            if bounce == 0:
+                # Small, very bright reflectors: shot onto the points as well (MIS).
+                bright = BrightFaces(scene, self.caster, sp, tri_ok, refl, refl_back,
+                                     self.gather_samples * self.sets,
+                                     self.seed + seeds.SHADE_BRIGHT, meter,
+                                     exclude=self._not_shot(front_flags, back_flags, valid,
+                                                            refl_back is not None),
+                                     near_factor=_NEAR_FACTOR if near is not None else 0.0)
             kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
                       meter=meter, tris=sp.tri, near=near, geometric=sp.Ng,
-                      reflected_bubble=None if bubble is None else rho_pi[:, 0, :] * bubble)
+                      reflected_bubble=bub,
+                      bright=((bright.rows, bright.k, bright.corner_table(refl, refl_back, tri_ok, bub))
+                              if bright else None))
             meter.step(f"gather {bounce + 1}/{self.passes}")
             seed = self.seed + seeds.SHADE_GATHER + bounce
             if bounce < self.passes - 1:
@@ -1131,10 +1145,27 @@ class _Shade:
                                       seed=seed, **kw)
             else:
                 gr = filtered_gather(scene, self.caster, sp, refl, self.gather_samples, seed, **kw)
+            if bright:
+                gr = gr + bright.irradiance(refl, refl_back, bubble=bub)
             field_ind = field_ind.copy()
             field_ind[tri_ok] = sp.to_corners(gr)
             ind = smooth_corner_values(scene, field_ind, self.angle_deg)
         return ind
+
+
+    def _not_shot(self, front_flags, back_flags, valid, two_sided):
+        """(rows,) bool per face side (fronts, then backs): those not to shoot from, whose
+        gather hits read something else than the corners' blend (the light at the hit on
+        faces too large for it, a blend of only some corners where one is buried)."""
+        p2t = self.caster.prim_to_tri
+        front = np.asarray(front_flags, bool)[p2t]
+        if valid is not None:
+            front = front | ~valid[p2t].all(axis=1)
+        if not two_sided:
+            return front
+        back = (np.zeros(len(p2t), bool) if back_flags is None
+                else np.asarray(back_flags, bool)[p2t])
+        return np.concatenate([front, back])
 
 
 def _press_contact_corners(scene, tri_ok, rho_d, L):

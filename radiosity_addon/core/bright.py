@@ -1,0 +1,220 @@
+"""Bright faces shot onto the shading points: the final gather's fireflies.
+
+A gather ray that lands on a small, very bright reflector -- the inside of a lamp shade
+a few centimetres from its bulb -- carries hundreds of times a typical hit; few rays
+find it, and the vertices around it come out speckled (four seeds of an interior
+differed by 14 % per vertex, most of it on the walls beside a shaded lamp).  Shooting is
+the opposite trade: rays from the bright face in proportion to its power land on the
+receivers, and a receiving vertex reads the power that lands on its hat function (the
+linear blend weight of its corners on the triangles around it) divided by the hat's area.
+
+The two estimates of the light from a bright face are joined per (point, face) with
+the balance heuristic, as vertex connection and merging joins a gather with photon
+density estimation (Georgiev et al. 2012): the densities of the two over the same
+path differ only by a factor, so the weights are constants,
+
+    w_gather = c / (c + s H),      w_shoot = s H / (c + s H),
+
+``c`` the point's gather rays, ``s`` the face's shot rays per unit area and ``H`` the
+point's hat area.  Where the shot rays are dense (a small bright face), shooting takes
+over; a tiny receiver (a baseboard's edge) that few shot rays find keeps its gather.
+The gather's hits on the bright faces are weighted with ``w_gather`` (``_Gather``'s
+``bright``), and :meth:`BrightFaces.irradiance` adds the shot part.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .bins import bincount_rows
+from .color import LUMINANCE
+from .sampling import frames_of
+
+#: A face side is bright when its reflected radiance is this many times the area-weighted
+#: mean of the scene's (front sides).
+BRIGHT_FACTOR = 16.0
+#: Rays shot from the bright faces, in all (in proportion to their power, at least
+#: _MIN_RAYS each).
+SHOT_RAYS = 1 << 20
+_MIN_RAYS = 16
+_CHUNK = 1 << 16
+
+
+def _luminance(x):
+    return x[..., 0] * LUMINANCE[0] + x[..., 1] * LUMINANCE[1] + x[..., 2] * LUMINANCE[2]
+
+
+class BrightFaces:
+    """The bright face sides of a gather pass (chosen once, from the first pass's
+    reflected radiance) and the rays shot from them, traced once.
+
+    ``refl`` (T,3,3) the reflected radiance at the fronts' corners; ``refl_back`` (T,3) or
+    (T,3,3) the backs' (None: backs absorb); ``sp`` the shading points of the triangles
+    ``tris``; ``gather_rays`` (P,) each point's gather rays (``c``).  After
+    construction, ``rows`` (n_prim [* 2] + 1,) the shot density ``s`` per row of
+    ``_Gather``'s tables (0: not bright) and ``k`` (P,) each point's H / c: the gather's
+    weight at a hit on row r from point p is 1 / (1 + rows[r] k[p]).
+    """
+
+    def __init__(self, scene, caster, sp, tris, refl, refl_back, gather_rays, seed, meter=None,
+                 exclude=None, near_factor=0.0):
+        self.scene, self.caster, self.sp = scene, caster, sp
+        p2t = caster.prim_to_tri
+        self.n_prim = n_prim = len(p2t)
+        two_sided = refl_back is not None
+        L = [np.asarray(refl, np.float64)[p2t].mean(axis=1)]
+        if two_sided:
+            rb = np.asarray(refl_back, np.float64)[p2t]
+            L.append(rb.mean(axis=1) if rb.ndim == 3 else rb)
+        L = np.vstack(L)                                   # (rows - 1, 3) per side
+        lum = _luminance(L)
+        area = np.tile(scene.area[p2t], len(L) // max(n_prim, 1))
+        # The typical face: the median over the lit fronts (a huge dark ground under a
+        # room is one face, and does not make the room's walls bright).
+        lit = lum[:n_prim][lum[:n_prim] > 0]
+        ref = float(np.median(lit)) if len(lit) else 0.0
+        self.near_factor = float(near_factor)
+        self.rows = np.zeros(len(L) + 1)
+        self.k = np.zeros(len(sp))
+        self.entries = np.zeros(0, np.int64)
+        self.shots = 0
+        if ref <= 0 or not np.isfinite(ref) or len(sp) == 0:
+            return
+        hot = lum > BRIGHT_FACTOR * ref
+        if exclude is not None:          # rows whose hits the gather reads otherwise
+            hot &= ~np.asarray(exclude, bool)[:len(hot)]
+        e = np.flatnonzero(hot)
+        if len(e) == 0:
+            return
+        power = lum[e] * area[e]
+        n = np.maximum(np.ceil(SHOT_RAYS * power / power.sum()), _MIN_RAYS).astype(np.int64)
+        self.entries, self.n = e, n
+        self.rows[1 + e] = n / area[e]
+        # Each point's hat area: a third of each triangle around it (of ``tris``).
+        hat = np.bincount(sp.corner, weights=np.repeat(scene.area[tris] / 3.0, 3), minlength=len(sp))
+        self.hat = hat
+        self.k = hat / np.maximum(np.asarray(gather_rays, np.float64), 1.0)
+        self.where = np.full(scene.n_triangles, -1, np.int64)    # triangle -> index in tris
+        self.where[tris] = np.arange(len(tris))
+        self._trace(seed, meter)
+
+    def __bool__(self):
+        return len(self.entries) > 0
+
+    def _trace(self, seed, meter):
+        """Shoot: per ray its entry (bright face side) and the (point, weight) it lands
+        on, weight = blend weight x the shading normal's cosine over the face's."""
+        scene, caster, e, n = self.scene, self.caster, self.entries, self.n
+        n_prim = self.n_prim
+        owner = np.repeat(np.arange(len(e)), n)
+        self.shots = R = len(owner)
+        if meter is not None:
+            meter.step("bright faces", R)
+        rng = np.random.default_rng(seed)
+        u = rng.random((R, 4))
+        tri = self.caster.prim_to_tri[e % n_prim][owner]
+        side = np.where(e >= n_prim, -1.0, 1.0)[owner]
+        tv = scene.tri_vertices[tri]
+        su = np.sqrt(u[:, 0])
+        bary = np.stack([1 - su, su * (1 - u[:, 1]), su * u[:, 1]], axis=1)
+        P = np.einsum("nk,nkc->nc", bary, tv)
+        nrm = scene.normal[tri] * side[:, None]
+        r = np.sqrt(u[:, 2])
+        phi = 2 * np.pi * u[:, 3]
+        local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1 - u[:, 2], 0))], 1)
+        d = np.einsum("nk,nkc->nc", local, frames_of(nrm).astype(np.float64))
+        org = P + scene.ray_epsilon(P, nrm, tri)[:, None] * nrm
+        # A ray that lands nearer than its face's size (x the gather's near factor) is a
+        # near hit for the gather, which reads the light at such hits itself (NearHits):
+        # the shot ray then counts 0, the gather's hit all.
+        edge = np.max(np.stack([np.linalg.norm(tv[:, (i + 1) % 3] - tv[:, i], axis=1)
+                                for i in range(3)], axis=1), axis=1)
+        near = self.near_factor * edge
+        bounds = list(range(0, R, _CHUNK)) + [R]
+        chunks = list(zip(bounds[:-1], bounds[1:]))
+
+        def run(k):
+            a, b = chunks[k]
+            out = self._land(org[a:b], d[a:b], near[a:b])
+            out = (out[0] + a,) + out[1:]
+            if meter is not None:
+                meter.add(b - a)
+            return out
+
+        parts = caster.map(run, list(range(len(chunks))))
+        self.bary = bary.astype(np.float32)
+        self.ray_owner_all = owner
+        self.ray = np.concatenate([p[0] for p in parts])
+        self.point = np.concatenate([p[1] for p in parts])
+        self.weight = np.concatenate([p[2] for p in parts])
+        self.far = np.concatenate([p[3] for p in parts])
+
+    def _land(self, org, d, near):
+        scene, sp = self.scene, self.sp
+        prim, hu, hv = self.caster.intersect_uv(org.astype(np.float32), d.astype(np.float32))
+        h = np.flatnonzero(prim >= 0)
+        t = self.caster.prim_to_tri[prim[h]]
+        cos_f = -np.einsum("ij,ij->i", d[h], scene.normal[t])
+        f = self.where[t]
+        ok = (cos_f > 0) & (f >= 0)                        # fronts of the baked faces
+
+        h, t, f, cos_f = h[ok], t[ok], f[ok], cos_f[ok]
+        far = np.ones(len(h), bool)
+        if self.near_factor > 0:
+            dist = np.abs(np.einsum("ij,ij->i", scene.tri_vertices[t, 0] - org[h], scene.normal[t])) / cos_f
+            far = dist >= near[h]
+        bu, bv = hu[h].astype(np.float64), hv[h].astype(np.float64)
+        w = np.stack([1 - bu - bv, bu, bv], axis=1)
+        pts = sp.corner.reshape(-1, 3)[f]                  # (h, 3)
+        cos_s = -np.einsum("hc,hkc->hk", d[h], sp.N[pts])
+        w *= np.maximum(cos_s, 0.0) / cos_f[:, None]
+        keep = w > 0
+        ray = np.repeat(np.arange(len(org))[h], 3)[keep.ravel()]
+        return (ray, pts[keep], w[keep], np.repeat(far, 3)[keep.ravel()])
+
+    def _radiance(self, refl, refl_back, bubble):
+        """(R,3) each shot ray's reflected radiance at its origin: the corners' blend (plus
+        the bubble 27 u v w), what a gather ray that lands there reads."""
+        p2t, n_prim, e = self.caster.prim_to_tri, self.n_prim, self.entries
+        owner = self.ray_owner_all
+        tri = p2t[e % n_prim][owner]
+        back = (e >= n_prim)[owner]
+        b = self.bary.astype(np.float64)
+        L = np.zeros((len(owner), 3))
+        f = np.flatnonzero(~back)
+        L[f] = np.einsum("nk,nkc->nc", b[f], np.asarray(refl, np.float64)[tri[f]])
+        if bubble is not None:
+            L[f] += (27.0 * b[f].prod(axis=1))[:, None] * np.asarray(bubble, np.float64)[tri[f]]
+            np.maximum(L[f], 0.0, out=L[f])
+        g = np.flatnonzero(back)
+        if len(g):
+            rb = np.asarray(refl_back, np.float64)[tri[g]]
+            L[g] = np.einsum("nk,nkc->nc", b[g], rb) if rb.ndim == 3 else rb
+        return L
+
+    def irradiance(self, refl, refl_back, merged=True, bubble=None):
+        """(P,3) the shot part of the points' irradiance from the bright faces, with their
+        reflected radiance of this pass (as for :class:`BrightFaces` itself); with
+        ``merged`` False, all of it (no MIS weight)."""
+        P = len(self.sp)
+        if not self:
+            return np.zeros((P, 3))
+        p2t, n_prim, e = self.caster.prim_to_tri, self.n_prim, self.entries
+        tri = p2t[e % n_prim]
+        # Power per ray: pi L A / n (L at its origin), split over the corners it lands
+        # on by the blend weights.
+        per_ray = self._radiance(refl, refl_back, bubble) * (np.pi * self.scene.area[tri] / self.n)[self.ray_owner_all][:, None]
+        owner = self.ray_owner_all[self.ray]
+        s = self.rows[1 + e][owner]
+        # Merging's weight; 0 for a ray that lands near its face (the gather's near hit).
+        ws = np.where(self.far, s * self.k[self.point] / (1.0 + s * self.k[self.point]), 0.0) if merged else 1.0
+        E = bincount_rows(self.point, per_ray[self.ray] * (self.weight * ws)[:, None], P)
+        return E / np.maximum(self.hat, 1e-300)[:, None]
+
+    def corner_table(self, refl, refl_back, tris, bubble=None):
+        """(n_prim, 9) float32: all the shot irradiance / pi at the corners of every Embree
+        primitive (0 off the baked faces ``tris``): what a near hit's one more bounce
+        reads instead of landing on a bright face (:class:`direct.NearHits`)."""
+        T = self.scene.n_triangles
+        full = np.zeros((T, 3, 3))
+        full[tris] = self.sp.to_corners(self.irradiance(refl, refl_back, merged=False, bubble=bubble) / np.pi)
+        return full[self.caster.prim_to_tri].reshape(-1, 9).astype(np.float32)
