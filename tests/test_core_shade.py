@@ -257,3 +257,32 @@ def test_bright_faces_are_shot_not_only_gathered(monkeypatch):
     # (the reference's own mean is about 1.5 % noisy: ~4k of its rays find the shade)
     assert abs(np.mean(a + b) / (2 * np.mean(ref)) - 1) < 0.04
     assert np.sqrt(np.mean(((a + b) / 2 - ref) ** 2)) / np.mean(ref) < 0.6 * spread0
+
+
+def _cavity(inward):
+    """A closed box around a point lamp, and a small box inside it: the sofa's base
+    around its lamp.  ``inward``: the box's faces look inside (fronts); else outside,
+    as a modelled closed object's do, and the inside is their backs (two-sided)."""
+    cav = scenes._box_faces([0, 0, 0], [1.0, 0.6, 0.4], 6, inward=inward)
+    probe = scenes._box_faces([0.2, 0.1, 0.05], [0.4, 0.5, 0.25], 3, inward=False)
+    v, t, part = scenes.merge(cav + probe)
+    sc = PatchScene(v, t, np.full((len(t), 3), 0.6), np.zeros((len(t), 3)), material_index=part,
+                    two_sided=True, lights=[PointLight([0.7, 0.3, 0.2], [10.0, 10.0, 10.0], radius=0.02)])
+    return sc, part >= 6
+
+
+@pytest.mark.parametrize("final_gather", [0, 2])
+def test_lit_inside_of_a_closed_object_is_not_buried(final_gather):
+    """The inside of a closed box is buried only if no light gets there.  With a lamp
+    inside, the box's backs are surfaces: the small box inside bakes as if the big box's
+    faces looked inward (before: its backs were taken for the inside of a solid, the
+    small box baked 0.29 where it should bake 0.90, the interior's sofa 10 % dark)."""
+    out = {}
+    for inward in (True, False):
+        sc, probe = _cavity(inward)
+        sol = solve(sc, tolerance=0.001, seed=0)
+        if not inward:
+            assert len(sol.backs) == int((~probe).sum())       # every inside back is a patch
+        L = corner_radiance(sc, sol, samples=32, seed=0, final_gather=final_gather, gather_samples=256)
+        out[inward] = L[probe].mean()
+    assert abs(out[False] / out[True] - 1) < 0.03, out

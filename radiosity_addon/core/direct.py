@@ -405,7 +405,7 @@ def _cosine_directions(normals, u1, u2):
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
                   hit_light=None, moments=False, meter=None, tris=None, near=None, geometric=None,
-                  reflected_bubble=None, bright=None):
+                  reflected_bubble=None, bright=None, open_backs=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -431,6 +431,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     normal: rays below that face read nothing (as :func:`direct_irradiance`).
     ``reflected_bubble`` (T,3): added to ``reflected``'s blend at a hit, times 27 u v w of
     its barycentric coordinates (the value at the face's centre less its corners' mean).
+    ``open_backs`` (T,) bool: backs that are surfaces of their own (two-sided back
+    patches): a hit there does not count toward the back fraction.
     ``bright`` (rows, k): hits on the bright faces that are also shot onto the points
     (:mod:`.bright`) count with the gather's MIS weight 1 / (1 + rows[row] k[point]).
     """
@@ -441,7 +443,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     if M > 0 and (reflected is not None or emitters is not None):
         g = _Gather(scene, caster, X, N, reflected, emitters, max(int(samples), 1), seed,
                     valid_corners, reflected_back, hit_light, moments, meter, tris, near, geometric,
-                    reflected_bubble, bright)
+                    reflected_bubble, bright, open_backs)
         for (a, b), parts in zip(g.chunks, caster.map(g.chunk, list(range(len(g.chunks))))):
             for o, p in zip(out, parts):
                 o[a:b] = p
@@ -458,14 +460,17 @@ class _Gather:
 
     def __init__(self, scene, caster, X, N, reflected, emitters, samples, seed, valid_corners,
                  reflected_back, hit_light, moments, meter, tris, near=None, geometric=None,
-                 reflected_bubble=None, bright=None):
+                 reflected_bubble=None, bright=None, open_backs=None):
         self.scene, self.caster, self.X, self.N = scene, caster, X, N
+        self.open_ext = (None if open_backs is None
+                         else np.r_[False, np.asarray(open_backs, bool)[caster.prim_to_tri]])
         self.bright = None
         self.shot_ext = None
         if bright is not None and reflected is not None:
             self.bright = (np.asarray(bright[0], np.float64), np.asarray(bright[1], np.float64))
             if len(bright) > 2 and bright[2] is not None:
                 self.shot_ext = np.vstack([np.zeros((1, 9), np.float32), bright[2]])
+                self.shot_front = np.asarray(bright[3], bool)        # (T,) the baked faces
         self.emitters, self.samples, self.seed = emitters, samples, seed
         self.moments, self.meter, self.hit_light = moments, meter, hit_light
         self.G = None if geometric is None else np.asarray(geometric, np.float32)
@@ -602,7 +607,10 @@ class _Gather:
             out_r, out_m2 = self._reflected(k, prim, j, hu, hv, front, m, org, nh, cos_y_all)
         if self.emitters is not None:
             out_e = self._emitted(prim, j, d, org, cos_y_all, front, N, m)
-        n_back = ((prim >= 0) & ~front).reshape(m, samples).sum(axis=1) / samples
+        hit_back = (prim >= 0) & ~front
+        if self.open_ext is not None:                     # a back patch is a surface
+            hit_back &= ~np.take(self.open_ext, j, mode="clip")
+        n_back = hit_back.reshape(m, samples).sum(axis=1) / samples
         if self.meter is not None:
             self.meter.add(len(d))
         return out_e * (np.pi / samples), out_r * (np.pi / samples), n_back, out_m2, out_inv_t
@@ -757,10 +765,15 @@ class _Gather:
             w = np.stack([w0, bu, bv], axis=1).astype(np.float64)
             rows = np.take(self.refl_ext, jr, axis=0).reshape(-1, 3, 3).astype(np.float64)
             L2[r] = np.einsum("hk,hkc->hc", w, rows)
-            if self.shot_ext is not None:        # a bright face's light: from the shot rays
-                L2[r[np.take(self.bright[0], jr, mode="clip") > 0]] = 0.0
+            if self.shot_ext is not None:
+                # A bright face's light at a near hit on a front: from the shot rays (the
+                # table holds them for the fronts of the baked faces only; elsewhere the
+                # bounce keeps what it reads).
+                bright_row = np.take(self.bright[0], jr, mode="clip") > 0
+                on_front = (jq[r] <= self.n_prim) & np.take(self.shot_front, tq[r])
+                L2[r[bright_row & on_front]] = 0.0
         if self.shot_ext is not None:
-            fr = np.flatnonzero(jq <= self.n_prim)
+            fr = np.flatnonzero((jq <= self.n_prim) & np.take(self.shot_front, tq))
             wq = np.stack([1 - uq[fr] - vq[fr], uq[fr], vq[fr]], axis=1)
             L2[fr] += np.einsum("hk,hkc->hc", wq, self.shot_ext[jq[fr]].reshape(-1, 3, 3))
         if self.near_emits_ext is not None:

@@ -895,7 +895,26 @@ class _Shade:
         self.meter.check()
         self.sp = ShadingPoints(scene, tri_ok, angle_deg, caster)
         self.sets = np.minimum(self.sp.count, _CORNERS_MAX)   # sample sets per point
+        self.open_backs = self._lit_backs(scene, sol)
         self.meter.plan.update(self._plan())
+
+    @staticmethod
+    def _lit_backs(scene, sol):
+        """(T,) bool, the backs with a patch of their own that a light lights (a closed box
+        around a lamp, seen from inside): surfaces, not the inside of a solid, so a point
+        whose rays meet them is not buried (None: there are none).  The inside of a block
+        standing on a floor, dark, stays the inside of a solid."""
+        if sol.backs is None or len(sol.backs) == 0 or sol.back_irradiance_direct is None:
+            return None
+        backs = np.asarray(sol.backs, np.int64)
+        # Lit by a light directly (the lamp inside): light that only seeps in, through a
+        # seam or a gap a hair wide (over a panel hung under a ceiling), does not count.
+        got = sol.back_irradiance_direct[backs].sum(axis=1)
+        front = sol.irradiance_direct if sol.irradiance_direct is not None else np.zeros((1, 3))
+        level = 1e-3 * float(np.mean(front.sum(axis=1)))
+        lit = np.zeros(scene.n_triangles, bool)
+        lit[backs[got > level]] = True
+        return lit if lit.any() else None
 
     def run(self, E_ind, progress=None, stats=None):
         """(E_dir, E_ind) (T,3,3) the smoothed direct and indirect irradiance."""
@@ -965,6 +984,7 @@ class _Shade:
                                            samples=self.lights.mis_rays * int(c),
                                            seed=self.seed + seeds.SHADE_EMITTER_RAYS + int(c),
                                            back_fraction=True, meter=meter, tris=sp.tri[q],
+                                           open_backs=self.open_backs,
                                            geometric=None if sp.Ng is None else sp.Ng[q])
             e[q] += ge
         return e, back
@@ -1026,6 +1046,7 @@ class _Shade:
         _, _, back = corner_gather(self.scene, self.caster, self.sp.X, self.sp.N,
                                    np.zeros((T, 3, 3)), None, samples=16,
                                    seed=self.seed + seeds.SHADE_BURIED, back_fraction=True,
+                                   open_backs=self.open_backs,
                                    meter=self.meter, tris=self.sp.tri)
         return back
 
@@ -1124,6 +1145,8 @@ class _Shade:
                 hit_light = HitLight(nee, front_flags, rho_pi * rest, back_flags, back_ind)
             bub = None if bubble is None else rho_pi[:, 0, :] * bubble
             if bounce == 0:
+                baked = np.zeros(scene.n_triangles, bool)
+                baked[tri_ok] = True
                 # Small, very bright reflectors: shot onto the points as well (MIS).
                 bright = BrightFaces(scene, self.caster, sp, tri_ok, refl, refl_back,
                                      self.gather_samples * self.sets,
@@ -1134,8 +1157,8 @@ class _Shade:
             kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
                       meter=meter, tris=sp.tri, near=near, geometric=sp.Ng,
                       reflected_bubble=bub,
-                      bright=((bright.rows, bright.k, bright.corner_table(refl, refl_back, tri_ok, bub))
-                              if bright else None))
+                      bright=((bright.rows, bright.k, bright.corner_table(refl, refl_back, tri_ok, bub),
+                               baked) if bright else None))
             meter.step(f"gather {bounce + 1}/{self.passes}")
             seed = self.seed + seeds.SHADE_GATHER + bounce
             if bounce < self.passes - 1:

@@ -404,7 +404,7 @@ def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0, meter=
     return group_mean(owner, e, len(tris))
 
 
-def _exposed_backs(scene, caster, compact, seed, samples=16, meter=None):
+def _exposed_backs(scene, caster, compact, seed, samples=16, meter=None, sources=None):
     """Compact positions of the patches whose back side gets a patch of its own.
 
     A few cosine rays from the back of each centroid.  A back whose rays nearly all hit
@@ -424,7 +424,29 @@ def _exposed_backs(scene, caster, compact, seed, samples=16, meter=None):
                                meter=meter)
     sees_fronts = e[:, 0] / np.pi > 0.5 / samples
     sees_open_backs = (back > 0.5 / samples) & (back < 0.9)
-    return np.flatnonzero(sees_fronts | sees_open_backs)
+    exposed = sees_fronts | sees_open_backs
+    # The inside of a closed object is buried only if no light gets there: a closed box
+    # around a lamp (a sofa's base around the lamp inside it) is lit on its backs, and
+    # every back that sees those backs is lit by them (all of the sofa's inside was dark).
+    # (A back whose rays all miss -- the underside of a ground -- stays without a patch.)
+    rest = np.flatnonzero(~exposed & (back >= 0.9))
+    if len(rest) and sources:
+        from .direct import direct_irradiance
+        lit = direct_irradiance(scene, caster, scene.centroid[tri[rest]], -scene.normal[tri[rest]],
+                                sources, samples=4, seed=seed + seeds.EXPOSED_BACKS + 1,
+                                tris=tri[rest], meter=meter).max(axis=1) > 0
+        exposed[rest[lit]] = True
+        rest = rest[~lit]
+    if len(rest) and exposed.any():
+        # One step further: backs whose rays land on those lit backs.
+        seen = np.zeros((scene.n_triangles, 3, 3))
+        seen[tri[exposed]] = 1 / np.pi
+        _, e2 = corner_gather(scene, caster, scene.centroid[tri[rest]], -scene.normal[tri[rest]],
+                              np.zeros((scene.n_triangles, 3, 3)), None, samples=samples,
+                              seed=seed + seeds.EXPOSED_BACKS + 2, tris=tri[rest], meter=meter,
+                              reflected_back=seen)
+        exposed[rest[e2[:, 0] / np.pi > 0.5 / samples]] = True
+    return np.flatnonzero(exposed)
 
 
 def _behind_any(scene, emitters, limit=2 * 10 ** 8):
@@ -623,7 +645,7 @@ class _ShootingPatches:
         if run.with_backs:
             if meter is not None:
                 meter.step("back sides")
-            self.backs = _exposed_backs(scene, caster, compact, run.seed, meter=meter)
+            self.backs = _exposed_backs(scene, caster, compact, run.seed, meter=meter, sources=sources)
         elif scene.two_sided:
             stats["two_sided"] = "ignored: back sides need the progressive ray-cast solve"
         nb = self.n_backs = len(self.backs)
