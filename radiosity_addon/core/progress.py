@@ -97,6 +97,12 @@ class Meter:
         if self.cancelled:
             raise Cancelled()
 
+    def ping(self):
+        """Report (at most every ``interval``) and check for cancel, with no rays: a step
+        that casts few rays but takes seconds (placing the shading points)."""
+        self._report()
+        self.check()
+
     def add(self, rays):
         with self._lock:
             self.rays += int(rays)

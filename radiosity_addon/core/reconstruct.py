@@ -201,8 +201,11 @@ class ShadingPoints:
     a triangle edge.
     """
 
-    def __init__(self, scene, tris, angle_deg=30.0, caster=None):
+    def __init__(self, scene, tris, angle_deg=30.0, caster=None, tick=None):
         tris = np.asarray(tris, np.int64)
+        # ``tick(part)``: called as each part of the work is done (a million triangles
+        # take a few seconds: the progress lines go on meanwhile, and Esc works).
+        tick = tick or (lambda part: None)
         pts = _nudged_corners(scene, tris).reshape(-1, 3)
         nrm = shading_normals(scene, tris)
         if len(tris) == 0:
@@ -217,13 +220,17 @@ class ShadingPoints:
         key = self._by_plane(key, fn, nrm, angle_deg)
         w = np.repeat(scene.area[tris], 3)
         corner, X = self._group(key, pts)
+        tick(0.2)
         if caster is not None:
             flat = ~self._bent_points(corner, fn, nrm)[corner]     # corners of one-plane points
+            tick(0.2)
             own = self._blocked_corners(scene, tris, caster, pts, nrm, corner, X, flat)
             if len(own):
                 key = self._apart(key, own)
                 corner, X = self._group(key, pts)
+        tick(0.2)
         self._finish(scene, tris, corner, X, nrm, fn, w)
+        tick(0.2)
         if caster is not None and self._bent.any():
             own = self._buried_corners(scene, tris, caster, pts, fn, corner)
             if len(own):
@@ -893,7 +900,7 @@ class _Shade:
         self.meter = Meter(progress)
         self.meter.step("placing shading points", len(tri_ok))
         self.meter.check()
-        self.sp = ShadingPoints(scene, tri_ok, angle_deg, caster)
+        self.sp = ShadingPoints(scene, tri_ok, angle_deg, caster, tick=lambda part: self.meter.ping())
         self.sets = np.minimum(self.sp.count, _CORNERS_MAX)   # sample sets per point
         self.open_backs = self._lit_backs(scene, sol)
         self.meter.plan.update(self._plan())
