@@ -26,21 +26,17 @@ from __future__ import annotations
 import numpy as np
 
 from .bins import bincount_rows
-from .color import LUMINANCE
-from .sampling import frames_of
+from .color import luminance
+from .direct import _cosine_directions
 
-#: A face side is bright when its reflected radiance is this many times the area-weighted
-#: mean of the scene's (front sides).
+#: A face side is bright when its reflected radiance is this many times the median of the
+#: lit front sides'.
 BRIGHT_FACTOR = 16.0
 #: Rays shot from the bright faces, in all (in proportion to their power, at least
 #: _MIN_RAYS each).
 SHOT_RAYS = 1 << 20
 _MIN_RAYS = 16
 _CHUNK = 1 << 16
-
-
-def _luminance(x):
-    return x[..., 0] * LUMINANCE[0] + x[..., 1] * LUMINANCE[1] + x[..., 2] * LUMINANCE[2]
 
 
 class BrightFaces:
@@ -66,7 +62,7 @@ class BrightFaces:
             rb = np.asarray(refl_back, np.float64)[p2t]
             L.append(rb.mean(axis=1) if rb.ndim == 3 else rb)
         L = np.vstack(L)                                   # (rows - 1, 3) per side
-        lum = _luminance(L)
+        lum = luminance(L)
         area = np.tile(scene.area[p2t], len(L) // max(n_prim, 1))
         # The typical face: the median over the lit fronts (a huge dark ground under a
         # room is one face, and does not make the room's walls bright).
@@ -76,7 +72,6 @@ class BrightFaces:
         self.rows = np.zeros(len(L) + 1)
         self.k = np.zeros(len(sp))
         self.entries = np.zeros(0, np.int64)
-        self.shots = 0
         if ref <= 0 or not np.isfinite(ref) or len(sp) == 0:
             return
         hot = lum > BRIGHT_FACTOR * ref
@@ -106,7 +101,7 @@ class BrightFaces:
         scene, caster, e, n = self.scene, self.caster, self.entries, self.n
         n_prim = self.n_prim
         owner = np.repeat(np.arange(len(e)), n)
-        self.shots = R = len(owner)
+        R = len(owner)
         if meter is not None:
             meter.step("bright faces", R)
         rng = np.random.default_rng(seed)
@@ -118,10 +113,7 @@ class BrightFaces:
         bary = np.stack([1 - su, su * (1 - u[:, 1]), su * u[:, 1]], axis=1)
         P = np.einsum("nk,nkc->nc", bary, tv)
         nrm = scene.normal[tri] * side[:, None]
-        r = np.sqrt(u[:, 2])
-        phi = 2 * np.pi * u[:, 3]
-        local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1 - u[:, 2], 0))], 1)
-        d = np.einsum("nk,nkc->nc", local, frames_of(nrm).astype(np.float64))
+        d = _cosine_directions(nrm, u[:, 2], u[:, 3])
         org = P + scene.ray_epsilon(P, nrm, tri)[:, None] * nrm
         # A ray that lands nearer than its face's size (x the gather's near factor) is a
         # near hit for the gather, which reads the light at such hits itself (NearHits):
@@ -156,7 +148,6 @@ class BrightFaces:
         cos_f = -np.einsum("ij,ij->i", d[h], scene.normal[t])
         f = self.where[t]
         ok = (cos_f > 0) & (f >= 0)                        # fronts of the baked faces
-
         h, t, f, cos_f = h[ok], t[ok], f[ok], cos_f[ok]
         far = np.ones(len(h), bool)
         if self.near_factor > 0:

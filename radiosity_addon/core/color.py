@@ -7,10 +7,16 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["LUMINANCE", "srgb_to_linear", "linear_to_srgb", "to_display"]
+__all__ = ["LUMINANCE", "luminance", "srgb_to_linear", "linear_to_srgb", "to_display"]
 
 #: Rec. 709 luminance weights: Cycles' color -> float conversion in the default scene space.
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+def luminance(x):
+    """(...,) the luminance of (..., 3) linear RGB, channel by channel (no (..., 3) dot)."""
+    x = np.asarray(x)
+    return x[..., 0] * LUMINANCE[0] + x[..., 1] * LUMINANCE[1] + x[..., 2] * LUMINANCE[2]
 
 
 def srgb_to_linear(c):

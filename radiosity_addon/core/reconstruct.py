@@ -11,7 +11,7 @@ import numpy as np
 from . import seeds
 from .bins import bincount_rows
 from .bright import BrightFaces
-from .color import LUMINANCE
+from .color import luminance
 
 __all__ = ["group_mean", "corner_values", "smooth_corner_values", "vertex_values", "corner_radiance",
            "vertex_radiance", "corners_to_vertices"]
@@ -413,11 +413,6 @@ def _first_pass_samples(gather_samples):
     return max(16, int(gather_samples) // 2)
 
 
-def _luminance(x):
-    x = np.asarray(x)
-    return x[..., 0] * LUMINANCE[0] + x[..., 1] * LUMINANCE[1] + x[..., 2] * LUMINANCE[2]
-
-
 #: The neighbour filter takes a neighbour's value when the two differ by at most this
 #: many standard errors, lie within _SHARE_RADIUS times the harmonic mean distance of the
 #: surfaces around them (Ward's irradiance-cache radius: indirect light changes over about
@@ -486,7 +481,7 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, *
         acc2[q] += m2k * extra
         n[q] += extra
     E = acc / n[:, None]
-    se = np.sqrt(np.maximum(acc2 / n - _luminance(E) ** 2, 0.0) / n)   # of each point's value
+    se = np.sqrt(np.maximum(acc2 / n - luminance(E) ** 2, 0.0) / n)   # of each point's value
     for _ in range(_FILTER_PASSES):
         E = neighbour_filter(sp, E, se, near)
     return E
@@ -502,7 +497,7 @@ def neighbour_filter(sp, E, se, near=None):
     if len(edges) == 0:
         return E
     i, j = edges[:, 0], edges[:, 1]
-    lum = _luminance(E)
+    lum = luminance(E)
     ok = np.abs(lum[i] - lum[j]) <= _FILTER_SIGMAS * np.sqrt(se[i] ** 2 + se[j] ** 2)
     a = np.concatenate([i[ok], j[ok]])
     b = np.concatenate([j[ok], i[ok]])
@@ -1181,7 +1176,6 @@ class _Shade:
             field_ind[tri_ok] = sp.to_corners(gr)
             ind = smooth_corner_values(scene, field_ind, self.angle_deg)
         return ind
-
 
     def _not_shot(self, front_flags, back_flags, valid, two_sided):
         """(rows,) bool per face side (fronts, then backs): those not to shoot from, whose

@@ -427,7 +427,8 @@ def _exposed_backs(scene, caster, compact, seed, samples=16, meter=None, sources
     exposed = sees_fronts | sees_open_backs
     # The inside of a closed object is buried only if no light gets there: a closed box
     # around a lamp (a sofa's base around the lamp inside it) is lit on its backs, and
-    # every back that sees those backs is lit by them (all of the sofa's inside was dark).
+    # every back that sees backs with patches is lit by them (all of the sofa's inside
+    # was dark).
     # (A back whose rays all miss -- the underside of a ground -- stays without a patch.)
     rest = np.flatnonzero(~exposed & (back >= 0.9))
     if len(rest) and sources:
@@ -438,7 +439,8 @@ def _exposed_backs(scene, caster, compact, seed, samples=16, meter=None, sources
         exposed[rest[lit]] = True
         rest = rest[~lit]
     if len(rest) and exposed.any():
-        # One step further: backs whose rays land on those lit backs.
+        # One step further: backs whose rays land on backs with patches (the lit ones, and
+        # those that see fronts).
         seen = np.zeros((scene.n_triangles, 3, 3))
         seen[tri[exposed]] = 1 / np.pi
         _, e2 = corner_gather(scene, caster, scene.centroid[tri[rest]], -scene.normal[tri[rest]],
