@@ -29,7 +29,7 @@ REQUIREMENTS ?= $(if $(filter 3.13,$(PYTHON_VERSION)),requirements-bpy53.txt,req
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 
-.PHONY: venv which-python test test-compat bench bench-formfactors bench-accuracy bench-refine bench-real bench-scale bench-scenes clean fuzz
+.PHONY: venv which-python test test-compat bench bench-formfactors bench-accuracy bench-refine bench-real bench-scale bench-split bench-scenes clean fuzz
 
 NO_PYTHON = no Python 3.11 or 3.13 found$(if $(PYTHON), ($(PYTHON) $(if $(PYTHON_VERSION),is \
   Python $(PYTHON_VERSION),does not run))): install \
@@ -97,6 +97,12 @@ SCENES  ?= a,b,c,d
 JSON    ?=
 bench-real: venv
 	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_real.py --scenes $(SCENES) $(if $(JSON),--json $(JSON))
+
+# Direct and indirect light per object against Cycles, apart (which half of the light is
+# off): SPLIT="cornell_blocks_n8 cornell_blocks_n8_drop50" by default.
+SPLIT ?= cornell_blocks_n8 cornell_blocks_n8_drop50
+bench-split: venv
+	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_split.py $(SPLIT)
 
 # Production scale: the procedural atrium at ~250k and ~1M triangles baked with the CLI;
 # per-phase seconds, rays, rays/s, wall time and peak memory. SCALE=atrium_250k to run one;

@@ -286,3 +286,33 @@ def test_lit_inside_of_a_closed_object_is_not_buried(final_gather):
         L = corner_radiance(sc, sol, samples=32, seed=0, final_gather=final_gather, gather_samples=256)
         out[inward] = L[probe].mean()
     assert abs(out[False] / out[True] - 1) < 0.03, out
+
+
+def test_direct_out_is_the_direct_part_of_the_colors():
+    """corner_radiance(direct_out=...) hands back the direct part (bench_split's Cycles
+    comparison of direct and indirect light apart): on a lone floor under a lamp, with
+    nothing to reflect light back, it is the whole result; in a closed room the rest,
+    the indirect light, is positive at every corner and about what the furnace-like
+    closed room's reflections give (rho / (1 - rho) of the direct light on average)."""
+    fv, ft = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 4, 4)
+    T = len(ft)
+    lone = PatchScene(fv, ft, np.full((T, 3), 0.5), np.zeros((T, 3)),
+                      lights=[PointLight([0.2, 0.1, 0.8], [10.0, 10.0, 10.0])])
+    d = {}
+    L = corner_radiance(lone, solve(lone, tolerance=1e-3, seed=1), samples=16, final_gather=2,
+                        gather_samples=32, seed=1, direct_out=d)
+    assert d["radiance"].shape == L.shape and L.max() > 0
+    np.testing.assert_allclose(d["radiance"], L, rtol=1e-12, atol=1e-12)
+
+    room = _lit_room(4)
+    d = {}
+    L = corner_radiance(room, solve(room, tolerance=1e-3, seed=1), samples=32, final_gather=2,
+                        gather_samples=128, seed=1, direct_out=d)
+    ind = L - d["radiance"]
+    assert ind.min() > 0
+    # Closed room of rho = 0.6: all light that arrives is direct / (1 - rho) on the area
+    # average, so the indirect part is rho / (1 - rho) = 1.5 times the direct part.
+    area = room.area[:, None]
+    ratio = (ind.mean(axis=1) * area).sum() / (d["radiance"].mean(axis=1) * area).sum()
+    print("indirect / direct", ratio)
+    assert 1.35 < ratio < 1.65, ratio

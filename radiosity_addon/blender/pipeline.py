@@ -463,10 +463,11 @@ class BakeJob:
                             "rays": int(sol.stats.get("rays", 0))})
         return sol
 
-    def shade(self, solution, progress=None):
+    def shade(self, solution, progress=None, direct_out=None):
         """Stage 3: (T,3,3) the colors' radiance at every triangle corner -- direct light
         and final gather at the shading points (core.corner_radiance); progress gets
-        core.StageProgress.  None when cancelled (``solution.stats["cancelled"]`` is set)."""
+        core.StageProgress.  None when cancelled (``solution.stats["cancelled"]`` is set).
+        ``direct_out`` (dict): receives "radiance", the part that is direct light alone."""
         from ..core.raycast import RayCaster
 
         st = self.settings
@@ -480,7 +481,8 @@ class BakeJob:
                     self.patch_scene, solution, float(np.degrees(st.smoothing_angle)),
                     samples=st.direct_samples, seed=st.seed, caster=caster,
                     final_gather=int(st.gather_bounces) if st.final_gather else 0,
-                    gather_samples=st.gather_samples, progress=progress, stats=stats)
+                    gather_samples=st.gather_samples, progress=progress, stats=stats,
+                    direct_out=direct_out)
         except core.Cancelled:
             solution.stats["cancelled"] = True
             solution.stats["stop_reason"] = "cancelled"

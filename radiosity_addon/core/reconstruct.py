@@ -734,7 +734,7 @@ def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg, meter=No
 
 def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed: int = 0,
                     caster=None, final_gather: int = 0, gather_samples: int = 256,
-                    mis_rays=None, progress=None, stats=None) -> np.ndarray:
+                    mis_rays=None, progress=None, stats=None, direct_out=None) -> np.ndarray:
     """(T, 3, 3) exitant radiance at every corner: the colors to bake.
 
     Direct light is evaluated at the corner points themselves -- exact where the eye is
@@ -760,7 +760,9 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     agreeing neighbours (:func:`filtered_gather`).
     ``progress(StageProgress)``: called every quarter second or so; a falsy return other
     than None raises progress.Cancelled.  ``stats`` (dict): receives "phases" (a list of
-    {name, seconds, rays}), "points" and "rays".
+    {name, seconds, rays}), "points" and "rays".  ``direct_out`` (dict): receives
+    "radiance", the (T,3,3) part of the result that is emission and direct light alone
+    (the rest is indirect light), for checks against a renderer's direct-only bake.
     """
     from .raycast import RayCaster
 
@@ -769,7 +771,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
         return np.zeros((T, 3, 3))
     if sol.elements is not None:
         return _element_radiance(scene, sol, angle_deg, samples, seed, caster, final_gather,
-                                 gather_samples, mis_rays, progress, stats)
+                                 gather_samples, mis_rays, progress, stats, direct_out)
     tri_ok = np.flatnonzero(scene.valid & scene.receives)
     lights = _ShadeLights(scene, samples, mis_rays or gather_samples)
     E_dir = np.zeros((T, 3, 3))
@@ -790,11 +792,15 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     if len(tri_ok):
         _press_contact_corners(scene, tri_ok, rho_d, L)
     L[~scene.valid] = 0.0
+    if direct_out is not None:
+        Ld = scene.emission[:, None, :] + rho_d / np.pi * E_dir
+        Ld[~scene.valid] = 0.0
+        direct_out["radiance"] = Ld
     return L
 
 
 def _element_radiance(scene, sol, angle_deg, samples, seed, caster, final_gather, gather_samples,
-                      mis_rays, progress, stats):
+                      mis_rays, progress, stats, direct_out=None):
     """corner_radiance of a substructured solve: the light is evaluated on the element
     scene (its corners are shading points too, so the final gather's rays read the light
     across a big face where they land, not its four corners' blend), and each of the
@@ -803,10 +809,14 @@ def _element_radiance(scene, sol, angle_deg, samples, seed, caster, final_gather
     emap, el = sol.elements
     if caster is not None and caster.scene is not emap.scene:
         caster = None
+    el_direct = {} if direct_out is not None else None
     L = corner_radiance(emap.scene, el, angle_deg, samples, seed, caster, final_gather,
-                        gather_samples, mis_rays, progress, stats)
+                        gather_samples, mis_rays, progress, stats, el_direct)
     out = emap.parent_corners(L)
     out[~scene.valid] = 0.0
+    if direct_out is not None:
+        direct_out["radiance"] = emap.parent_corners(el_direct["radiance"])
+        direct_out["radiance"][~scene.valid] = 0.0
     sol.coarse_faces = _coarse_parents(scene, emap, el, L, out)
     return out
 

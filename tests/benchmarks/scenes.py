@@ -705,12 +705,16 @@ ATRIUM_DETAIL = {"atrium_250k": 1.1, "atrium_1m": 2.26}
 def build(name, out=DEFAULT_OUT):
     """Build scene ``name`` into ``out``; return the .blend path."""
     path = os.path.join(out, name + ".blend")
+    # Variants: ``_welded`` (each block one mesh), ``_drop<mm>`` (the light that far below
+    # the ceiling instead of 0.5 mm; the coarse box's 2.8 mm), e.g. cornell_blocks_n8_drop50.
+    drop = [int(k[4:]) for k in name.split("_") if k.startswith("drop") and k[4:].isdigit()]
     if name.startswith("cornell_blocks_n"):
         rest = name[len("cornell_blocks_n"):]
         n, _, kind = rest.partition("_")
-        make_cornell(path, int(n), welded=(kind == "welded"))
-    elif name == "cornell_coarse":
-        make_cornell(path, 1, welded=True, light_drop_mm=2.8)
+        make_cornell(path, int(n), welded="welded" in kind.split("_"),
+                     light_drop_mm=drop[0] if drop else 0.5)
+    elif name.startswith("cornell_coarse"):
+        make_cornell(path, 1, welded=True, light_drop_mm=drop[0] if drop else 2.8)
     elif name == "interior":
         make_interior(path)
     elif name == "statue":
