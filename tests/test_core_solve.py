@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from radiosity_addon.core import (NothingEmits, PatchScene, form_factor_matrix, scenes, solve)
+from radiosity_addon.core import (NothingEmits, PatchScene, PointLight, form_factor_matrix, scenes,
+                                  solve)
 
 
 def box_room(n=3):
@@ -237,3 +238,33 @@ def test_embree_time_accounting_is_consistent():
         # A call covers at least its own CPU time, and calls on different threads can
         # overlap: the cover is at least the CPU time over the threads.
         assert cover >= 0.9 * cpu / threads
+
+
+def test_a_floor_cell_under_a_block_reflects_from_its_visible_part_only():
+    """A closed room (one quad a wall, rho = 0.5, a lamp) with an open-bottomed block
+    standing in the middle of its floor: the floor's two triangles run under the block.
+    In a closed room all the light that arrives is the lamp's power over (1 - rho), so
+    the light arriving on the visible surfaces is as much indirect as direct.  Before the
+    solve knew the covered part of a face, the floor's shots from under the block ended
+    inside it and the indirect light came out 4 % short (0.962 of the direct)."""
+    from radiosity_addon.core.scenes import _box_faces, merge
+
+    room = _box_faces([0, 0, 0], [1, 1, 1], 1, inward=True)
+    block = _box_faces([0.3, 0.3, 0.0], [0.7, 0.7, 0.3], 1, inward=False)[1:]   # no bottom
+    v, t, _ = merge(room + block)
+    T = len(t)
+    sc = PatchScene(v, t, np.full((T, 3), 0.5), np.zeros((T, 3)),
+                    lights=[PointLight([0.5, 0.5, 0.8], [10.0, 10.0, 10.0])])
+    ratios = []
+    for seed in (1, 2):
+        sol = solve(sc, tolerance=1e-4, rays_per_patch=4096, seed=seed)
+        # The visible area of each front: the floor's two triangles (the first two) each
+        # have half of the block's 0.4 x 0.4 footprint under them.
+        a_vis = sc.area.copy()
+        a_vis[:2] -= 0.5 * 0.4 * 0.4
+        direct = (sol.irradiance_direct[:, 0] * a_vis).sum()
+        indirect = (sol.irradiance_indirect[:, 0] * a_vis).sum()
+        ratios.append(indirect / direct)
+        assert sol.stats["cut_patches"] == 2
+    print("indirect / direct", ratios)
+    assert all(abs(r - 1.0) < 0.02 for r in ratios), ratios

@@ -10,6 +10,9 @@ PATCH_POINTS, PATCH_LIGHT = 7919, 104729
 BACK_PATCH_POINTS, BACK_PATCH_LIGHT = 7927, 104743
 #: The cosine rays that find which back sides get a patch of their own.
 EXPOSED_BACKS = 15731
+#: Points on the faces that other geometry cuts, and their rays that find the part of
+#: the face buried inside a closed object.
+VISIBLE_POINTS, VISIBLE_RAYS = 15737, 15739
 
 # --- The shade stage (corner colors) -----------------------------------------------------
 #: Light samples at the shading points.

@@ -132,7 +132,8 @@ def _power(x, area):
 # ---------------------------------------------------------------- progressive
 def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance=0.01,
                            max_seconds=None, max_shots=None, ray_counts=None,
-                           batch_rays=1 << 20, max_batch_patches=None, report=None):
+                           batch_rays=1 << 20, max_batch_patches=None, report=None,
+                           reflect_scale=None):
     """The seed's progressive-refinement loop, shooting many patches per batch.
 
     Select patch i; compute F_ij for every patch j; for every j:
@@ -148,8 +149,12 @@ def progressive_refinement(E, rho, area, transport, *, reflected=None, tolerance
     The irradiance that arrives is kept in two parts: ``H_emit`` straight from emitting
     patches (their first shot) and ``H_refl`` from reflected light, so that direct light
     can later be evaluated more precisely at mesh corners.
+
+    ``reflect_scale`` (N,): each patch's reflected power is sent out multiplied by this
+    (1 / the visible share of a patch that a closed object covers in part: its rays from
+    the covered part end inside the object); None: 1.
     """
-    energy = _Energy(E, reflected, rho, area)
+    energy = _Energy(E, reflected, rho, area, reflect_scale)
     select = _ShooterSelection(ray_counts, batch_rays, max_batch_patches)
     limits = _Limits(max_seconds, max_shots)
     reason = "converged"
@@ -196,10 +201,12 @@ class _Energy:
     """B, the unshot dB (and the part of it that is still emission), and the irradiance
     that has arrived, split into ``H_emit`` (straight from emitters) and ``H_refl``."""
 
-    def __init__(self, E, reflected, rho, area):
+    def __init__(self, E, reflected, rho, area, reflect_scale=None):
         N = len(area)
         refl = np.zeros_like(E) if reflected is None else reflected
         self.rho, self.area = rho, area
+        self.reflect_scale = reflect_scale
+        self.scale_dropped = False
         self.B = (E + refl).astype(np.float64)
         self.dB = self.B.copy()
         self.dE = E.astype(np.float64).copy()            # unshot part that is still emission
@@ -236,6 +243,10 @@ class _Energy:
         """Irradiance h_j = sum_i dB_i A_i F_ij / A_j from the shot ``power`` (one
         transport of 3 channels, or of 6 when both parts are non-zero)."""
         p_emit, p_refl = power
+        sent = float(p_emit.sum() + p_refl.sum())
+        if self.reflect_scale is not None:
+            # (What is sent is counted unscaled: the scaled part ends inside the objects.)
+            p_refl = p_refl * self.reflect_scale[shooters, None]
         if not np.any(p_refl > 0):                         # only emission: 3 channels
             h = transport(shooters, counts, p_emit) * self.inv_area
             self.H_emit += h
@@ -247,7 +258,7 @@ class _Energy:
         else:
             h = transport(shooters, counts, p_refl) * self.inv_area
             self.H_refl += h
-        self.sent += float(p_emit.sum() + p_refl.sum())
+        self.sent += sent
         self.arrived += float((h * self.area[:, None]).sum())
         self.shots += len(shooters)
         return h
@@ -260,12 +271,17 @@ class _Energy:
         self.B += d_rad
         self.iterations += 1
         self.residual = _power(self.dB, self.area) / self.total
+        if self.reflect_scale is not None and self.residual > 2.0:
+            # More power unshot than there was to begin with: a covered patch's visible
+            # share was taken too small, and its light feeds itself.  Shots go on unscaled.
+            self.reflect_scale = None
+            self.scale_dropped = True
 
     def result(self, reason):
         sent, arrived = self.sent, self.arrived
         return dict(B=self.B, dB=self.dB, H_emit=self.H_emit, H_refl=self.H_refl,
                     shots=self.shots, iterations=self.iterations, residual=self.residual,
-                    cancelled=reason == "cancelled", reason=reason,
+                    cancelled=reason == "cancelled", reason=reason, scale_dropped=self.scale_dropped,
                     hit_fraction=min(arrived / sent, 1.0) if sent > 0 else 1.0)
 
 
@@ -449,6 +465,63 @@ def _exposed_backs(scene, caster, compact, seed, samples=16, meter=None, sources
                               reflected_back=seen)
         exposed[rest[e2[:, 0] / np.pi > 0.5 / samples]] = True
     return np.flatnonzero(exposed)
+
+
+#: Points per cut face, and rays per point, of :func:`_visible_fractions`.
+_VISIBLE_POINTS, _VISIBLE_RAYS = 16, 8
+#: At most this factor on a covered patch's reflected power.
+_MAX_VISIBLE_GAIN = 4.0
+
+
+def _visible_fractions(scene, caster, compact, open_backs, seed, sources=(), meter=None):
+    """(N,) the share of each patch's area that is not buried inside a closed object (1
+    for most; None when no patch is cut).
+
+    A floor cell that a block standing on it covers in part gets light only on its
+    visible part and reflects it only from there.  The solve spreads what a patch receives
+    over its whole area and shoots its reflected power from points all over it, so the
+    rays from the buried part end inside the block: the light that the floor around a
+    block reflects was short by that part (the Cornell box's indirect light 2 % dark at
+    8 quads a wall, 8-13 % on one quad a wall).  The shots then carry their reflected
+    power divided by this share, and the patch values handed on are those of the visible
+    part.  Only faces that other geometry cuts (:func:`reconstruct._cut_faces`) are
+    looked at: ``_VISIBLE_POINTS`` stratified points on each, buried where most of their
+    ``_VISIBLE_RAYS`` cosine rays meet backs other than the ``open_backs`` (compact
+    positions: backs that are surfaces, lit inside a closed box) and that no light of
+    ``sources`` (the patch-level lights) reaches."""
+    from .direct import corner_gather
+    from .reconstruct import _cut_faces
+
+    tri = compact.index
+    if caster is None or len(tri) == 0:
+        return None
+    cut = np.flatnonzero(_cut_faces(scene, caster, tri))
+    if len(cut) == 0:
+        return None
+    if meter is not None:
+        meter.step("cut faces", len(cut) * _VISIBLE_POINTS * _VISIBLE_RAYS)
+    pts, owner = patch_points(scene, tri[cut], _VISIBLE_POINTS, seed=seed + seeds.VISIBLE_POINTS)
+    is_open = np.zeros(scene.n_triangles, bool)
+    is_open[tri[open_backs]] = True
+    _, _, back = corner_gather(scene, caster, pts, scene.normal[tri[cut]][owner],
+                               np.zeros((scene.n_triangles, 3, 3)), None, samples=_VISIBLE_RAYS,
+                               seed=seed + seeds.VISIBLE_RAYS, back_fraction=True,
+                               tris=tri[cut][owner], open_backs=is_open, meter=meter)
+    buried = back >= 0.75
+    q = np.flatnonzero(buried)
+    if len(q) and sources:
+        # Lit all the same (the ceiling over a glowing panel's back, a hair above it): not
+        # buried -- what it receives is not on the rest of the face.
+        lit = direct_irradiance(scene, caster, pts[q], scene.normal[tri[cut]][owner[q]], sources,
+                                samples=4, seed=seed + seeds.VISIBLE_RAYS + 1,
+                                tris=tri[cut][owner[q]], meter=meter).max(axis=1) > 0
+        buried[q[lit]] = False
+    seen = group_mean(owner, (~buried).astype(np.float64)[:, None], len(cut))[:, 0]
+    vis = np.ones(len(tri))
+    # A face found wholly buried gets no light to speak of: left as it is; and no shot is
+    # made more than _MAX_VISIBLE_GAIN times as strong (the estimate is of 16 points).
+    vis[cut] = np.where(seen > 0, np.maximum(seen, 1.0 / _MAX_VISIBLE_GAIN), 1.0)
+    return vis if np.any(vis < 1) else None
 
 
 def _behind_any(scene, emitters, limit=2 * 10 ** 8):
@@ -660,6 +733,17 @@ class _ShootingPatches:
                                                side=-1.0, meter=meter)
             if self.cov is not None:
                 self.E_lights_back = self.E_lights_back * self.cov[compact.index[self.backs]][:, None]
+        self.vis = None
+        if caster is not None and run.method == "progressive" and run.matrix is None:
+            # Backs a light lights directly are surfaces (a closed box around a lamp): the
+            # part of a face inside such a box is not buried.  (The inside of a block on a
+            # floor has back patches too -- it sees the floor under it -- but no light.)
+            level = 1e-3 * float(np.mean(self.E_lights.sum(axis=1))) if len(self.E_lights) else 0.0
+            lit = self.backs[self.E_lights_back.sum(axis=1) > level] if nb else self.backs
+            self.vis = _visible_fractions(scene, caster, compact, lit, run.seed, sources, meter)
+            stats["cut_patches"] = 0 if self.vis is None else int(np.count_nonzero(self.vis < 1))
+            self.lit_backs = np.zeros(scene.n_triangles, bool)
+            self.lit_backs[compact.index[lit]] = True
         self.area, self.rho, self.E, self.reflected = compact.area, compact.rho, compact.E, reflected
         self.row = self.tri = compact.index
         if nb:
@@ -690,15 +774,28 @@ def _solve_progressive(run, caster, patches, progress):
     batch_rays = int(opts["batch_rays"]) if "batch_rays" in run.options else \
         max(int(opts["batch_rays"]), 16 * len(run.compact.index))
     max_batch = None if ray_counts is None else batch_rays // max(min_rays, 1) + 1
+    n = patches.n_front
+    scale = None
+    if patches.vis is not None:
+        scale = np.ones(len(patches.area))
+        scale[:n] = 1.0 / patches.vis
     r = progressive_refinement(
         patches.E, patches.rho, patches.area, transport, reflected=patches.reflected,
         tolerance=run.tolerance, max_seconds=run.max_seconds, max_shots=run.options.get("max_shots"),
-        ray_counts=ray_counts, batch_rays=batch_rays, max_batch_patches=max_batch, report=report)
-    n = patches.n_front
+        ray_counts=ray_counts, batch_rays=batch_rays, max_batch_patches=max_batch, report=report,
+        reflect_scale=scale)
     run.stats.update(shots=r["shots"], iterations=r["iterations"], residual=r["residual"],
                      cancelled=r["cancelled"], stop_reason=r["reason"])
-    return dict(B=r["B"][:n], dB=r["dB"][:n],
-                H_direct=r["H_emit"][:n] + patches.E_lights, H_indirect=r["H_refl"][:n],
+    if r["scale_dropped"]:
+        run.stats["cut_scaling"] = "dropped: the unshot power grew"
+    B, H_direct, H_indirect = r["B"][:n], r["H_emit"][:n] + patches.E_lights, r["H_refl"][:n]
+    if scale is not None:
+        # The values of the visible part of a patch that a closed object covers in part.
+        s = scale[:n, None]
+        B = patches.E[:n] + (B - patches.E[:n]) * s
+        H_direct, H_indirect = H_direct * s, H_indirect * s
+    return dict(B=B, dB=r["dB"][:n],
+                H_direct=H_direct, H_indirect=H_indirect,
                 B_back=r["B"][n:], H_back=r["H_refl"][n:],
                 H_back_direct=r["H_emit"][n:] + patches.E_lights_back, hit=r["hit_fraction"])
 
@@ -837,6 +934,11 @@ class _RayTransport:
         self.spatial[np.argsort(morton_keys(scene.centroid[patches.tri]), kind="stable")] = np.arange(n)
         self.slice_rays = min(1 << 15, int(opts["max_rays_per_call"]))
         self.hits = _Hits(caster, patches, n, self.slice_rays, exact_weights=self.method == "montecarlo")
+        # Shooter rows of the patches a closed object covers in part (None: none).
+        self.cut_row = None
+        if getattr(patches, "vis", None) is not None:
+            self.cut_row = np.zeros(scene.n_triangles + patches.n_backs, bool)
+            self.cut_row[run.compact.index[patches.vis < 1]] = True
         # Rays queued per tracer, relative to a slice this thread traces itself.
         self.backlog_factor = 3.0 * (caster.threads - 1) if caster.threads > 1 else 0.0
 
@@ -854,7 +956,8 @@ class _RayTransport:
         if self.caster.threads > 1:
             sl, org, dirs, owner, w = slices.rays(0)
             pending.append((sl, dirs, owner, w, self.caster.submit(org, dirs)))
-        self.hits.start(slices.powers(power))
+        self.hits.start(slices.powers(power),
+                        None if self.cut_row is None else self.cut_row[slices.pat])
         self._trace(slices, pending)
         return self.hits.result()
 
@@ -950,12 +1053,22 @@ class _Hits:
             self.back_ext = np.zeros(n_front + 1, np.int64)
             self.back_ext[1 + patches.backs] = 1 + n_front + np.arange(nb)
         self.held = 0
+        # Backs that are not lit surfaces, per primitive (+ 1): a ray of a patch that a
+        # closed object covers in part that meets one left from the covered part (the
+        # patch's shots carry their power divided by its visible share).
+        self.dark_back_ext = None
+        if getattr(patches, "vis", None) is not None:
+            self.dark_back_ext = np.r_[False, ~patches.lit_backs[caster.prim_to_tri]]
+        self.cut_piece = None
 
-    def start(self, powers):
+    def start(self, powers, cut_piece=None):
+        """A batch's piece powers (:meth:`_Slices.powers`) and, per piece, whether its
+        shooter is a patch a closed object covers in part (None: none is)."""
         self.pwT, self.unit = powers
         self.C = self.pwT.shape[0]
         self.acc[:self.C] = 0.0
         self.held = 0
+        self.cut_piece = cut_piece if cut_piece is not None and cut_piece.any() else None
 
     def add(self, prim, dirs, owner, w, sl):
         """The hits ``prim`` of a slice's rays (directions, owner piece, cell weight)."""
@@ -972,10 +1085,18 @@ class _Hits:
         facing = dirs[:, 0] * nrm[:, 0]
         facing += dirs[:, 1] * nrm[:, 1]
         facing += dirs[:, 2] * nrm[:, 2]
+        drop = None
+        if self.cut_piece is not None:
+            cp = self.cut_piece[sl]
+            if cp.any():                                  # rays from a covered part: lost
+                drop = (facing >= 0.0) & np.take(cp, owner, mode="clip") \
+                    & np.take(self.dark_back_ext, jb, mode="clip")
         if self.back_ext is None:
             np.putmask(jb, facing >= 0.0, 0)
         else:                                             # counts on the back patch, if any
             np.copyto(jb, np.take(self.back_ext, jb, mode="clip"), where=facing >= 0.0)
+        if drop is not None:
+            np.putmask(jb, drop, 0)
         wb = self.wbuf[:C, held:held + M]
         for c in range(C):                                # mode="clip": no buffered copy of out
             np.take(self.pwT[c, sl], owner, out=wb[c], mode="clip")
