@@ -488,3 +488,61 @@ def test_frames_of_is_the_cross_product_frame():
     ff = f.astype(np.float64)
     assert np.allclose(ff @ ff.transpose(0, 2, 1), np.eye(3), atol=1e-6)
     assert np.allclose(np.linalg.det(ff), 1.0, atol=1e-5)
+
+
+def _polygon_irradiance(P, n, poly, L=1.0):
+    """Lambert's closed form: irradiance at P (normal n) from a uniform polygon of
+    radiance L, unoccluded."""
+    R = poly - P
+    R = R / np.linalg.norm(R, axis=1, keepdims=True)
+    s = 0.0
+    for i in range(len(R)):
+        a, b = R[i], R[(i + 1) % len(R)]
+        c = np.cross(a, b)
+        s += np.arccos(np.clip(a @ b, -1, 1)) * (n @ c) / np.linalg.norm(c)
+    return 0.5 * abs(s) * L
+
+
+def test_spherical_triangle_samples_lie_in_the_triangle_and_integrate_its_light():
+    from radiosity_addon.core.lights import spherical_triangle_sample
+
+    rng = np.random.default_rng(3)
+    tri = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    N = np.array([0.0, 0.0, -1.0])
+    for X in ([0.3, 0.3, 0.0005], [0.2, 0.2, 0.01], [1.0, 1.0, 0.3], [-0.01, 0.3, 0.001]):
+        X = np.asarray(X)
+        n = 100_000
+        A, B, C = (np.repeat(((v - X) / np.linalg.norm(v - X))[None], n, 0) for v in tri)
+        P, omega = spherical_triangle_sample(A, B, C, rng.random(n), rng.random(n))
+        Y = X + P * (-X[2] / P[:, 2])[:, None]                 # onto the triangle's plane
+        assert np.all((Y[:, 0] > -1e-9) & (Y[:, 1] > -1e-9) & (Y[:, 0] + Y[:, 1] < 1 + 1e-9))
+        est = (np.maximum(P @ N, 0.0) * omega).mean()
+        assert est == pytest.approx(_polygon_irradiance(X, N, tri), rel=0.01)
+
+
+def test_glowing_panel_lights_the_ceiling_a_hair_above_its_back():
+    """A panel hung 0.5 mm under a ceiling, glowing on both sides: the ceiling right over
+    it gets pi L from its back.  Light samples by area, capped at 4 pi per sample, gave
+    the ceiling there 3 % of it (the solve's patch light); samples by solid angle for
+    triangles seen large give the closed form, also at the panel's outline."""
+    from radiosity_addon.core.direct import direct_irradiance
+    from radiosity_addon.core.lights import EmitterLight
+    from radiosity_addon.core.raycast import RayCaster
+
+    quad = np.array([[0, 0, 1.0], [0.13, 0, 1.0], [0.13, 0.13, 1.0], [0, 0.13, 1.0]])
+    ceil = np.array([[-0.5, -0.5, 1.0005], [0.6, -0.5, 1.0005], [0.6, 0.6, 1.0005], [-0.5, 0.6, 1.0005]])
+    V = np.vstack([quad, ceil])
+    T = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]])
+    sc = PatchScene(V, T, np.array([[0.0] * 3] * 2 + [[0.8] * 3] * 2),
+                    np.array([[1.0] * 3] * 2 + [[0.0] * 3] * 2), two_sided_emission=True)
+    pts = np.array([[0.065, 0.065, 1.0005], [0.131, 0.065, 1.0005], [0.133, 0.065, 1.0005]])
+    N = np.tile([0.0, 0.0, -1.0], (len(pts), 1))
+    want = np.array([sum(_polygon_irradiance(p, N[0], V[T[k]]) for k in (0, 1)) for p in pts])
+    em = EmitterLight(sc)
+    em.near_solid_angle = True
+    with RayCaster(sc) as caster:
+        e = direct_irradiance(sc, caster, pts, N, [em], samples=8192, seed=1)[:, 0]
+        capped = direct_irradiance(sc, caster, pts, N, [EmitterLight(sc)], samples=1024, seed=1)[:, 0]
+    print("solid angle", e, "capped", capped, "closed form", want)
+    np.testing.assert_allclose(e, want, rtol=0.03)
+    assert capped[0] < 0.1 * want[0]          # what the cap leaves (why the switch exists)

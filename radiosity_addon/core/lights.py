@@ -331,6 +331,51 @@ class AreaLight(_OneColor):
 #: The largest value of one light sample of a glowing face (cos / solid-angle density),
 #: as a multiple of its radiance: 4 pi, four times a whole hemisphere of it.
 _G_MAX = 4 * np.pi
+#: Glowing triangles that a point sees under more than this solid angle (sr) are sampled
+#: by solid angle (Arvo 1995), not by area: near the point, samples by area have a
+#: density near 0 and values without bound.
+_OMEGA_NEAR = 0.01
+
+
+def _solid_angle(A, B, C):
+    """(n,) solid angle of the spherical triangles of unit vectors A, B, C (Van Oosterom
+    and Strackee 1983)."""
+    num = np.abs(np.einsum("ij,ij->i", A, np.cross(B, C)))
+    den = 1.0 + np.einsum("ij,ij->i", A, B) + np.einsum("ij,ij->i", B, C) + np.einsum("ij,ij->i", C, A)
+    return 2.0 * np.arctan2(num, den)
+
+
+def _normalized(v):
+    return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
+
+
+def _corner_angle(P, Q, R):
+    """(n,) the angle at vertex P of the spherical triangle P, Q, R."""
+    c = np.einsum("ij,ij->i", _normalized(np.cross(P, Q)), _normalized(np.cross(P, R)))
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def spherical_triangle_sample(A, B, C, u1, u2):
+    """Directions (n,3) uniform in solid angle over the spherical triangles of unit
+    vectors A, B, C (Arvo 1995, "Stratified sampling of spherical triangles"), and those
+    triangles' solid angles (n,): the density of each direction is 1 / solid angle."""
+    alpha = _corner_angle(A, B, C)
+    beta = _corner_angle(B, C, A)
+    gamma = _corner_angle(C, A, B)
+    area = np.maximum(alpha + beta + gamma - np.pi, 0.0)
+    a_hat = u1 * area
+    s, t = np.sin(a_hat - alpha), np.cos(a_hat - alpha)
+    u = t - np.cos(alpha)
+    v = s + np.sin(alpha) * np.einsum("ij,ij->i", A, B)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = ((v * t - u * s) * np.cos(alpha) - v) / ((v * s + u * t) * np.sin(alpha))
+    q = np.clip(np.nan_to_num(q, nan=1.0), -1.0, 1.0)
+    C_perp = _normalized(C - np.einsum("ij,ij->i", C, A)[:, None] * A)
+    C_hat = q[:, None] * A + np.sqrt(1.0 - q * q)[:, None] * C_perp
+    z = 1.0 - u2 * (1.0 - np.einsum("ij,ij->i", C_hat, B))
+    z = np.clip(z, -1.0, 1.0)
+    P = z[:, None] * B + np.sqrt(1.0 - z * z)[:, None] * _normalized(C_hat - np.einsum("ij,ij->i", C_hat, B)[:, None] * B)
+    return _normalized(P), area
 
 
 class EmitterLight:
@@ -344,6 +389,11 @@ class EmitterLight:
     #: ``mis_ratio``: cosine rays per light sample.
     mis = False
     mis_ratio = 1.0
+    #: (without ``mis``) triangles seen under more than _OMEGA_NEAR sr are sampled by
+    #: solid angle instead of by area and the 4 pi cap: unbiased beside the emitter.  On
+    #: for the solve's patch-level light (many points average it); off for single points
+    #: (the gather's hits), where the rare hit a hair from a panel would be a firefly.
+    near_solid_angle = False
 
     def __init__(self, scene, side=None):
         self.side = side or ("both" if scene.two_sided_emission else "front")
@@ -386,13 +436,41 @@ class EmitterLight:
                 p_b = self.mis_ratio * cos_x / np.pi
                 g = np.where(cos_y > 0, cos_x * p_l / (p_l * p_l + p_b * p_b), 0.0)
             else:
-                # At most _G_MAX: a sample of a point a hair from the emitter (a wall
-                # beside a panel, the gap over a panel hung under a ceiling) has a density
-                # near 0 and a value without bound -- single vertices 14x too bright.  The
-                # mean is at most pi (a hemisphere of the emitter), so the cap only cuts
-                # that tail.
+                # At most _G_MAX: a sample of a point a hair from the emitter has a
+                # density near 0 and a value without bound (single vertices 14x too
+                # bright).  That cap cut most of the light of a triangle right beside the
+                # point (the ceiling over a panel hung 0.5 mm under it got 3 % of its
+                # light); with near_solid_angle the triangles the point sees large are
+                # sampled by solid angle instead, whose values are bounded: _near_samples.
                 g = np.minimum(np.where(cos_y > 0, cos_x / p_l, 0.0), _G_MAX)
+        if self.near_solid_angle and not self.mis:
+            self._near_samples(X, N, u, k, t, tri, d, dist, g)
         return d, dist, sc.emission[t] * g[:, None]
+
+    def _near_samples(self, X, N, u, k, t, tri, d, dist, g):
+        """Replace in place the area samples of triangles seen under more than
+        _OMEGA_NEAR sr by samples uniform in the triangle's solid angle: direction P,
+        distance to the triangle's plane, value cos_x * Omega / (the triangle's choice
+        probability).  Without MIS only (the cosine rays' MIS weights assume samples by
+        area)."""
+        A, B, C = _normalized(tri[:, 0] - X), _normalized(tri[:, 1] - X), _normalized(tri[:, 2] - X)
+        omega = _solid_angle(A, B, C)
+        near = np.flatnonzero((omega > _OMEGA_NEAR) & (omega < 2 * np.pi * (1 - 1e-9)))
+        if len(near) == 0:
+            return
+        n_t = self.scene.normal[t[near]]
+        # The side of the triangle the point is on, and whether that side glows.
+        h = np.einsum("ij,ij->i", X[near] - tri[near, 0], n_t)
+        seen = {"front": h > 0, "back": h < 0, "both": h != 0}[self.side]
+        P, area = spherical_triangle_sample(A[near], B[near], C[near], u[near, 0], u[near, 1])
+        cos_p = np.einsum("ij,ij->i", P, n_t)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            reach = -h / cos_p                                     # along P to the plane
+        ok = seen & (reach > 0) & np.isfinite(reach)
+        cos_x = np.maximum(np.einsum("ij,ij->i", P, N[near]), 0.0)
+        d[near] = P
+        dist[near] = np.where(ok, reach, 1.0)
+        g[near] = np.where(ok, cos_x * area / self.pdf[k[near]], 0.0)
 
 
 class SkyLight(_OneColor):

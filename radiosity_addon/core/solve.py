@@ -408,16 +408,53 @@ def matrix_solve(F, rho, E, area, method="gauss-seidel", *, tolerance=1e-3, omeg
     return B, it, history, cancelled
 
 
-def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0, meter=None):
+def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0, meter=None,
+                  points_out=None):
     """(len(tris),3) direct irradiance of lights and sky averaged over each patch (its
-    ``side``: 1 front, -1 back): stratified points, more on large patches."""
+    ``side``: 1 front, -1 back): stratified points, more on large patches.
+    ``points_out`` (dict): receives the points ("points", "owner") and their light ("e")."""
     per_patch = 4
     samples = max(1, int(options.get("light_samples", 64)) // per_patch)
     counts = points_per_patch(scene.area[tris], per_patch, scene.area[scene.valid])
     pts, owner = patch_points(scene, tris, counts, seed=seeds[0])
     e = direct_irradiance(scene, caster, pts, side * scene.normal[tris][owner], sources,
                           samples=samples, seed=seeds[1], tris=np.asarray(tris)[owner], meter=meter)
+    if points_out is not None:
+        points_out.update(points=pts, owner=owner, e=e)
     return group_mean(owner, e, len(tris))
+
+
+#: A point of a patch's direct light this many times the median of the lit points' is
+#: looked at by _covered_hot_points.
+_HOT_FACTOR = 8.0
+
+
+def _covered_hot_points(scene, caster, compact, open_backs, pts, owner, e, seed, meter=None):
+    """(len(pts),) bool: the much brighter than usual points of the patches' direct light
+    (``_patch_direct``'s ``points_out``) that something closed covers: the ceiling right
+    over a glowing panel hung a hair under it, lit by the panel's back.  Their light is
+    trapped there (it goes into the panel's back), so it is not the face's to reflect;
+    the rest of the face is what the room sees.  Covered: most of 8 cosine rays meet
+    backs other than ``open_backs`` (lit surfaces)."""
+    from .direct import corner_gather
+
+    lum = e.sum(axis=1)
+    pos = lum[lum > 0]
+    if len(pos) == 0:
+        return np.zeros(len(pts), bool)
+    hot = np.flatnonzero(lum > _HOT_FACTOR * float(np.median(pos)))
+    out = np.zeros(len(pts), bool)
+    if len(hot) == 0:
+        return out
+    tri = compact.index
+    is_open = np.zeros(scene.n_triangles, bool)
+    is_open[tri[open_backs]] = True
+    _, _, back = corner_gather(scene, caster, pts[hot], scene.normal[tri[owner[hot]]],
+                               np.zeros((scene.n_triangles, 3, 3)), None, samples=_VISIBLE_RAYS,
+                               seed=seed + seeds.VISIBLE_RAYS + 2, back_fraction=True,
+                               tris=tri[owner[hot]], open_backs=is_open, meter=meter)
+    out[hot] = back >= 0.75
+    return out
 
 
 def _exposed_backs(scene, caster, compact, seed, samples=16, meter=None, sources=None):
@@ -690,6 +727,7 @@ def _patch_light_sources(scene):
         # The patches shoot toward their normal; what emitters send out of their backs
         # arrives like the light of a lamp: direct light at patch level.
         back = EmitterLight(scene, side="back")
+        back.near_solid_angle = True        # the ceiling a hair over a panel's back
         if back.emits() and _behind_any(scene, back.index):
             sources.append(back)
     return sources
@@ -705,17 +743,17 @@ class _ShootingPatches:
         scene, compact, stats = run.scene, run.compact, run.stats
         self.n_front = len(compact.index)
         self.E_lights = np.zeros_like(compact.E)
+        cuts = caster is not None and run.method == "progressive" and run.matrix is None
+        points = {} if cuts else None
         if sources:
             if meter is not None:
                 meter.step("light on the patches")
             self.E_lights = _patch_direct(scene, caster, compact.index, sources, run.options,
-                                          (run.seed + seeds.PATCH_POINTS, run.seed + seeds.PATCH_LIGHT), meter=meter)
+                                          (run.seed + seeds.PATCH_POINTS, run.seed + seeds.PATCH_LIGHT), meter=meter,
+                                          points_out=points)
         # Alpha cut-outs: only the part of a patch that is there reflects the light falling
         # on it (light that reaches it through rays already counts only that part).
         self.cov = scene.alpha.coverage() if scene.alpha is not None else None
-        if self.cov is not None:
-            self.E_lights = self.E_lights * self.cov[compact.index][:, None]
-        reflected = compact.rho * self.E_lights
         self.backs = np.zeros(0, np.int64)
         if run.with_backs:
             if meter is not None:
@@ -734,16 +772,30 @@ class _ShootingPatches:
             if self.cov is not None:
                 self.E_lights_back = self.E_lights_back * self.cov[compact.index[self.backs]][:, None]
         self.vis = None
-        if caster is not None and run.method == "progressive" and run.matrix is None:
+        if cuts:
             # Backs a light lights directly are surfaces (a closed box around a lamp): the
             # part of a face inside such a box is not buried.  (The inside of a block on a
             # floor has back patches too -- it sees the floor under it -- but no light.)
             level = 1e-3 * float(np.mean(self.E_lights.sum(axis=1))) if len(self.E_lights) else 0.0
             lit = self.backs[self.E_lights_back.sum(axis=1) > level] if nb else self.backs
             self.vis = _visible_fractions(scene, caster, compact, lit, run.seed, sources, meter)
+            if points:
+                covered = _covered_hot_points(scene, caster, compact, lit, points["points"],
+                                              points["owner"], points["e"], run.seed, meter)
+                if covered.any():
+                    e, owner = points["e"].copy(), points["owner"]
+                    e[covered] = 0.0
+                    self.E_lights = group_mean(owner, e, len(compact.index))
+                    n_pts = np.bincount(owner, minlength=len(compact.index))
+                    share = 1.0 - np.bincount(owner[covered], minlength=len(compact.index)) / np.maximum(n_pts, 1)
+                    share = np.where(share > 0, np.maximum(share, 1.0 / _MAX_VISIBLE_GAIN), 1.0)
+                    self.vis = share if self.vis is None else np.minimum(self.vis, share)
             stats["cut_patches"] = 0 if self.vis is None else int(np.count_nonzero(self.vis < 1))
             self.lit_backs = np.zeros(scene.n_triangles, bool)
             self.lit_backs[compact.index[lit]] = True
+        if self.cov is not None:
+            self.E_lights = self.E_lights * self.cov[compact.index][:, None]
+        reflected = compact.rho * self.E_lights
         self.area, self.rho, self.E, self.reflected = compact.area, compact.rho, compact.E, reflected
         self.row = self.tri = compact.index
         if nb:
