@@ -881,6 +881,8 @@ def _patch_indirect(scene, sol):
 
 #: Light samples per source at each face's centre (:meth:`_Shade.face_centres`).
 _CENTRE_SAMPLES = 16
+#: The mean of the bubble 27 u v w over its triangle (27 * 2 / 5!).
+_BUBBLE_MEAN = 27.0 / 60.0
 
 #: Gather hits nearer than this times the longest edge of the face they land on take a
 #: local estimate (direct light there + one more bounce: direct.NearHits).
@@ -1155,7 +1157,9 @@ class _Shade:
                 rest = field_ind.copy()
                 rest[front_flags] = patch_ind[front_flags]
                 hit_light = HitLight(nee, front_flags, rho_pi * rest, back_flags, back_ind)
-            bub = None if bubble is None else rho_pi[:, 0, :] * bubble
+            bub = None
+            if bubble is not None:
+                bub = rho_pi[:, 0, :] * (bubble + self._indirect_bubble(patch_ind, field_ind, valid))
             if bounce == 0:
                 baked = np.zeros(scene.n_triangles, bool)
                 baked[tri_ok] = True
@@ -1186,6 +1190,23 @@ class _Shade:
             field_ind[tri_ok] = sp.to_corners(gr)
             ind = smooth_corner_values(scene, field_ind, self.angle_deg)
         return ind
+
+    def _indirect_bubble(self, patch_ind, field_ind, valid):
+        """(T,3) the bubble 27 u v w whose height makes the mean over each baked face of
+        what the hits read of its indirect light the solve's mean of that face, not its
+        corners' mean.  Indirect light is brightest in a face's middle and darkest at the
+        corners, where walls meet: the corners' blend read it low, and the Cornell box's
+        indirect light came out 1.5 % dark at 8 quads a wall.  Zero on faces with a corner
+        the hits may not read, and without the solve's indirect light."""
+        T = self.scene.n_triangles
+        out = np.zeros((T, 3))
+        if self.sol.irradiance_indirect is None:
+            return out
+        tris = self.tri_ok
+        out[tris] = (patch_ind[tris, 0, :] - field_ind[tris].mean(axis=1)) / _BUBBLE_MEAN
+        if valid is not None:
+            out[~valid.all(axis=1)] = 0.0
+        return out
 
     def _not_shot(self, front_flags, back_flags, valid, two_sided):
         """(rows,) bool per face side (fronts, then backs): those not to shoot from, whose
