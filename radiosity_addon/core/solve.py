@@ -412,7 +412,8 @@ def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0, meter=
                   points_out=None):
     """(len(tris),3) direct irradiance of lights and sky averaged over each patch (its
     ``side``: 1 front, -1 back): stratified points, more on large patches.
-    ``points_out`` (dict): receives the points ("points", "owner") and their light ("e")."""
+    ``points_out`` (dict): receives the points much brighter than usual ("points",
+    "owner", their light "e") and the number of points per patch ("n_points")."""
     per_patch = 4
     samples = max(1, int(options.get("light_samples", 64)) // per_patch)
     counts = points_per_patch(scene.area[tris], per_patch, scene.area[scene.valid])
@@ -420,7 +421,14 @@ def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0, meter=
     e = direct_irradiance(scene, caster, pts, side * scene.normal[tris][owner], sources,
                           samples=samples, seed=seeds[1], tris=np.asarray(tris)[owner], meter=meter)
     if points_out is not None:
-        points_out.update(points=pts, owner=owner, e=e)
+        # Only the much brighter than usual points are kept (a million faces have
+        # millions of points): see _covered_hot_points.
+        lum = e.sum(axis=1)
+        pos = lum[lum > 0]
+        hot = (np.flatnonzero(lum > _HOT_FACTOR * float(np.median(pos))) if len(pos)
+               else np.zeros(0, np.int64))
+        points_out.update(points=pts[hot], owner=owner[hot], e=e[hot],
+                          n_points=np.bincount(owner, minlength=len(tris)))
     return group_mean(owner, e, len(tris))
 
 
@@ -429,32 +437,25 @@ def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0, meter=
 _HOT_FACTOR = 8.0
 
 
-def _covered_hot_points(scene, caster, compact, open_backs, pts, owner, e, seed, meter=None):
-    """(len(pts),) bool: the much brighter than usual points of the patches' direct light
-    (``_patch_direct``'s ``points_out``) that something closed covers: the ceiling right
-    over a glowing panel hung a hair under it, lit by the panel's back.  Their light is
-    trapped there (it goes into the panel's back), so it is not the face's to reflect;
-    the rest of the face is what the room sees.  Covered: most of 8 cosine rays meet
-    backs other than ``open_backs`` (lit surfaces)."""
+def _covered_hot_points(scene, caster, compact, open_backs, pts, owner, seed, meter=None):
+    """(len(pts),) bool: which of the much brighter than usual points of the patches'
+    direct light (``_patch_direct``'s ``points_out``) something closed covers: the
+    ceiling right over a glowing panel hung a hair under it, lit by the panel's back.
+    Their light is trapped there (it goes into the panel's back), so it is not the face's
+    to reflect; the rest of the face is what the room sees.  Covered: most of 8 cosine
+    rays meet backs other than ``open_backs`` (lit surfaces)."""
     from .direct import corner_gather
 
-    lum = e.sum(axis=1)
-    pos = lum[lum > 0]
-    if len(pos) == 0:
-        return np.zeros(len(pts), bool)
-    hot = np.flatnonzero(lum > _HOT_FACTOR * float(np.median(pos)))
-    out = np.zeros(len(pts), bool)
-    if len(hot) == 0:
-        return out
+    if len(pts) == 0:
+        return np.zeros(0, bool)
     tri = compact.index
     is_open = np.zeros(scene.n_triangles, bool)
     is_open[tri[open_backs]] = True
-    _, _, back = corner_gather(scene, caster, pts[hot], scene.normal[tri[owner[hot]]],
+    _, _, back = corner_gather(scene, caster, pts, scene.normal[tri[owner]],
                                np.zeros((scene.n_triangles, 3, 3)), None, samples=_VISIBLE_RAYS,
                                seed=seed + seeds.VISIBLE_RAYS + 2, back_fraction=True,
-                               tris=tri[owner[hot]], open_backs=is_open, meter=meter)
-    out[hot] = back >= 0.75
-    return out
+                               tris=tri[owner], open_backs=is_open, meter=meter)
+    return back >= 0.75
 
 
 def _exposed_backs(scene, caster, compact, seed, samples=16, meter=None, sources=None):
@@ -781,13 +782,14 @@ class _ShootingPatches:
             self.vis = _visible_fractions(scene, caster, compact, lit, run.seed, sources, meter)
             if points:
                 covered = _covered_hot_points(scene, caster, compact, lit, points["points"],
-                                              points["owner"], points["e"], run.seed, meter)
+                                              points["owner"], run.seed, meter)
                 if covered.any():
-                    e, owner = points["e"].copy(), points["owner"]
-                    e[covered] = 0.0
-                    self.E_lights = group_mean(owner, e, len(compact.index))
-                    n_pts = np.bincount(owner, minlength=len(compact.index))
-                    share = 1.0 - np.bincount(owner[covered], minlength=len(compact.index)) / np.maximum(n_pts, 1)
+                    N_c = len(compact.index)
+                    owner, n_pts = points["owner"][covered], np.maximum(points["n_points"], 1)
+                    trapped = np.stack([np.bincount(owner, weights=points["e"][covered, c], minlength=N_c)
+                                        for c in range(3)], axis=1)
+                    self.E_lights = np.maximum(self.E_lights - trapped / n_pts[:, None], 0.0)
+                    share = 1.0 - np.bincount(owner, minlength=N_c) / n_pts
                     share = np.where(share > 0, np.maximum(share, 1.0 / _MAX_VISIBLE_GAIN), 1.0)
                     self.vis = share if self.vis is None else np.minimum(self.vis, share)
             stats["cut_patches"] = 0 if self.vis is None else int(np.count_nonzero(self.vis < 1))
