@@ -31,7 +31,7 @@ SAMPLES = 1024
 def test_cornell_box_indirect_light_per_object(bpy_clean, tmp_path):
     bpy = bpy_clean
     import scenes
-    from radiosity_addon.blender.pipeline import BakeJob, BakeSettings
+    from bench_split import addon_parts
 
     path = str(tmp_path / "cornell_n8.blend")
     scenes.make_cornell(path, 8)
@@ -39,19 +39,11 @@ def test_cornell_box_indirect_light_per_object(bpy_clean, tmp_path):
     obs = [o for o in bpy.context.scene.objects if o.type == "MESH" and o.name != "Light"]
     full = [cycles_bake(bpy, obs, samples=SAMPLES, seed=s) for s in (1, 2)]
     direct = [cycles_bake(bpy, obs, samples=SAMPLES, seed=s, bounces=0) for s in (1, 2)]
-    sc = bpy.context.scene
-    job = BakeJob(sc, settings=BakeSettings.from_scene(sc, domain="POINT")).prepare()
-    sol = job.solve()
-    d = {}
-    corners = job.shade(sol, direct_out=d)
-
-    def rgb(c):
-        return {k: np.asarray(v, np.float64).reshape(-1, 4)[:, :3] for k, v in c.items()}
-
-    ours_full, ours_direct = rgb(job.colors(corners=corners)), rgb(job.colors(corners=d["radiance"]))
+    names = [o.name for o in obs]
+    ours = addon_parts(path)                    # the add-on's bake at default settings
+    ours_full, ours_direct = ours["full"], ours["direct"]
     tot = np.zeros(4)
-    for ob in obs:
-        n = ob.name
+    for n in names:
         cf = 0.5 * (full[0][n] + full[1][n]).sum(axis=1).mean()
         cd = 0.5 * (direct[0][n] + direct[1][n]).sum(axis=1).mean()
         od = ours_direct[n].sum(axis=1).mean()
