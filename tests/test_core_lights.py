@@ -546,3 +546,37 @@ def test_glowing_panel_lights_the_ceiling_a_hair_above_its_back():
     print("solid angle", e, "capped", capped, "closed form", want)
     np.testing.assert_allclose(e, want, rtol=0.03)
     assert capped[0] < 0.1 * want[0]          # what the cap leaves (why the switch exists)
+
+
+def test_mis_pair_beside_a_glowing_panel_matches_the_closed_form():
+    """The MIS pair (light samples and cosine rays, power heuristic) at points beside a
+    glowing panel: right over its back 0.5 mm away, 1 mm and 5 mm outside its outline.
+    The light samples of the triangles a point sees large are taken by solid angle and
+    the cosine rays weigh their hits with that density (EmitterLight.light_pdf), so the
+    pair is unbiased, and its spread over seeds is small (over the back: the light
+    samples by area had a long tail, std 0.19 whatever their count)."""
+    from radiosity_addon.core.direct import corner_gather, direct_irradiance
+    from radiosity_addon.core.lights import EmitterLight
+    from radiosity_addon.core.raycast import RayCaster
+
+    quad = np.array([[0, 0, 1.0], [0.13, 0, 1.0], [0.13, 0.13, 1.0], [0, 0.13, 1.0]])
+    ceil = np.array([[-0.5, -0.5, 1.0005], [0.6, -0.5, 1.0005], [0.6, 0.6, 1.0005], [-0.5, 0.6, 1.0005]])
+    V = np.vstack([quad, ceil])
+    T = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]])
+    sc = PatchScene(V, T, np.array([[0.0] * 3] * 2 + [[0.8] * 3] * 2),
+                    np.array([[1.0] * 3] * 2 + [[0.0] * 3] * 2), two_sided_emission=True)
+    pts = np.array([[0.04, 0.065, 1.0005], [0.131, 0.065, 1.0005], [0.135, 0.065, 1.0005]])
+    N = np.tile([0.0, 0.0, -1.0], (len(pts), 1))
+    want = np.array([sum(_polygon_irradiance(p, N[0], V[T[k]]) for k in (0, 1)) for p in pts])
+    em = EmitterLight(sc)
+    em.mis, em.mis_ratio = True, 4.0
+    runs = []
+    with RayCaster(sc) as caster:
+        for seed in range(6):
+            e = direct_irradiance(sc, caster, pts, N, [em], samples=64, seed=seed)[:, 0]
+            e += corner_gather(sc, caster, pts, N, None, em, samples=256, seed=50 + seed)[0][:, 0]
+            runs.append(e)
+    runs = np.array(runs)
+    print("MIS pair", runs.mean(axis=0), "+-", runs.std(axis=0), "closed form", want)
+    np.testing.assert_allclose(runs.mean(axis=0), want, rtol=0.03)
+    assert runs.std(axis=0)[0] < 0.01 * want[0]

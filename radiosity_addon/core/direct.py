@@ -8,7 +8,7 @@ import numpy as np
 from . import seeds
 from .bins import bincount_rows
 from .color import LUMINANCE
-from .lights import EmitterLight, SkyLight
+from .lights import AreaLight, EmitterLight, SkyLight
 from .sampling import R4_STARTS, frames_of, r4_windows, r_sequence
 
 __all__ = ["light_sources", "coarse_cause", "direct_irradiance", "patch_points", "points_per_patch", "corner_gather",
@@ -110,6 +110,11 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
         more = [_penumbra_near(np.concatenate([f[j][1] for f in first]),
                                np.concatenate([f[j][2] for f in first]), neighbours)
                 for j in range(len(sources))]
+        # Glowing faces and area lamps vary across their area even where nothing
+        # shadows them (a big panel right beside the point): every point takes all of
+        # their samples, not only those next to a penumbra.
+        more = [np.ones(M, bool) if isinstance(src, _WHOLE_SAMPLES) else m
+                for src, m in zip(sources, more)]
         rays.more = [m & (counts > rays.first) for m in more]
         rest = run(rays.rest_round)
         for (a, b), f, r in zip(rays.chunks, first, rest):
@@ -120,6 +125,10 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     for (a, b), part in zip(rays.chunks, parts):
         E[a:b] = part
     return E
+
+
+#: Sources whose every point takes all its samples (see direct_irradiance's adaptive rule).
+_WHOLE_SAMPLES = (EmitterLight, AreaLight)
 
 
 def _penumbra_near(reached, cast, neighbours):
@@ -796,7 +805,7 @@ class _Gather:
         te = self.caster.prim_to_tri[prim2[he]]
         cy = np.abs(cos2[he])
         dist = np.abs(np.einsum("ij,ij->i", scene.tri_vertices[te, 0] - o2[he], scene.normal[te])) / cy
-        p_l = em.pdf_area[te] * dist ** 2 / cy
+        p_l = em.light_pdf(o2[he], te, dist, cy)
         p_b = em.mis_ratio * np.einsum("ij,ij->i", d2[he], nq[he]) / np.pi
         out[he] = scene.emission[te] * (p_b * p_b / (p_b * p_b + p_l * p_l))[:, None]
         return out
@@ -820,7 +829,7 @@ class _Gather:
         # Hit distance from the triangle's plane (the ray hits that triangle).
         v0 = scene.tri_vertices[te, 0]
         dist = np.abs(np.einsum("ij,ij->i", v0 - org[he], scene.normal[te])) / cy
-        p_l = emitters.pdf_area[te] * dist ** 2 / cy
+        p_l = emitters.light_pdf(org[he].astype(np.float64), te, dist, cy)
         # (n_b / n_l) p_b against p_l: the counts of the two techniques.
         pe = he // self.samples
         p_b = emitters.mis_ratio * np.einsum("ij,ij->i", d[he], N[pe]) / np.pi

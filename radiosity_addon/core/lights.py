@@ -389,10 +389,12 @@ class EmitterLight:
     #: ``mis_ratio``: cosine rays per light sample.
     mis = False
     mis_ratio = 1.0
-    #: (without ``mis``) triangles seen under more than _OMEGA_NEAR sr are sampled by
-    #: solid angle instead of by area and the 4 pi cap: unbiased beside the emitter.  On
-    #: for the solve's patch-level light (many points average it); off for single points
-    #: (the gather's hits), where the rare hit a hair from a panel would be a firefly.
+    #: triangles seen under more than _OMEGA_NEAR sr are sampled by solid angle instead
+    #: of by area (and, without ``mis``, the 4 pi cap): unbiased beside the emitter.
+    #: Always so with ``mis`` (the power heuristic bounds every sample, and the cosine
+    #: rays weigh their hits by :meth:`light_pdf`); without it, on for the solve's
+    #: patch-level light (many points average it) and off for single points (the
+    #: gather's hits), where the rare hit a hair from a panel would be a firefly.
     near_solid_angle = False
 
     def __init__(self, scene, side=None):
@@ -443,9 +445,23 @@ class EmitterLight:
                 # light); with near_solid_angle the triangles the point sees large are
                 # sampled by solid angle instead, whose values are bounded: _near_samples.
                 g = np.minimum(np.where(cos_y > 0, cos_x / p_l, 0.0), _G_MAX)
-        if self.near_solid_angle and not self.mis:
+        if self.near_solid_angle or self.mis:
             self._near_samples(X, N, u, k, t, tri, d, dist, g)
         return d, dist, sc.emission[t] * g[:, None]
+
+    def light_pdf(self, X, t, dist, cos_y):
+        """(n,) the solid-angle density with which :meth:`sample` (with ``mis``) picks the
+        direction from ``X`` that meets emitter triangle ``t`` at ``dist`` (``cos_y`` its
+        |cosine| there): by solid angle on the triangles ``X`` sees large, else by area.
+        The cosine rays' half of the MIS pair weighs its hits with it."""
+        p = self.pdf_area[t] * dist ** 2 / np.maximum(cos_y, 1e-300)
+        tri = self.scene.tri_vertices[t]
+        A, B, C = (_normalized(tri[:, i] - X) for i in range(3))
+        omega = _solid_angle(A, B, C)
+        near = (omega > _OMEGA_NEAR) & (omega < 2 * np.pi * (1 - 1e-9))
+        if near.any():
+            p[near] = self.pdf_area[t[near]] * self.scene.area[t[near]] / omega[near]
+        return p
 
     def _near_samples(self, X, N, u, k, t, tri, d, dist, g):
         """Replace in place the area samples of triangles seen under more than
@@ -470,7 +486,14 @@ class EmitterLight:
         cos_x = np.maximum(np.einsum("ij,ij->i", P, N[near]), 0.0)
         d[near] = P
         dist[near] = np.where(ok, reach, 1.0)
-        g[near] = np.where(ok, cos_x * area / self.pdf[k[near]], 0.0)
+        p_l = self.pdf[k[near]] / np.maximum(area, 1e-300)
+        if self.mis:
+            p_b = self.mis_ratio * cos_x / np.pi
+            with np.errstate(divide="ignore", invalid="ignore"):
+                val = cos_x * p_l / (p_l * p_l + p_b * p_b)
+        else:
+            val = cos_x / p_l
+        g[near] = np.where(ok & (area > 0), np.nan_to_num(val), 0.0)
 
 
 class SkyLight(_OneColor):

@@ -6,6 +6,8 @@ corners of one vertex on a floor and on a wall (a room's corner) keep separate v
 """
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from . import seeds
@@ -881,6 +883,9 @@ def _patch_indirect(scene, sol):
 
 #: Light samples per source at each face's centre (:meth:`_Shade.face_centres`).
 _CENTRE_SAMPLES = 16
+#: Points whose direct light is over this many times the mean of all points' take a new
+#: estimate with _BRIGHT_EXTRA times the samples (:meth:`_Shade._brightest_again`).
+_BRIGHT_POINT, _BRIGHT_EXTRA = 16.0, 4
 #: The mean of the bubble 27 u v w over its triangle (27 * 2 / 5!).
 _BUBBLE_MEAN = 27.0 / 60.0
 
@@ -985,23 +990,74 @@ class _Shade:
                               samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
                               seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
                               tris=sp.tri, offset=sp.Ng, neighbours=sp.corner.reshape(-1, 3))
-        if em is None:
-            return e, None
-        # The other half of the MIS pair: mis_rays cosine rays, as many per point as the
-        # corners it stands for (at most _CORNERS_MAX), the light samples' count alike:
-        # the pair's ratio stays mis_rays / samples.
-        meter.step("glowing faces")
-        back = np.zeros(len(sp))
-        for c in np.unique(self.sets):
-            q = np.flatnonzero(self.sets == c)
-            ge, _, back[q] = corner_gather(self.scene, self.caster, sp.X[q], sp.N[q], None, em,
-                                           samples=self.lights.mis_rays * int(c),
-                                           seed=self.seed + seeds.SHADE_EMITTER_RAYS + int(c),
-                                           back_fraction=True, meter=meter, tris=sp.tri[q],
-                                           open_backs=self.open_backs,
-                                           geometric=None if sp.Ng is None else sp.Ng[q])
-            e[q] += ge
+        back = None
+        if em is not None:
+            # The other half of the MIS pair: mis_rays cosine rays, as many per point as
+            # the corners it stands for (at most _CORNERS_MAX), the light samples' count
+            # alike: the pair's ratio stays mis_rays / samples.
+            meter.step("glowing faces")
+            back = np.zeros(len(sp))
+            e += self._emitter_rays(np.arange(len(sp)), self.sets, 1, back)
+        self._brightest_again(e)
         return e, back
+
+    def _emitter_rays(self, pts, sets, factor, back=None, seed_shift=0, emitters=None):
+        """(len(pts),3) the MIS cosine rays' half of the glowing faces' light at the points
+        ``pts`` (``sets`` sample sets each, times ``factor``); ``back`` (all points) gets
+        the fraction of those rays that hit backs."""
+        from .direct import corner_gather
+
+        sp, em = self.sp, emitters or self.lights.emitters
+        out = np.zeros((len(pts), 3))
+        for c in np.unique(sets):
+            k = np.flatnonzero(sets == c)
+            q = pts[k]
+            ge, _, bq = corner_gather(self.scene, self.caster, sp.X[q], sp.N[q], None, em,
+                                      samples=self.lights.mis_rays * int(c) * factor,
+                                      seed=self.seed + seeds.SHADE_EMITTER_RAYS + int(c) + seed_shift,
+                                      back_fraction=True, meter=self.meter, tris=sp.tri[q],
+                                      open_backs=self.open_backs,
+                                      geometric=None if sp.Ng is None else sp.Ng[q])
+            out[k] = ge
+            if back is not None:
+                back[q] = bq
+        return out
+
+    def _brightest_again(self, e):
+        """Points far brighter than the scene's mean (the ceiling at the outline of a
+        panel hung under it: 80 times the Cornell box's mean) carry most of the vertex
+        colors' error for the same relative noise: they take a new estimate of their
+        direct light with _BRIGHT_EXTRA times the samples, which replaces the first one
+        (independent of the choice, so unbiased).  ``e`` (P,3) is changed in place."""
+        from .direct import direct_irradiance
+
+        lum = e.sum(axis=1)
+        mean = float(lum.mean()) if len(lum) else 0.0
+        hot = np.flatnonzero(lum > _BRIGHT_POINT * mean) if mean > 0 else np.zeros(0, np.int64)
+        if len(hot) == 0:
+            return
+        sp, k, em = self.sp, _BRIGHT_EXTRA, self.lights.emitters
+        sets = self.sets[hot]
+        sources = self.lights.sources
+        if em is not None:
+            # Next to a glowing face the cosine rays are the better half of the MIS pair
+            # (the light samples' share has a long tail there): k times as many again.
+            em2 = copy.copy(em)
+            em2.mis_ratio = em.mis_ratio * k
+            sources = [em2 if s is em else s for s in sources]
+        self.meter.step("brightest points", int(sets.sum()) * k * (
+            self.samples * len(sources) + (k * self.lights.mis_rays if em is not None else 0)))
+        e2 = np.zeros((len(hot), 3))
+        for c in np.unique(sets):                  # all the samples: one count per call
+            i = np.flatnonzero(sets == c)
+            q = hot[i]
+            e2[i] = direct_irradiance(self.scene, self.caster, sp.X[q], sp.N[q], sources,
+                                      samples=self.samples * int(c) * k,
+                                      seed=self.seed + seeds.SHADE_BRIGHTEST + int(c), meter=self.meter,
+                                      tris=sp.tri[q], offset=None if sp.Ng is None else sp.Ng[q])
+        if em is not None:
+            e2 += self._emitter_rays(hot, sets, k * k, seed_shift=seeds.SHADE_BRIGHTEST, emitters=em2)
+        e[hot] = e2
 
     def face_centres(self, field_dir, valid):
         """(T,3) the direct light at each face's centre less the mean of its corners': the

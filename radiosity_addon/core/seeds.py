@@ -24,6 +24,9 @@ SHADE_EMITTER_RAYS = 32452843
 SHADE_BURIED = 86028121
 #: Points on the faces that may miss their light, and those points' light samples.
 SHADE_FACE_POINTS, SHADE_FACE_LIGHT = 86028157, 86028161
+#: The new estimate of the direct light at the brightest points (light samples, and
+#: added to the emitters' cosine rays' seeds).
+SHADE_BRIGHTEST = 15485867
 #: Light samples at the face centres (what the gather's hits read between the corners).
 SHADE_CENTRES = 104395301
 #: The final gather; plus the pass (0, 1, ...).

@@ -745,7 +745,7 @@ class _ShootingPatches:
         self.n_front = len(compact.index)
         self.E_lights = np.zeros_like(compact.E)
         cuts = caster is not None and run.method == "progressive" and run.matrix is None
-        points = {} if cuts else None
+        points = {} if caster is not None else None
         if sources:
             if meter is not None:
                 meter.step("light on the patches")
@@ -773,13 +773,14 @@ class _ShootingPatches:
             if self.cov is not None:
                 self.E_lights_back = self.E_lights_back * self.cov[compact.index[self.backs]][:, None]
         self.vis = None
-        if cuts:
+        if caster is not None:
             # Backs a light lights directly are surfaces (a closed box around a lamp): the
             # part of a face inside such a box is not buried.  (The inside of a block on a
             # floor has back patches too -- it sees the floor under it -- but no light.)
             level = 1e-3 * float(np.mean(self.E_lights.sum(axis=1))) if len(self.E_lights) else 0.0
             lit = self.backs[self.E_lights_back.sum(axis=1) > level] if nb else self.backs
-            self.vis = _visible_fractions(scene, caster, compact, lit, run.seed, sources, meter)
+            if cuts:
+                self.vis = _visible_fractions(scene, caster, compact, lit, run.seed, sources, meter)
             if points:
                 covered = _covered_hot_points(scene, caster, compact, lit, points["points"],
                                               points["owner"], run.seed, meter)
@@ -791,7 +792,8 @@ class _ShootingPatches:
                     self.E_lights = np.maximum(self.E_lights - trapped / n_pts[:, None], 0.0)
                     share = 1.0 - np.bincount(owner, minlength=N_c) / n_pts
                     share = np.where(share > 0, np.maximum(share, 1.0 / _MAX_VISIBLE_GAIN), 1.0)
-                    self.vis = share if self.vis is None else np.minimum(self.vis, share)
+                    if cuts:        # (the matrix solvers take the light off, no more)
+                        self.vis = share if self.vis is None else np.minimum(self.vis, share)
             stats["cut_patches"] = 0 if self.vis is None else int(np.count_nonzero(self.vis < 1))
             self.lit_backs = np.zeros(scene.n_triangles, bool)
             self.lit_backs[compact.index[lit]] = True
