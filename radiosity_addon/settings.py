@@ -38,15 +38,17 @@ EXPOSURE_LIMIT = 30.0
 #: Ray-tracing threads at most (the setting; 0 means all cores).
 MAX_THREADS = 1024
 
-#: Quality presets: the ray budget and stopping threshold each sets.  Editing either by
-#: hand switches the preset to Custom.
-#:   Draft:  5 % of the energy left unshot; seconds.
-#:   Medium: 1 % left; the default (the defaults of rays_per_patch and tolerance).
-#:   High:   0.2 % left; smooth, for final bakes.
+#: Quality presets: the solve's ray budget and stopping threshold, and the corners' light
+#: samples and gather rays each sets.  Editing one by hand switches the preset to Custom.
+#:   Draft:  5 % of the energy left unshot, half the corner samples; seconds.
+#:   Medium: 1 % left; the default (the defaults of all four settings).
+#:   High:   0.2 % left, twice the corner samples; smooth, for final bakes.  (The colors'
+#:           noise is the corners' samples': a better solve alone made High no better
+#:           than Medium against Cycles.)
 PRESETS = {
-    "DRAFT": {"rays_per_patch": 64, "tolerance": 0.05},
-    "MEDIUM": {"rays_per_patch": 256, "tolerance": 0.01},
-    "HIGH": {"rays_per_patch": 1024, "tolerance": 0.002},
+    "DRAFT": {"rays_per_patch": 64, "tolerance": 0.05, "direct_samples": 32, "gather_samples": 128},
+    "MEDIUM": {"rays_per_patch": 256, "tolerance": 0.01, "direct_samples": 64, "gather_samples": 256},
+    "HIGH": {"rays_per_patch": 1024, "tolerance": 0.002, "direct_samples": 128, "gather_samples": 512},
 }
 #: preset -> (rays_per_patch, tolerance)
 QUALITY_PRESETS = {k: (v["rays_per_patch"], v["tolerance"]) for k, v in PRESETS.items()}
@@ -137,23 +139,27 @@ def _refine_relation(st):
 
 def _quality_items():
     items = [(k, k.title(), f"{v['rays_per_patch']} rays per patch, stop at "
-              f"{100 * v['tolerance']:g}% unshot energy", i) for i, (k, v) in enumerate(PRESETS.items())]
-    return tuple(items) + (("CUSTOM", "Custom", "Rays and tolerance set by hand", len(items)),)
+              f"{100 * v['tolerance']:g}% unshot energy; {v['direct_samples']} light samples and "
+              f"{v['gather_samples']} gather rays per corner", i) for i, (k, v) in enumerate(PRESETS.items())]
+    return tuple(items) + (("CUSTOM", "Custom", "Rays, tolerance and samples set by hand", len(items)),)
 
 
 def presets_text():
-    """The CLI epilog's line: 'Quality presets: draft = 64 rays/patch, tolerance 0.05; ...'."""
-    parts = [f"{k.lower()} = {r} rays/patch, tolerance {t:g}" if i == 0 else f"{k.lower()} = {r}, {t:g}"
-             for i, (k, (r, t)) in enumerate(QUALITY_PRESETS.items())]
+    """The CLI epilog's line: 'Quality presets: draft = 64 rays/patch, tolerance 0.05, 32
+    direct, 128 gather samples; ...'."""
+    parts = [f"{k.lower()} = {v['rays_per_patch']} rays/patch, tolerance {v['tolerance']:g}, "
+             f"{v['direct_samples']} direct, {v['gather_samples']} gather samples" if i == 0 else
+             f"{k.lower()} = {v['rays_per_patch']}, {v['tolerance']:g}, {v['direct_samples']}, {v['gather_samples']}"
+             for i, (k, v) in enumerate(PRESETS.items())]
     return "Quality presets: " + "; ".join(parts) + "."
 
 
 S = Setting
 #: Every bake setting, in the order of the CLI's --help (and the properties).
 SETTINGS = (
-    S("quality", "enum", "MEDIUM", "Quality", "Preset for the ray budget and the stopping threshold",
+    S("quality", "enum", "MEDIUM", "Quality", "Preset for the ray budget, the stopping threshold and the corners' samples",
       items=_quality_items(), presets=PRESETS, bake=False,
-      flag="--quality", help="preset for rays and tolerance",
+      flag="--quality", help="preset for rays, tolerance and samples",
       choices={k.lower(): k for k in sorted(PRESETS)}),
     S("method", "enum", "PROGRESSIVE", "Solver", "How the radiosity system is solved",
       items=(("PROGRESSIVE", "Progressive", "Progressive refinement (shooting); scales to large scenes"),

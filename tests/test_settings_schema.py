@@ -63,8 +63,9 @@ def test_schema_is_consistent():
         schema.values_class()(**preset).validate()
     assert schema.QUALITY_PRESETS == {k: (p["rays_per_patch"], p["tolerance"])
                                       for k, p in quality.presets.items()}
-    assert schema.presets_text() == ("Quality presets: draft = 64 rays/patch, tolerance 0.05; "
-                                     "medium = 256, 0.01; high = 1024, 0.002.")
+    assert schema.presets_text() == ("Quality presets: draft = 64 rays/patch, tolerance 0.05, 32 direct, "
+                                     "128 gather samples; medium = 256, 0.01, 64, 256; high = 1024, 0.002, "
+                                     "128, 512.")
 
 
 @pytest.mark.parametrize("name, value, message", [
