@@ -409,6 +409,17 @@ class EmitterLight:
         self.pdf_area = np.zeros(scene.n_triangles)          # area density per triangle
         self.pdf_area[self.index] = self.pdf / scene.area[self.index]
         self.scene = scene
+        # Per emitter triangle: its centroid and the squared distance within which a point
+        # can see it under more than _OMEGA_NEAR sr (Omega <= area / d^2 beyond its
+        # circumradius R): only points that near compute the solid angle.
+        tv = scene.tri_vertices[self.index]
+        self._centre = np.zeros((scene.n_triangles, 3))
+        self._reach2 = np.zeros(scene.n_triangles)
+        if len(self.index):
+            c = tv.mean(axis=1)
+            R = np.linalg.norm(tv - c[:, None], axis=2).max(axis=1)
+            self._centre[self.index] = c
+            self._reach2[self.index] = (R + np.sqrt(scene.area[self.index] / _OMEGA_NEAR)) ** 2
 
     def emits(self):
         return len(self.index) > 0
@@ -455,30 +466,40 @@ class EmitterLight:
         |cosine| there): by solid angle on the triangles ``X`` sees large, else by area.
         The cosine rays' half of the MIS pair weighs its hits with it."""
         p = self.pdf_area[t] * dist ** 2 / np.maximum(cos_y, 1e-300)
-        tri = self.scene.tri_vertices[t]
-        A, B, C = (_normalized(tri[:, i] - X) for i in range(3))
-        omega = _solid_angle(A, B, C)
-        near = (omega > _OMEGA_NEAR) & (omega < 2 * np.pi * (1 - 1e-9))
-        if near.any():
-            p[near] = self.pdf_area[t[near]] * self.scene.area[t[near]] / omega[near]
+        near, omega = self._near(X, t)
+        if len(near):
+            p[near] = self.pdf_area[t[near]] * self.scene.area[t[near]] / omega
         return p
+
+    def _near(self, X, t):
+        """(indices, solid angles) of the pairs (X[i], t[i]) whose triangle the point sees
+        under more than _OMEGA_NEAR sr (and less than a half space)."""
+        cand = np.flatnonzero(np.einsum("ij,ij->i", X - self._centre[t], X - self._centre[t])
+                              < self._reach2[t])
+        if len(cand) == 0:
+            return cand, np.zeros(0)
+        tri = self.scene.tri_vertices[t[cand]]
+        A, B, C = (_normalized(tri[:, i] - X[cand]) for i in range(3))
+        omega = _solid_angle(A, B, C)
+        ok = (omega > _OMEGA_NEAR) & (omega < 2 * np.pi * (1 - 1e-9))
+        return cand[ok], omega[ok]
 
     def _near_samples(self, X, N, u, k, t, tri, d, dist, g):
         """Replace in place the area samples of triangles seen under more than
         _OMEGA_NEAR sr by samples uniform in the triangle's solid angle: direction P,
-        distance to the triangle's plane, value cos_x * Omega / (the triangle's choice
-        probability).  Without MIS only (the cosine rays' MIS weights assume samples by
-        area)."""
-        A, B, C = _normalized(tri[:, 0] - X), _normalized(tri[:, 1] - X), _normalized(tri[:, 2] - X)
-        omega = _solid_angle(A, B, C)
-        near = np.flatnonzero((omega > _OMEGA_NEAR) & (omega < 2 * np.pi * (1 - 1e-9)))
+        distance to the triangle's plane, value cos_x / p_l with p_l = (the triangle's
+        choice probability) / Omega -- with ``mis`` the power heuristic's
+        cos_x p_l / (p_l^2 + p_b^2) instead, with the density :meth:`light_pdf` gives the
+        cosine rays' hits."""
+        near, _ = self._near(X, t)
         if len(near) == 0:
             return
+        A, B, C = (_normalized(tri[near, i] - X[near]) for i in range(3))
         n_t = self.scene.normal[t[near]]
         # The side of the triangle the point is on, and whether that side glows.
         h = np.einsum("ij,ij->i", X[near] - tri[near, 0], n_t)
         seen = {"front": h > 0, "back": h < 0, "both": h != 0}[self.side]
-        P, area = spherical_triangle_sample(A[near], B[near], C[near], u[near, 0], u[near, 1])
+        P, area = spherical_triangle_sample(A, B, C, u[near, 0], u[near, 1])
         cos_p = np.einsum("ij,ij->i", P, n_t)
         with np.errstate(divide="ignore", invalid="ignore"):
             reach = -h / cos_p                                     # along P to the plane
