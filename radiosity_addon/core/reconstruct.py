@@ -885,7 +885,7 @@ def _patch_indirect(scene, sol):
 _CENTRE_SAMPLES = 16
 #: Points whose direct light is over this many times the mean of all points' take a new
 #: estimate with _BRIGHT_EXTRA times the samples (:meth:`_Shade._brightest_again`).
-_BRIGHT_POINT, _BRIGHT_EXTRA = 16.0, 4
+_BRIGHT_POINT, _BRIGHT_EXTRA, _BRIGHT_SHARE = 16.0, 4, 0.01
 #: The mean of the bubble 27 u v w over its triangle (27 * 2 / 5!).
 _BUBBLE_MEAN = 27.0 / 60.0
 
@@ -1034,6 +1034,11 @@ class _Shade:
         lum = e.sum(axis=1)
         mean = float(lum.mean()) if len(lum) else 0.0
         hot = np.flatnonzero(lum > _BRIGHT_POINT * mean) if mean > 0 else np.zeros(0, np.int64)
+        # At most the brightest _BRIGHT_SHARE of the points (a level lined with glowing
+        # strips would otherwise spend most of its rays here).
+        most = max(64, int(_BRIGHT_SHARE * len(lum)))
+        if len(hot) > most:
+            hot = hot[np.argsort(-lum[hot], kind="stable")[:most]]
         if len(hot) == 0:
             return
         sp, k, em = self.sp, _BRIGHT_EXTRA, self.lights.emitters
