@@ -520,6 +520,18 @@ def test_spherical_triangle_samples_lie_in_the_triangle_and_integrate_its_light(
         assert est == pytest.approx(_polygon_irradiance(X, N, tri), rel=0.01)
 
 
+def _panel_under_ceiling():
+    """A 13 cm panel glowing on both sides (radiance 1), hung 0.5 mm under a ceiling
+    (rho 0.8): (scene, vertices, triangles)."""
+    quad = np.array([[0, 0, 1.0], [0.13, 0, 1.0], [0.13, 0.13, 1.0], [0, 0.13, 1.0]])
+    ceil = np.array([[-0.5, -0.5, 1.0005], [0.6, -0.5, 1.0005], [0.6, 0.6, 1.0005], [-0.5, 0.6, 1.0005]])
+    V = np.vstack([quad, ceil])
+    T = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]])
+    sc = PatchScene(V, T, np.array([[0.0] * 3] * 2 + [[0.8] * 3] * 2),
+                    np.array([[1.0] * 3] * 2 + [[0.0] * 3] * 2), two_sided_emission=True)
+    return sc, V, T
+
+
 def test_glowing_panel_lights_the_ceiling_a_hair_above_its_back():
     """A panel hung 0.5 mm under a ceiling, glowing on both sides: the ceiling right over
     it gets pi L from its back.  Light samples by area, capped at 4 pi per sample, gave
@@ -529,12 +541,7 @@ def test_glowing_panel_lights_the_ceiling_a_hair_above_its_back():
     from radiosity_addon.core.lights import EmitterLight
     from radiosity_addon.core.raycast import RayCaster
 
-    quad = np.array([[0, 0, 1.0], [0.13, 0, 1.0], [0.13, 0.13, 1.0], [0, 0.13, 1.0]])
-    ceil = np.array([[-0.5, -0.5, 1.0005], [0.6, -0.5, 1.0005], [0.6, 0.6, 1.0005], [-0.5, 0.6, 1.0005]])
-    V = np.vstack([quad, ceil])
-    T = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]])
-    sc = PatchScene(V, T, np.array([[0.0] * 3] * 2 + [[0.8] * 3] * 2),
-                    np.array([[1.0] * 3] * 2 + [[0.0] * 3] * 2), two_sided_emission=True)
+    sc, V, T = _panel_under_ceiling()
     pts = np.array([[0.065, 0.065, 1.0005], [0.131, 0.065, 1.0005], [0.133, 0.065, 1.0005]])
     N = np.tile([0.0, 0.0, -1.0], (len(pts), 1))
     want = np.array([sum(_polygon_irradiance(p, N[0], V[T[k]]) for k in (0, 1)) for p in pts])
@@ -559,12 +566,7 @@ def test_mis_pair_beside_a_glowing_panel_matches_the_closed_form():
     from radiosity_addon.core.lights import EmitterLight
     from radiosity_addon.core.raycast import RayCaster
 
-    quad = np.array([[0, 0, 1.0], [0.13, 0, 1.0], [0.13, 0.13, 1.0], [0, 0.13, 1.0]])
-    ceil = np.array([[-0.5, -0.5, 1.0005], [0.6, -0.5, 1.0005], [0.6, 0.6, 1.0005], [-0.5, 0.6, 1.0005]])
-    V = np.vstack([quad, ceil])
-    T = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]])
-    sc = PatchScene(V, T, np.array([[0.0] * 3] * 2 + [[0.8] * 3] * 2),
-                    np.array([[1.0] * 3] * 2 + [[0.0] * 3] * 2), two_sided_emission=True)
+    sc, V, T = _panel_under_ceiling()
     pts = np.array([[0.04, 0.065, 1.0005], [0.131, 0.065, 1.0005], [0.135, 0.065, 1.0005]])
     N = np.tile([0.0, 0.0, -1.0], (len(pts), 1))
     want = np.array([sum(_polygon_irradiance(p, N[0], V[T[k]]) for k in (0, 1)) for p in pts])

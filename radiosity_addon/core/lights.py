@@ -412,14 +412,11 @@ class EmitterLight:
         # Per emitter triangle: its centroid and the squared distance within which a point
         # can see it under more than _OMEGA_NEAR sr (Omega <= area / d^2 beyond its
         # circumradius R): only points that near compute the solid angle.
+        # (One row per emitter triangle, in the order of ``index``: no scene-sized arrays.)
         tv = scene.tri_vertices[self.index]
-        self._centre = np.zeros((scene.n_triangles, 3))
-        self._reach2 = np.zeros(scene.n_triangles)
-        if len(self.index):
-            c = tv.mean(axis=1)
-            R = np.linalg.norm(tv - c[:, None], axis=2).max(axis=1)
-            self._centre[self.index] = c
-            self._reach2[self.index] = (R + np.sqrt(scene.area[self.index] / _OMEGA_NEAR)) ** 2
+        self._centre = tv.mean(axis=1)
+        R = np.linalg.norm(tv - self._centre[:, None], axis=2).max(axis=1) if len(tv) else np.zeros(0)
+        self._reach2 = (R + np.sqrt(scene.area[self.index] / _OMEGA_NEAR)) ** 2
 
     def emits(self):
         return len(self.index) > 0
@@ -474,8 +471,9 @@ class EmitterLight:
     def _near(self, X, t):
         """(indices, solid angles) of the pairs (X[i], t[i]) whose triangle the point sees
         under more than _OMEGA_NEAR sr (and less than a half space)."""
-        cand = np.flatnonzero(np.einsum("ij,ij->i", X - self._centre[t], X - self._centre[t])
-                              < self._reach2[t])
+        k = np.searchsorted(self.index, t)                    # ``index`` is sorted
+        off = X - self._centre[k]
+        cand = np.flatnonzero(np.einsum("ij,ij->i", off, off) < self._reach2[k])
         if len(cand) == 0:
             return cand, np.zeros(0)
         tri = self.scene.tri_vertices[t[cand]]

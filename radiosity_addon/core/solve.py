@@ -444,17 +444,24 @@ def _covered_hot_points(scene, caster, compact, open_backs, pts, owner, seed, me
     Their light is trapped there (it goes into the panel's back), so it is not the face's
     to reflect; the rest of the face is what the room sees.  Covered: most of 8 cosine
     rays meet backs other than ``open_backs`` (lit surfaces)."""
-    from .direct import corner_gather
-
     if len(pts) == 0:
         return np.zeros(0, bool)
-    tri = compact.index
+    return _covered(scene, caster, pts, compact.index[owner], compact.index[open_backs],
+                    seed + seeds.VISIBLE_RAYS + 2, meter)
+
+
+def _covered(scene, caster, pts, tris, open_tris, seed, meter=None):
+    """(len(pts),) bool: the points (on triangles ``tris``) inside something closed --
+    most of their _VISIBLE_RAYS cosine rays meet backs other than those of ``open_tris``
+    (lit surfaces)."""
+    from .direct import corner_gather
+
     is_open = np.zeros(scene.n_triangles, bool)
-    is_open[tri[open_backs]] = True
-    _, _, back = corner_gather(scene, caster, pts, scene.normal[tri[owner]],
+    is_open[open_tris] = True
+    _, _, back = corner_gather(scene, caster, pts, scene.normal[tris],
                                np.zeros((scene.n_triangles, 3, 3)), None, samples=_VISIBLE_RAYS,
-                               seed=seed + seeds.VISIBLE_RAYS + 2, back_fraction=True,
-                               tris=tri[owner], open_backs=is_open, meter=meter)
+                               seed=seed, back_fraction=True, tris=tris, open_backs=is_open,
+                               meter=meter)
     return back >= 0.75
 
 
@@ -527,7 +534,6 @@ def _visible_fractions(scene, caster, compact, open_backs, seed, sources=(), met
     ``_VISIBLE_RAYS`` cosine rays meet backs other than the ``open_backs`` (compact
     positions: backs that are surfaces, lit inside a closed box) and that no light of
     ``sources`` (the patch-level lights) reaches."""
-    from .direct import corner_gather
     from .reconstruct import _cut_faces
 
     tri = compact.index
@@ -539,13 +545,8 @@ def _visible_fractions(scene, caster, compact, open_backs, seed, sources=(), met
     if meter is not None:
         meter.step("cut faces", len(cut) * _VISIBLE_POINTS * _VISIBLE_RAYS)
     pts, owner = patch_points(scene, tri[cut], _VISIBLE_POINTS, seed=seed + seeds.VISIBLE_POINTS)
-    is_open = np.zeros(scene.n_triangles, bool)
-    is_open[tri[open_backs]] = True
-    _, _, back = corner_gather(scene, caster, pts, scene.normal[tri[cut]][owner],
-                               np.zeros((scene.n_triangles, 3, 3)), None, samples=_VISIBLE_RAYS,
-                               seed=seed + seeds.VISIBLE_RAYS, back_fraction=True,
-                               tris=tri[cut][owner], open_backs=is_open, meter=meter)
-    buried = back >= 0.75
+    buried = _covered(scene, caster, pts, tri[cut][owner], tri[open_backs],
+                      seed + seeds.VISIBLE_RAYS, meter)
     q = np.flatnonzero(buried)
     if len(q) and sources:
         # Lit all the same (the ceiling over a glowing panel's back, a hair above it): not
