@@ -618,6 +618,49 @@ def test_a_light_or_the_world_alone_is_enough(bpy_clean):
     np.testing.assert_allclose(ours["Floor"], RHO * 0.5, rtol=0.02)
 
 
+def test_coarse_cornell_box_as_an_obj_imports(bpy_clean, tmp_path):
+    """The Cornell box as commonly distributed as an OBJ and as Blender imports it: one
+    quad a wall, the light a quad 2.8 mm under the ceiling, each block one welded mesh,
+    every face flat-shaded (an OBJ without smoothing groups).  Per vertex against two
+    Cycles seeds, noise-corrected, for two seeds of the add-on: each within 5 % (issue
+    12), and the two seeds' own difference small.  Its 36 vertices have no neighbours to
+    share their noise with: a room-corner vertex's gather rays land beside it and take one
+    more bounce there, and before the noisiest points took a new estimate with more rays
+    (reconstruct._noisiest_again), seed 2 was 7.9 % off and the seeds' own noise 3.3 %
+    (now 4.2 % and 1.4 %; seeds 0-5: 3.1-4.7 %)."""
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "benchmarks"))
+    import scenes
+
+    bpy = bpy_clean
+    path = str(tmp_path / "coarse_flat.blend")
+    scenes.make_cornell(path, 1, welded=True, light_drop_mm=2.8, flat=True)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    obs = [o for o in bpy.context.scene.objects if o.type == "MESH" and o.name != "Light"]
+    r1 = cycles_bake(bpy, obs, samples=8192, seed=1)
+    r2 = cycles_bake(bpy, obs, samples=8192, seed=2)
+    from radiosity_addon.blender.pipeline import BakeSettings, bake
+
+    A = np.concatenate([r1[o.name] for o in obs])
+    B = np.concatenate([r2[o.name] for o in obs])
+    R = 0.5 * (A + B)
+    X = {}
+    for seed in (1, 2):
+        st = BakeSettings.from_scene(bpy.context.scene, domain="POINT", show_in_viewport=False, seed=seed)
+        bake(bpy.context.scene, settings=st)
+        X[seed] = np.concatenate([color_array(o.data, st.attribute_name)[:, :3] for o in obs]).astype(np.float64)
+    errs = {s: float(np.sqrt(max(np.mean((x - A) * (x - B)), 0.0)) / R.mean()) for s, x in X.items()}
+    own = float(np.sqrt(np.mean((X[1] - X[2]) ** 2) / 2) / R.mean())
+    ratio = float(X[1].mean() / R.mean())
+    print(f"\n[accuracy] coarse Cornell box (flat, as an OBJ imports): noise-corrected RMSE "
+          f"{errs}, own noise {own:.4f}, add-on/Cycles {ratio:.4f}")
+    assert max(errs.values()) <= 0.05, errs
+    assert own <= 0.025, own
+    assert abs(ratio - 1) < 0.03, ratio
+
+
 def test_coarse_cornell_box_with_smooth_welded_blocks(bpy_clean, tmp_path):
     """The Cornell box as commonly distributed (one quad a wall, the light a quad 2.8 mm
     under the ceiling, each block one welded, smooth-shaded mesh), per vertex against

@@ -414,7 +414,7 @@ def _cosine_directions(normals, u1, u2):
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
                   hit_light=None, moments=False, meter=None, tris=None, near=None, geometric=None,
-                  reflected_bubble=None, bright=None, open_backs=None):
+                  reflected_bubble=None, bright=None, open_backs=None, emitted_below=False):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -437,7 +437,11 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     triangle each point lies on, when known (its ray offset).  ``near``: a
     :class:`NearHits` (hits right beside the point take a local estimate).
     ``geometric`` (M,3): each point's face normal, when it differs from its shading
-    normal: rays below that face read nothing (as :func:`direct_irradiance`).
+    normal: rays below that face read nothing (as :func:`direct_irradiance` with
+    ``geometric``); with ``emitted_below`` the emitters they see still count (the MIS pair
+    of :func:`direct_irradiance` without ``geometric``, whose light samples count light
+    from below the face: both halves must weigh the same directions, else the result
+    depends on their ratio).
     ``reflected_bubble`` (T,3): added to ``reflected``'s blend at a hit, times 27 u v w of
     its barycentric coordinates (the value at the face's centre less its corners' mean).
     ``open_backs`` (T,) bool: backs that are surfaces of their own (two-sided back
@@ -452,7 +456,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     if M > 0 and (reflected is not None or emitters is not None):
         g = _Gather(scene, caster, X, N, reflected, emitters, max(int(samples), 1), seed,
                     valid_corners, reflected_back, hit_light, moments, meter, tris, near, geometric,
-                    reflected_bubble, bright, open_backs)
+                    reflected_bubble, bright, open_backs, emitted_below)
         for (a, b), parts in zip(g.chunks, caster.map(g.chunk, list(range(len(g.chunks))))):
             for o, p in zip(out, parts):
                 o[a:b] = p
@@ -469,8 +473,9 @@ class _Gather:
 
     def __init__(self, scene, caster, X, N, reflected, emitters, samples, seed, valid_corners,
                  reflected_back, hit_light, moments, meter, tris, near=None, geometric=None,
-                 reflected_bubble=None, bright=None, open_backs=None):
+                 reflected_bubble=None, bright=None, open_backs=None, emitted_below=False):
         self.scene, self.caster, self.X, self.N = scene, caster, X, N
+        self.emitted_below = bool(emitted_below)
         self.open_ext = (None if open_backs is None
                          else np.r_[False, np.asarray(open_backs, bool)[caster.prim_to_tri]])
         self.bright = None
@@ -595,6 +600,7 @@ class _Gather:
         org = np.repeat((self.X[a:b] + self.eps[a:b, None] * self.off[a:b]).astype(np.float32),
                         samples, axis=0)
         prim, hu, hv = self.caster.intersect_uv(org, d)
+        prim_e = prim
         if self.G is not None:                            # rays below the face: nothing
             prim = np.where(np.einsum("ij,ij->i", d, np.repeat(self.G[a:b], samples, axis=0)) > 0,
                             prim, -1)
@@ -615,7 +621,14 @@ class _Gather:
         if self.refl_ext is not None:
             out_r, out_m2 = self._reflected(k, prim, j, hu, hv, front, m, org, nh, cos_y_all)
         if self.emitters is not None:
-            out_e = self._emitted(prim, j, d, org, cos_y_all, front, N, m)
+            if self.emitted_below and prim_e is not prim:
+                # The emitters below the face count too (see corner_gather).
+                je = prim_e.astype(np.int64) + 1
+                nh_e = np.take(self.nrm_ext, je, axis=0, mode="clip")
+                cy_e = -np.einsum("ij,ij->i", d, nh_e)
+                out_e = self._emitted(prim_e, je, d, org, cy_e, cy_e > 0, N, m)
+            else:
+                out_e = self._emitted(prim, j, d, org, cos_y_all, front, N, m)
         hit_back = (prim >= 0) & ~front
         if self.open_ext is not None:                     # a back patch is a surface
             hit_back &= ~np.take(self.open_ext, j, mode="clip")

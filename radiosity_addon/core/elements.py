@@ -35,6 +35,15 @@ class ElementMap:
         slot = np.argmax(np.einsum("tksk->tks", self.bary[e_c]), axis=2)
         return np.asarray(values)[e_c, slot]
 
+    def written_corners(self):
+        """(E,3) bool: the element corners that sit on a parent corner (their values are
+        the parents' colors; the others only hold light)."""
+        e_c = self.corner_element
+        slot = np.argmax(np.einsum("tksk->tks", self.bary[e_c]), axis=2)
+        out = np.zeros((self.scene.n_triangles, 3), bool)
+        out[e_c, slot] = True
+        return out
+
     def interpolate(self, corner_values):
         """(E,3,C) element-corner values interpolated from the parents' per-corner (T,3,C)."""
         x = np.asarray(corner_values, np.float64)

@@ -430,7 +430,7 @@ _CORNERS_MAX = 4
 _MAX_LEVEL = 4
 
 
-def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, **kw):
+def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, written=None, **kw):
     """(P,3) the final gather's irradiance at the shading points ``sp``.
 
     The noise of a point's value is that of all the rays that went into it, its own and
@@ -448,6 +448,8 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, *
        to within their noise, twice (two rings).  A real change -- the contact shadow at
        an object's foot, the edge of a lit area -- differs by more than the noise and is
        kept; so is everything on a mesh coarser than the light's changes.
+    4. the points far noisier than the rest take a new estimate (:func:`_noisiest_again`;
+       only those ``written`` (P,) bool, when given: the others' values are not kept).
     ``kw``: :func:`corner_gather`'s options (valid corners, back sides, ...).
     """
     from .direct import corner_gather
@@ -484,9 +486,60 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, *
         n[q] += extra
     E = acc / n[:, None]
     se = np.sqrt(np.maximum(acc2 / n - luminance(E) ** 2, 0.0) / n)   # of each point's value
+    E, se = _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, written)
     for _ in range(_FILTER_PASSES):
         E = neighbour_filter(sp, E, se, near)
     return E
+
+
+#: The noise rule (:func:`_noisiest_again`): a point whose expected standard error after
+#: the filter is over _NOISE_TARGET times the points' mean light takes a new estimate
+#: with up to _NOISE_MAX_GAIN times its rays, within _NOISE_BUDGET times the pass's rays.
+_NOISE_TARGET, _NOISE_MAX_GAIN, _NOISE_BUDGET = 0.02, 16, 0.25
+
+
+def _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, written=None):
+    """(E, se) with a new estimate at the points whose gather is far noisier than the
+    rest: a coarse mesh's vertex in a room's corner, whose rays land beside it on the
+    neighbouring walls and take one more bounce there (NearHits), with no neighbours to
+    share its noise (on the one-quad-a-wall Cornell box such vertices carried most of the
+    error).  Expected error after the filter: se / sqrt(share); those over _NOISE_TARGET
+    times the points' mean luminance, the worst first and within _NOISE_BUDGET times the
+    rays cast so far, take (se / target)^2 times their rays (at most _NOISE_MAX_GAIN
+    times, in powers of 2).  The new estimate replaces the first, so the choice, made on
+    the first's own noise, does not bias the result."""
+    from .direct import corner_gather
+
+    lum = luminance(E)
+    lit = lum > 0
+    if not lit.any():
+        return E, se
+    target = _NOISE_TARGET * float(lum[lit].mean())
+    eff = se / np.sqrt(np.maximum(share, 1))
+    cand = np.flatnonzero((eff > target) & (True if written is None else written))
+    if len(cand) == 0 or target <= 0:
+        return E, se
+    gain = np.clip(2.0 ** np.ceil(np.log2((eff[cand] / target) ** 2)), 2, _NOISE_MAX_GAIN)
+    cost = gain * n[cand]
+    order = np.argsort(-eff[cand])
+    keep = order[np.cumsum(cost[order]) <= _NOISE_BUDGET * float(n.sum())]
+    if len(keep) == 0:
+        return E, se
+    cand, gain = cand[keep], gain[keep]
+    E, se = E.copy(), se.copy()
+    for g in np.unique(gain):
+        for nq in np.unique(n[cand[gain == g]]):
+            q = cand[(gain == g) & (n[cand] == nq)]
+            rays = int(g * nq)
+            kq = dict(kw, **{k: None if kw.get(k) is None else kw[k][q] for k in ("tris", "geometric")})
+            if kw.get("bright") is not None:
+                kq["bright"] = (kw["bright"][0], kw["bright"][1][q]) + tuple(kw["bright"][2:])
+            _, Eq, m2q, _ = corner_gather(scene, caster, sp.X[q], sp.N[q], refl, None, samples=rays,
+                                          seed=seed + seeds.GATHER_NOISY + rays, moments=True,
+                                          meter=meter, **kq)
+            E[q] = Eq
+            se[q] = np.sqrt(np.maximum(m2q - luminance(Eq) ** 2, 0.0) / rays)
+    return E, se
 
 
 def neighbour_filter(sp, E, se, near=None):
@@ -736,7 +789,8 @@ def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg, meter=No
 
 def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed: int = 0,
                     caster=None, final_gather: int = 0, gather_samples: int = 256,
-                    mis_rays=None, progress=None, stats=None, direct_out=None) -> np.ndarray:
+                    mis_rays=None, progress=None, stats=None, direct_out=None,
+                    written=None) -> np.ndarray:
     """(T, 3, 3) exitant radiance at every corner: the colors to bake.
 
     Direct light is evaluated at the corner points themselves -- exact where the eye is
@@ -765,6 +819,8 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     {name, seconds, rays}), "points" and "rays".  ``direct_out`` (dict): receives
     "radiance", the (T,3,3) part of the result that is emission and direct light alone
     (the rest is indirect light), for checks against a renderer's direct-only bake.
+    ``written`` (T,3) bool: the corners whose values are kept (an element scene's corners
+    on its parents' corners); the gather spends its extra rays on them.  Default: all.
     """
     from .raycast import RayCaster
 
@@ -783,7 +839,7 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
         caster = caster or RayCaster(scene)
         try:
             shade = _Shade(scene, sol, caster, tri_ok, lights, angle_deg, samples, seed,
-                           int(final_gather), gather_samples, progress)
+                           int(final_gather), gather_samples, progress, written)
             E_dir, E_ind = shade.run(E_ind, progress, stats)
         finally:
             if own:
@@ -813,7 +869,8 @@ def _element_radiance(scene, sol, angle_deg, samples, seed, caster, final_gather
         caster = None
     el_direct = {} if direct_out is not None else None
     L = corner_radiance(emap.scene, el, angle_deg, samples, seed, caster, final_gather,
-                        gather_samples, mis_rays, progress, stats, el_direct)
+                        gather_samples, mis_rays, progress, stats, el_direct,
+                        written=emap.written_corners())
     out = emap.parent_corners(L)
     out[~scene.valid] = 0.0
     if direct_out is not None:
@@ -902,7 +959,7 @@ class _Shade:
     :meth:`run` reads like the physics; each step is a method below it."""
 
     def __init__(self, scene, sol, caster, tri_ok, lights, angle_deg, samples, seed,
-                 final_gather, gather_samples, progress=None):
+                 final_gather, gather_samples, progress=None, written=None):
         from .progress import Meter
 
         self.scene, self.sol, self.caster, self.tri_ok = scene, sol, caster, tri_ok
@@ -914,6 +971,11 @@ class _Shade:
         self.meter.check()
         self.sp = ShadingPoints(scene, tri_ok, angle_deg, caster, tick=lambda part: self.meter.ping())
         self.sets = np.minimum(self.sp.count, _CORNERS_MAX)   # sample sets per point
+        # The points whose values are kept (all, but on an element scene).
+        self.written = None
+        if written is not None:
+            w = np.asarray(written, bool)[tri_ok].ravel()
+            self.written = np.bincount(self.sp.corner, weights=w, minlength=len(self.sp)) > 0
         self.open_backs = self._lit_backs(scene, sol)
         self.meter.plan.update(self._plan())
 
@@ -1017,7 +1079,8 @@ class _Shade:
                                       seed=self.seed + seeds.SHADE_EMITTER_RAYS + int(c) + seed_shift,
                                       back_fraction=True, meter=self.meter, tris=sp.tri[q],
                                       open_backs=self.open_backs,
-                                      geometric=None if sp.Ng is None else sp.Ng[q])
+                                      geometric=None if sp.Ng is None else sp.Ng[q],
+                                      emitted_below=True)
             out[k] = ge
             if back is not None:
                 back[q] = bq
@@ -1244,7 +1307,8 @@ class _Shade:
                                       samples=_first_pass_samples(self.gather_samples),
                                       seed=seed, **kw)
             else:
-                gr = filtered_gather(scene, self.caster, sp, refl, self.gather_samples, seed, **kw)
+                gr = filtered_gather(scene, self.caster, sp, refl, self.gather_samples, seed,
+                                     written=self.written, **kw)
             if bright:
                 gr = gr + bright.irradiance(refl, refl_back, bubble=bub)
             field_ind = field_ind.copy()

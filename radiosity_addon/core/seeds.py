@@ -33,6 +33,8 @@ SHADE_CENTRES = 104395301
 SHADE_GATHER = 49979687
 #: The adaptive gather's extra rays: this times the level (1, 2, ...).
 GATHER_LEVEL = 1000003
+#: The new estimate at the noisiest points (reconstruct._noisiest_again): plus its rays.
+GATHER_NOISY = 2000003
 #: The rays shot from the bright faces onto the shading points (core.bright).
 SHADE_BRIGHT = 179424691
 #: Light samples at the corners of the back sides (two-sided scenes).

@@ -60,7 +60,8 @@ SCENES = {"a": "cornell_blocks_n16", "b": "interior", "c": "statue", "d": "corne
 #: Cycles samples per reference bake (each of the two seeds), chosen so that one bake
 #: takes one to two minutes on 2 cores; BENCH_REAL_SAMPLES overrides them all.
 SAMPLES = {"cornell_blocks_n16": 2048, "cornell_blocks_n16_welded": 2048, "interior": 1024,
-           "statue": 1024, "cornell_coarse": 8192}
+           "statue": 1024, "cornell_coarse": 8192, "cornell_blocks_n16_welded_flat": 2048,
+           "cornell_coarse_smooth": 8192}
 SEEDS = (1, 2)
 #: part of every reference's cache key (with the geometry, lights, samples, seed and
 #: Blender version): bump it to drop every cached reference
@@ -96,6 +97,10 @@ def geometry_key(obs, samples, seed):
         h.update(ob.name.encode())
         h.update(np.asarray(ob.matrix_world, np.float32).tobytes())
         h.update(co.tobytes())
+        sm = np.empty(len(ob.data.polygons), bool)
+        ob.data.polygons.foreach_get("use_smooth", sm)
+        if not sm.all():                    # flat faces (smooth-only scenes keep their keys)
+            h.update(b"flat" + sm.tobytes())
     for ob in bpy.context.scene.objects:
         if ob.type == "LIGHT":
             d = ob.data

@@ -44,7 +44,7 @@ from cycles_ref import cycles_bake  # noqa: E402
 
 SEEDS = (1, 2)
 #: Cycles samples per bake; the one-quad box's few vertices are cheap, so it takes more.
-SAMPLES = {"cornell_coarse": 8192, "cornell_coarse_drop50": 8192}
+SAMPLES = {"cornell_coarse": 8192, "cornell_coarse_drop50": 8192, "cornell_coarse_smooth": 8192}
 SPLIT_KEY = 1
 
 

@@ -45,7 +45,7 @@ import numpy as np
 
 import bpy
 
-VERSION = 4
+VERSION = 5
 DEFAULT_OUT = os.environ.get("RSCENES", "/tmp/rscenes")
 
 # ------------------------------------------------------------------ Cornell Box Data (mm, Y up)
@@ -441,7 +441,10 @@ def _poly_dist(P, poly):
     return d, inside
 
 
-def make_cornell(path, n, welded=False, light_drop_mm=0.5):
+def make_cornell(path, n, welded=False, light_drop_mm=0.5, flat=False):
+    """``flat``: every face flat-shaded (as Blender's OBJ importer makes a file without
+    smoothing groups), else smooth (what a mesh made from Python is; a welded block is
+    then one smooth box, its vertex normals leaning across its edges)."""
     sc = new_scene("Cornell Box")
     set_world(sc, (0.0, 0.0, 0.0), 0.0)
     mats = {"white": diffuse("White", WHITE), "red": diffuse("Red", RED),
@@ -474,6 +477,10 @@ def make_cornell(path, n, welded=False, light_drop_mm=0.5):
     light = oriented(light, toward=inside)
     nl = max(1, int(round(0.13 / patch)))
     add_mesh(sc, "Light", grid(light, nl, nl), mats["light"])
+    if flat:
+        for ob in sc.objects:
+            ob.data.polygons.foreach_set("use_smooth", np.zeros(len(ob.data.polygons), bool))
+            ob.data.update()
 
     # Vertex classes: the blocks' bottom rows (on the floor line), floor vertices within
     # one patch of a block's footprint edge (outside it), floor vertices under a block.
@@ -706,15 +713,18 @@ def build(name, out=DEFAULT_OUT):
     """Build scene ``name`` into ``out``; return the .blend path."""
     path = os.path.join(out, name + ".blend")
     # Variants: ``_welded`` (each block one mesh), ``_drop<mm>`` (the light that far below
-    # the ceiling instead of 0.5 mm; the coarse box's 2.8 mm), e.g. cornell_blocks_n8_drop50.
+    # the ceiling instead of 0.5 mm; the coarse box's 2.8 mm), e.g. cornell_blocks_n8_drop50;
+    # ``_flat`` / ``_smooth``: flat- or smooth-shaded faces (the coarse box is flat, as an
+    # OBJ without smoothing groups imports; the others smooth).
     drop = [int(k[4:]) for k in name.split("_") if k.startswith("drop") and k[4:].isdigit()]
     if name.startswith("cornell_blocks_n"):
         rest = name[len("cornell_blocks_n"):]
         n, _, kind = rest.partition("_")
         make_cornell(path, int(n), welded="welded" in kind.split("_"),
-                     light_drop_mm=drop[0] if drop else 0.5)
+                     light_drop_mm=drop[0] if drop else 0.5, flat="flat" in kind.split("_"))
     elif name.startswith("cornell_coarse"):
-        make_cornell(path, 1, welded=True, light_drop_mm=drop[0] if drop else 2.8)
+        make_cornell(path, 1, welded=True, light_drop_mm=drop[0] if drop else 2.8,
+                     flat="smooth" not in name.split("_"))
     elif name == "interior":
         make_interior(path)
     elif name == "statue":
