@@ -627,7 +627,8 @@ def test_coarse_cornell_box_as_an_obj_imports(bpy_clean, tmp_path):
     share their noise with: a room-corner vertex's gather rays land beside it and take one
     more bounce there, and before the noisiest points took a new estimate with more rays
     (reconstruct._noisiest_again), seed 2 was 7.9 % off and the seeds' own noise 3.3 %
-    (now 4.2 % and 1.4 %; seeds 0-5: 3.1-4.7 %)."""
+    (now 3.7 % and 1.5 %; seeds 0-5 against the mean of the Cycles seeds, not
+    noise-corrected: 3.1-4.4 %)."""
     import os
     import sys
 
@@ -668,7 +669,10 @@ def test_coarse_cornell_box_with_smooth_welded_blocks(bpy_clean, tmp_path):
     apart: the short block's corner reads most of its bounce light off the tall block's
     side, where the light at the gather's hits must be shaded with the normal
     interpolated across the smooth face, as Cycles shades it.  With the face normal
-    there: 16.3 %, mean ratio 0.939; now 12.2 %, 0.955 (issue 12 asks 5 %)."""
+    there: 16.3 %, mean ratio 0.939; then 12.2 %, 0.955; now 9.4 %, 0.986.  Most of what
+    is left is Cycles' own: at a smooth box's top corner it shades the side whose plane
+    faces away from the light with 38 % of the top's direct light (shadow rays from the
+    edge that hit the top at t = 0 or not), where the smooth normal gives the top's."""
     import os
     import sys
 

@@ -494,8 +494,10 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
 
 #: The noise rule (:func:`_noisiest_again`): a point whose expected standard error after
 #: the filter is over _NOISE_TARGET times the points' mean light takes a new estimate
-#: with up to _NOISE_MAX_GAIN times its rays, within _NOISE_BUDGET times the pass's rays.
-_NOISE_TARGET, _NOISE_MAX_GAIN, _NOISE_BUDGET = 0.02, 16, 0.25
+#: with up to _NOISE_MAX_GAIN times its rays, within _NOISE_BUDGET times the pass's rays
+#: or _NOISE_MIN_RAYS, whichever is more (a small scene's few points may all take it; on
+#: the 244k-triangle atrium a quarter of the pass made the bake 10 s longer).
+_NOISE_TARGET, _NOISE_MAX_GAIN, _NOISE_BUDGET, _NOISE_MIN_RAYS = 0.02, 16, 0.1, 1_000_000
 
 
 def _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, written=None):
@@ -504,8 +506,8 @@ def _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, w
     neighbouring walls and take one more bounce there (NearHits), with no neighbours to
     share its noise (on the one-quad-a-wall Cornell box such vertices carried most of the
     error).  Expected error after the filter: se / sqrt(share); those over _NOISE_TARGET
-    times the points' mean luminance, the worst first and within _NOISE_BUDGET times the
-    rays cast so far, take (se / target)^2 times their rays (at most _NOISE_MAX_GAIN
+    times the points' mean luminance, the worst first and within the budget (see
+    _NOISE_BUDGET), take (se / target)^2 times their rays (at most _NOISE_MAX_GAIN
     times, in powers of 2).  The new estimate replaces the first, so the choice, made on
     the first's own noise, does not bias the result."""
     from .direct import corner_gather
@@ -522,7 +524,7 @@ def _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, w
     gain = np.clip(2.0 ** np.ceil(np.log2((eff[cand] / target) ** 2)), 2, _NOISE_MAX_GAIN)
     cost = gain * n[cand]
     order = np.argsort(-eff[cand])
-    keep = order[np.cumsum(cost[order]) <= _NOISE_BUDGET * float(n.sum())]
+    keep = order[np.cumsum(cost[order]) <= max(_NOISE_BUDGET * float(n.sum()), _NOISE_MIN_RAYS)]
     if len(keep) == 0:
         return E, se
     cand, gain = cand[keep], gain[keep]
