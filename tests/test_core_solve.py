@@ -81,7 +81,8 @@ def test_matrix_solvers_agree_and_iteration_counts(room_F):
 
 def test_cancel_returns_partial_solution():
     sc = box_room(3)
-    full = solve(sc, tolerance=1e-3, seed=3, batch_rays=20000)
+    # (Unfiltered: a cancelled solve is not filtered, and the filter moves patches both ways.)
+    full = solve(sc, tolerance=1e-3, seed=3, batch_rays=20000, patch_filter=False)
     residuals = []
 
     def stop_after_3(info):
@@ -268,3 +269,50 @@ def test_a_floor_cell_under_a_block_reflects_from_its_visible_part_only():
         assert sol.stats["cut_patches"] == 2
     print("indirect / direct", ratios)
     assert all(abs(r - 1.0) < 0.02 for r in ratios), ratios
+
+
+@pytest.mark.parametrize("n,rho", [(8, 0.5), (16, 0.8)])
+def test_furnace_noise_at_default_rays(n, rho):
+    """Issue 12: a closed box with every face emitting, solved at the default rays per
+    patch and tolerance 1e-3, no final gather: per-triangle relative RMSE <= 1 % against
+    L = Le / (1 - rho), for two seeds.  The shot noise of a few hundred rays a patch was
+    2.0-2.1 % before the patch filter (solve._patch_filter) averaged neighbours that
+    agree within it; the filter must not move the mean."""
+    sc = scenes.closed_box(n=n, rho=rho, emission=1.0)
+    want = 1.0 / (1.0 - rho)
+    for seed in (0, 1):
+        sol = solve(sc, tolerance=1e-3, seed=seed)
+        rel = sol.radiance[:, 0] / want - 1.0
+        assert np.sqrt(np.mean(rel ** 2)) <= 0.01, (n, rho, seed, np.sqrt(np.mean(rel ** 2)))
+        assert abs(rel.mean()) < 2e-3
+        assert sol.stats["filtered_patches"] > 0.9 * sc.n_triangles
+    raw = solve(sc, tolerance=1e-3, seed=0, patch_filter=False)
+    assert np.sqrt(np.mean((raw.radiance[:, 0] / want - 1.0) ** 2)) > 0.015   # what it filters
+
+
+def test_patch_filter_keeps_a_shadow_edge():
+    """The filter averages only neighbours that agree within their noise: a floor half in
+    a lamp's shadow keeps its edge (the patch values on either side stay apart)."""
+    from radiosity_addon.core import PatchScene, PointLight
+
+    v, t, part = scenes.merge(scenes._box_faces([0, 0, 0], [1.0, 1.0, 1.0], 8, inward=True))
+    # A lamp near the floor's x < 0.5 half, a blocker plane above the other half.
+    blocker_v = np.array([[0.5, 0.0, 0.3], [1.0, 0.0, 0.3], [1.0, 1.0, 0.3], [0.5, 1.0, 0.3]])
+    vv = np.vstack([v, blocker_v])
+    b0 = len(v)
+    tt = np.vstack([t, [[b0, b0 + 2, b0 + 1], [b0, b0 + 3, b0 + 2]]])
+    T2 = len(tt)
+    sc = PatchScene(vv, tt, np.full((T2, 3), 0.6), np.zeros((T2, 3)),
+                    lights=[PointLight(position=(0.75, 0.5, 0.6), power=(20.0, 20.0, 20.0))])
+    sol = solve(sc, tolerance=1e-3, seed=0)
+    raw = solve(sc, tolerance=1e-3, seed=0, patch_filter=False)
+    floor = np.flatnonzero((np.abs(sc.normal[:, 2] - 1) < 1e-6) & (sc.centroid[:, 2] < 1e-6))
+    x = sc.centroid[floor, 0]
+    lit = floor[x < 0.45]
+    shade = floor[(x > 0.55) & (np.abs(sc.centroid[floor, 1] - 0.5) < 0.4)]
+    H = sol.irradiance_direct.sum(1) + sol.irradiance_indirect.sum(1)
+    Hr = raw.irradiance_direct.sum(1) + raw.irradiance_indirect.sum(1)
+    # The shadowed half stays as dark as unfiltered (within 5 %), the lit half as bright.
+    assert abs(H[shade].mean() / Hr[shade].mean() - 1) < 0.05
+    assert abs(H[lit].mean() / Hr[lit].mean() - 1) < 0.05
+    assert H[lit].mean() > 3 * H[shade].mean()

@@ -218,6 +218,9 @@ class _Energy:
         self.shots = self.iterations = 0
         self.inv_area = 1.0 / area[:, None]
         self.sent = self.arrived = 0.0
+        #: (N,) the sum of the squared powers (channels summed) of the rays that arrived on
+        #: each patch: the variance of what it received (None: the transport has none)
+        self.V = None
 
     def unshot_power(self):
         """(N,) dB_i A_i summed over the channels."""
@@ -258,6 +261,9 @@ class _Energy:
         else:
             h = transport(shooters, counts, p_refl) * self.inv_area
             self.H_refl += h
+        var = getattr(transport, "last_var", None)
+        if var is not None:
+            self.V = var.copy() if self.V is None else self.V + var
         self.sent += sent
         self.arrived += float((h * self.area[:, None]).sum())
         self.shots += len(shooters)
@@ -279,7 +285,7 @@ class _Energy:
 
     def result(self, reason):
         sent, arrived = self.sent, self.arrived
-        return dict(B=self.B, dB=self.dB, H_emit=self.H_emit, H_refl=self.H_refl,
+        return dict(B=self.B, dB=self.dB, H_emit=self.H_emit, H_refl=self.H_refl, V=self.V,
                     shots=self.shots, iterations=self.iterations, residual=self.residual,
                     cancelled=reason == "cancelled", reason=reason, scale_dropped=self.scale_dropped,
                     hit_fraction=min(arrived / sent, 1.0) if sent > 0 else 1.0)
@@ -598,10 +604,10 @@ def _behind_any(scene, emitters, limit=2 * 10 ** 8):
 
 # ---------------------------------------------------------------- entry point
 _PROGRESSIVE_DEFAULTS = dict(rays_per_patch=256, batch_rays=1 << 20, min_rays=16,
-                             max_rays_per_call=1 << 20)
+                             max_rays_per_call=1 << 20, patch_filter=True)
 _OPTIONS = {"rays_per_patch", "batch_rays", "min_rays", "max_shots", "hemicube_resolution",
             "threads", "omega", "max_iterations", "max_rays_per_call", "light_samples",
-            "element_size"}
+            "element_size", "patch_filter"}
 
 
 def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01,
@@ -618,7 +624,9 @@ def solve(scene, method="progressive", form_factors="montecarlo", tolerance=0.01
 
     Options (progressive): rays_per_patch (ray density: the emitted power is spread
     over rays_per_patch x patches rays, 256), batch_rays (rays per Embree batch, 2^20),
-    min_rays (per shot, 16), max_shots, hemicube_resolution, threads.
+    min_rays (per shot, 16), max_shots, hemicube_resolution, threads, patch_filter (True:
+    each patch is averaged with its neighbours that agree within their shot noise, see
+    ``_patch_filter``; not on a cancelled solve).
     Options (matrix): rays_per_patch (rays per row of F, 4096), omega (SOR, 1.2),
     max_iterations, hemicube_resolution, threads.
     A scene with ``two_sided`` reflects on both sides (progressive only): back patches
@@ -846,15 +854,80 @@ def _solve_progressive(run, caster, patches, progress):
     if r["scale_dropped"]:
         run.stats["cut_scaling"] = "dropped: the unshot power grew"
     B, H_direct, H_indirect = r["B"][:n], r["H_emit"][:n] + patches.E_lights, r["H_refl"][:n]
+    se = None if r["V"] is None else np.sqrt(np.maximum(r["V"][:n], 0.0)) / patches.area[:n]
     if scale is not None:
         # The values of the visible part of a patch that a closed object covers in part.
         s = scale[:n, None]
         B = patches.E[:n] + (B - patches.E[:n]) * s
         H_direct, H_indirect = H_direct * s, H_indirect * s
+        if se is not None:
+            se = se * s[:, 0]
+    if se is not None and not r["cancelled"] and opts["patch_filter"]:
+        B, H_direct, H_indirect = _patch_filter(run, patches, B, H_direct, H_indirect, se)
     return dict(B=B, dB=r["dB"][:n],
                 H_direct=H_direct, H_indirect=H_indirect,
                 B_back=r["B"][n:], H_back=r["H_refl"][n:],
                 H_back_direct=r["H_emit"][n:] + patches.E_lights_back, hit=r["hit_fraction"])
+
+
+#: The patch filter (:func:`_patch_filter`): neighbours whose received light agrees within
+#: this many standard errors are averaged, _PATCH_FILTER_PASSES times.
+_PATCH_FILTER_SIGMAS, _PATCH_FILTER_PASSES = 2.0, 2
+
+
+def _patch_filter(run, patches, B, H_direct, H_indirect, se):
+    """(B, H_direct, H_indirect) of the front patches averaged over their neighbours that
+    agree with them within their shot noise.
+
+    A patch's received light is a count of the rays that landed on it; with a few hundred
+    rays a patch that noise is a few percent per patch (a closed furnace box: 2 %), while
+    the light over a flat, evenly lit wall changes far more slowly.  Two patches that
+    share an edge, lie in one plane (normals within about 18 degrees) and have the same
+    reflectance and emission are averaged with equal weights when their received
+    irradiance (channels summed) differs by at most _PATCH_FILTER_SIGMAS standard errors
+    of the difference; ``se`` (N,): each patch's, from the squared powers of the rays it
+    received (``_Hits.variance``).  A shadow's edge, a contact line or a lit spot differs
+    by more and is kept.  The same rule as the gather's ``neighbour_filter``, on patches."""
+    from .bins import bincount_rows
+
+    scene = run.scene
+    tri = np.asarray(patches.tri[:patches.n_front])        # the scene's triangles
+    n = len(B)
+    if len(tri) != n or n < 2:
+        return B, H_direct, H_indirect
+    t = scene.triangles[tri]
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    e.sort(axis=1)
+    owner = np.tile(np.arange(n), 3)
+    key = e[:, 0] * (int(e.max()) + 1) + e[:, 1]
+    o = np.argsort(key, kind="stable")
+    ks, ow = key[o], owner[o]
+    same = np.flatnonzero(ks[1:] == ks[:-1])
+    i, j = ow[same], ow[same + 1]
+    keep = i != j
+    i, j = i[keep], j[keep]
+    if len(i) == 0:
+        return B, H_direct, H_indirect
+    nrm = scene.normal[tri]
+    rho, E = patches.rho[:n], patches.E[:n]
+    ok = (np.einsum("ij,ij->i", nrm[i], nrm[j]) > 0.95) \
+        & np.all(rho[i] == rho[j], axis=1) & np.all(E[i] == E[j], axis=1)
+    i, j = i[ok], j[ok]
+    if len(i) == 0:
+        return B, H_direct, H_indirect
+    H = (H_direct + H_indirect).sum(axis=1)
+    agree = np.abs(H[i] - H[j]) <= _PATCH_FILTER_SIGMAS * np.sqrt(se[i] ** 2 + se[j] ** 2)
+    i, j = i[agree], j[agree]
+    if len(i) == 0:
+        return B, H_direct, H_indirect
+    a = np.concatenate([i, j])
+    b = np.concatenate([j, i])
+    den = (1.0 + np.bincount(a, minlength=n))[:, None]
+    out = [np.asarray(x, np.float64) for x in (B, H_direct, H_indirect)]
+    for _ in range(_PATCH_FILTER_PASSES):
+        out = [(x + bincount_rows(a, x[b], n)) / den for x in out]
+    run.stats["filtered_patches"] = int(len(np.unique(a)))
+    return tuple(out)
 
 
 class _MatrixTransport:
@@ -1016,6 +1089,7 @@ class _RayTransport:
         self.hits.start(slices.powers(power),
                         None if self.cut_row is None else self.cut_row[slices.pat])
         self._trace(slices, pending)
+        self.last_var = self.hits.variance()
         return self.hits.result()
 
     def _trace(self, slices, pending):
@@ -1102,6 +1176,7 @@ class _Hits:
         self.cap = self.flush_rays + slice_rays
         self.jbuf, self.wbuf = np.empty(self.cap, np.int64), np.empty((6, self.cap))
         self.acc = np.zeros((6, n_patches + 1))
+        self.acc2 = np.zeros(n_patches + 1)          # sum of squared ray powers per patch
         self.normal_ext = np.vstack([np.zeros((1, 3), np.float32), caster.prim_normal])
         # Two-sided: row of the back patch of patch k (k + 1), 0 (the dummy) for none.
         self.back_ext = None
@@ -1124,6 +1199,7 @@ class _Hits:
         self.pwT, self.unit = powers
         self.C = self.pwT.shape[0]
         self.acc[:self.C] = 0.0
+        self.acc2[:] = 0.0
         self.held = 0
         self.cut_piece = cut_piece if cut_piece is not None and cut_piece.any() else None
 
@@ -1175,10 +1251,16 @@ class _Hits:
         j = self.jbuf[:held]
         for c in range(self.C):
             self.acc[c] += np.bincount(j, weights=self.wbuf[c, :held], minlength=self.n_patches + 1)
+        w = self.wbuf[:self.C, :held].sum(axis=0)
+        self.acc2 += np.bincount(j, weights=w * w, minlength=self.n_patches + 1)
         return 0
 
     def result(self):
         return self.acc[:self.C, 1:].T.copy()
+
+    def variance(self):
+        """(N,) the sum of the squared powers of the rays that landed on each patch."""
+        return self.acc2[1:].copy()
 
 
 

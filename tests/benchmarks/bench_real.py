@@ -59,7 +59,7 @@ SCENES = {"a": "cornell_blocks_n16", "b": "interior", "c": "statue", "d": "corne
           "aw": "cornell_blocks_n16_welded"}
 #: Cycles samples per reference bake (each of the two seeds), chosen so that one bake
 #: takes one to two minutes on 2 cores; BENCH_REAL_SAMPLES overrides them all.
-SAMPLES = {"cornell_blocks_n16": 2048, "cornell_blocks_n16_welded": 2048, "interior": 1024,
+SAMPLES = {"cornell_blocks_n16": 2048, "cornell_blocks_n16_welded": 2048, "interior": 4096,
            "statue": 1024, "cornell_coarse": 8192, "cornell_blocks_n16_welded_flat": 2048,
            "cornell_coarse_smooth": 8192}
 SEEDS = (1, 2)
