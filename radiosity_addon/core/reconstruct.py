@@ -486,7 +486,8 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
         n[q] += extra
     E = acc / n[:, None]
     se = np.sqrt(np.maximum(acc2 / n - luminance(E) ** 2, 0.0) / n)   # of each point's value
-    E, se = _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, written)
+    E, se = _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, written,
+                            min_rays=_NOISE_MIN_RAYS * G / 256.0)
     for _ in range(_FILTER_PASSES):
         E = neighbour_filter(sp, E, se, near)
     return E
@@ -495,18 +496,21 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
 #: The noise rule (:func:`_noisiest_again`): a point whose expected standard error after
 #: the filter is over _NOISE_TARGET times the points' mean light takes a new estimate
 #: with up to _NOISE_MAX_GAIN times its rays, within _NOISE_BUDGET times the pass's rays
-#: or _NOISE_MIN_RAYS, whichever is more (a small scene's few points may all take it; on
-#: the 244k-triangle atrium a quarter of the pass made the bake 10 s longer).
+#: -- on an element scene, or _NOISE_MIN_RAYS (at 256 gather samples; in proportion to
+#: them) if that is more: its few written points may all take it.  (On the 244k-triangle
+#: atrium a quarter of the pass made the bake 10 s longer.)
 _NOISE_TARGET, _NOISE_MAX_GAIN, _NOISE_BUDGET, _NOISE_MIN_RAYS = 0.02, 16, 0.1, 1_000_000
 
 
-def _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, written=None):
+def _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, written=None,
+                    min_rays=_NOISE_MIN_RAYS):
     """(E, se) with a new estimate at the points whose gather is far noisier than the
     rest: a coarse mesh's vertex in a room's corner, whose rays land beside it on the
     neighbouring walls and take one more bounce there (NearHits), with no neighbours to
     share its noise (on the one-quad-a-wall Cornell box such vertices carried most of the
-    error).  Expected error after the filter: se / sqrt(share); those over _NOISE_TARGET
-    times the points' mean luminance, the worst first and within the budget (see
+    error).  Expected error after the filter: se / sqrt(share); the points with no
+    neighbour to share with (share 1) and over _NOISE_TARGET times the points' mean
+    luminance, the worst first and within the budget (see
     _NOISE_BUDGET), take (se / target)^2 times their rays (at most _NOISE_MAX_GAIN
     times, in powers of 2).  The new estimate replaces the first, so the choice, made on
     the first's own noise, does not bias the result."""
@@ -518,13 +522,20 @@ def _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, w
         return E, se
     target = _NOISE_TARGET * float(lum[lit].mean())
     eff = se / np.sqrt(np.maximum(share, 1))
-    cand = np.flatnonzero((eff > target) & (True if written is None else written))
+    # Only points with no neighbour to share their noise with: the others' noise the
+    # filter averages.
+    cand = np.flatnonzero((eff > target) & (share <= 1) & (True if written is None else written))
     if len(cand) == 0 or target <= 0:
         return E, se
     gain = np.clip(2.0 ** np.ceil(np.log2((eff[cand] / target) ** 2)), 2, _NOISE_MAX_GAIN)
     cost = gain * n[cand]
     order = np.argsort(-eff[cand])
-    keep = order[np.cumsum(cost[order]) <= max(_NOISE_BUDGET * float(n.sum()), _NOISE_MIN_RAYS)]
+    # The floor of the budget is for element scenes (a mesh so coarse that it was split
+    # into elements): there the few written points are all that counts.
+    budget = _NOISE_BUDGET * float(n.sum())
+    if written is not None:
+        budget = max(budget, min_rays)
+    keep = order[np.cumsum(cost[order]) <= budget]
     if len(keep) == 0:
         return E, se
     cand, gain = cand[keep], gain[keep]
