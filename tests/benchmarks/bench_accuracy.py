@@ -1,7 +1,14 @@
 """Accuracy per second, side by side with Cycles (printed numbers, not a test).
 
     .venv/bin/python tests/benchmarks/bench_accuracy.py [8 16 32] [--no-blockless | --only-blockless]
+        [--without-outline]
     make bench-accuracy [SIZES="8 16 32"]
+
+``--without-outline``: the published box's errors (add-on and Cycles alike) without the
+ceiling's vertices on the outline of the light, which hangs 0.5 mm under it: there
+Cycles' vertex bake is off Lambert's closed form by 1-2 % on vertices 80-110 times the
+box's mean (README, "where they differ"); every row of that box also prints its default
+error without them.
 
 Headline table: the Cornell box as published with both blocks standing on the floor
 (tests/benchmarks/scenes.py ``cornell_blocks_n{N}``: Cornell's geometry as in the demo,
@@ -62,6 +69,7 @@ REPEATS = int(os.environ.get("BENCH_REPEATS", "3"))
 #: and the final gather at the corners, a loose solve (32 rays, 5 %) is enough; the
 #: corner samples set the noise.
 LADDER = [(32, 0.05, 16, 32), (32, 0.05, 20, 40), (32, 0.05, 24, 48), (32, 0.05, 32, 64),
+          (48, 0.03, 32, 64), (48, 0.03, 40, 80),
           (64, 0.02, 48, 96), (64, 0.02, 64, 128), (128, 0.01, 128, 256),
           (256, 0.005, 256, 512), (512, 0.002, 512, 1024), (1024, 0.001, 1024, 2048)]
 
@@ -86,8 +94,15 @@ def stack(d, walls):
     return np.concatenate([d[o.name] for o in walls])
 
 
+#: (V,) bool or None: the vertices every error is measured on (``--without-outline``: all
+#: but the ceiling's vertices on the light's outline, for the add-on and Cycles alike)
+_MASK = None
+
+
 def nc_rmse(x, r1, r2):
     """Noise-corrected relative RMSE against two independent references."""
+    if _MASK is not None and len(x) == len(_MASK):
+        x, r1, r2 = x[_MASK], r1[_MASK], r2[_MASK]
     cross = np.mean((x - r1) * (x - r2))
     return float(np.sqrt(max(cross, 0.0)) / np.mean(0.5 * (r1 + r2)))
 
@@ -129,10 +144,36 @@ def _bake_once(walls, st):
     return dt, np.concatenate([_colors(o, st.attribute_name) for o in walls])
 
 
-def addon_default(walls, r1, r2):
+def addon_default(walls, r1, r2, out=None):
     st = _settings()
     dt, x = _bake_once(walls, st)
+    if out is not None:
+        out["x"] = x
     return dt, nc_rmse(x, r1, r2), float(x.mean() / np.mean(0.5 * (r1 + r2)))
+
+
+def light_outline(walls, tol=1.5e-3):
+    """(V,) bool over the stacked vertices of ``walls``: the ceiling's vertices on the
+    light's outline (within ``tol`` of it, in plan).  The light hangs 0.5 mm under the
+    ceiling; there Cycles' vertex bake is off Lambert's closed form by 1-2 % (README, "where
+    they differ"), on vertices 80-110 times the box's mean."""
+    light = bpy.data.objects.get("Light")
+    out = []
+    if light is None:
+        return np.zeros(sum(len(o.data.vertices) for o in walls), bool)
+    L = np.array([light.matrix_world @ v.co for v in light.data.vertices])
+    x0, y0 = L[:, 0].min(), L[:, 1].min()
+    x1, y1 = L[:, 0].max(), L[:, 1].max()
+    for o in walls:
+        P = np.array([o.matrix_world @ v.co for v in o.data.vertices])
+        if o.name != "Ceiling":
+            out.append(np.zeros(len(P), bool))
+            continue
+        x, y = P[:, 0], P[:, 1]
+        inside = (x > x0 - tol) & (x < x1 + tol) & (y > y0 - tol) & (y < y1 + tol)
+        near = (np.minimum(np.abs(x - x0), np.abs(x - x1)) < tol) | (np.minimum(np.abs(y - y0), np.abs(y - y1)) < tol)
+        out.append(inside & near)
+    return np.concatenate(out)
 
 
 def addon(walls, r1, r2):
@@ -190,7 +231,13 @@ def table(box, sizes, title):
     for n in sizes:
         walls = BOXES[box](n)
         r1, r2, noise, t_ref = references(box, n, walls)
-        td, ed, rd = addon_default(walls, r1, r2)
+        global _MASK
+        _MASK = None
+        if WITHOUT_OUTLINE and box == "blocks":
+            m = ~light_outline(walls)
+            _MASK = m if not m.all() else None
+        keep = {}
+        td, ed, rd = addon_default(walls, r1, r2, keep)
         (ta, ea, sa), oka = addon(walls, r1, r2)
         if ed <= TARGET and (not oka or td < ta):
             # The default settings reach the target and cost less: they are the time.
@@ -204,10 +251,18 @@ def table(box, sizes, title):
               f"{tc:>8.2f} {ec:>6.2%} {sc + ('' if okc else ' (no)'):<13} | {ratio}", flush=True)
         print(f"{'':>10} (references: 2 x {REF_SAMPLES} samples, {t_ref:.0f} s each, noise {noise:.2%} per bake)",
               flush=True)
+        edge = light_outline(walls) if box == "blocks" else np.zeros(0, bool)
+        if edge.any() and _MASK is None:
+            m = ~edge
+            print(f"{'':>10} (default settings without the {int(edge.sum())} ceiling vertices on the light's outline, "
+                  f"where Cycles is off Lambert's closed form: {nc_rmse(keep['x'][m], r1[m], r2[m]):.2%})", flush=True)
         rows.append(dict(box=box, n=n, vertices=len(r1), default_seconds=td, default_err=ed, default_ratio=rd,
                          addon_seconds=ta, addon_err=ea, addon_setting=sa, addon_reached=oka,
                          cycles_seconds=tc, cycles_err=ec, cycles_setting=sc, cycles_reached=okc))
     return rows
+
+
+WITHOUT_OUTLINE = "--without-outline" in sys.argv
 
 
 def main():
@@ -218,7 +273,9 @@ def main():
           f"add-on vs Cycles; Blender {bpy.app.version_string}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f}", flush=True)
     if "--only-blockless" not in sys.argv:
-        table("blocks", sizes, "Cornell box as published, both blocks standing on the floor (separate grids)")
+        table("blocks", sizes, "Cornell box as published, both blocks standing on the floor (separate grids)"
+              + (": errors without the ceiling's vertices on the light's outline, add-on and Cycles alike"
+                 if WITHOUT_OUTLINE else ""))
     if "--no-blockless" not in sys.argv:
         table("blockless", sizes, "Block-less 2 x 2 x 2 box (tests/test_accuracy.py), light set into the ceiling")
     radiosity_addon.unregister()
