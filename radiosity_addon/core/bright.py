@@ -6,7 +6,8 @@ find it, and the vertices around it come out speckled (four seeds of an interior
 differed by 14 % per vertex, most of it on the walls beside a shaded lamp).  Shooting is
 the opposite trade: rays from the bright face in proportion to its power land on the
 receivers, and a receiving vertex reads the power that lands on its hat function (the
-linear blend weight of its corners on the triangles around it) divided by the hat's area.
+linear blend weight of its corners on the triangles around it, shrunk by KERNEL_SHRINK
+about the vertex) divided by the hat's area.
 
 The two estimates of the light from a bright face are joined per (point, face) with
 the balance heuristic, as vertex connection and merging joins a gather with photon
@@ -36,6 +37,15 @@ BRIGHT_FACTOR = 16.0
 #: _MIN_RAYS each).
 SHOT_RAYS = 1 << 20
 _MIN_RAYS = 16
+#: A shot ray counts for a corner on the hat shrunk by this factor about the vertex (a
+#: 1/q-size copy of the face's blend weight, q max(w - (1 - 1/q), 0); its area is the
+#: hat's over q^2).  The whole hat reads the mean light over the faces around the
+#: vertex, and a coarse wall beside a shaded lamp has the sharp edge of the shade's
+#: light cone across one face: a room corner 0.45 m from the lamp came out 50 % too
+#: bright, a vertex in the cone's light 15 % too dark.  Shrunk by 2 the interior's
+#: error went from 5.3 to 4.6-5.0 % (three seeds), by 3 4.9 %, by 4 5.1 % (the shot
+#: estimate gets noisier and the MIS weights lean on the gather).
+KERNEL_SHRINK = 2.0
 _CHUNK = 1 << 16
 
 
@@ -86,6 +96,7 @@ class BrightFaces:
         self.rows[1 + e] = n / area[e]
         # Each point's hat area: a third of each triangle around it (of ``tris``).
         hat = np.bincount(sp.corner, weights=np.repeat(scene.area[tris] / 3.0, 3), minlength=len(sp))
+        hat = hat / KERNEL_SHRINK ** 2               # the shrunk hat's area
         self.hat = hat
         self.k = hat / np.maximum(np.asarray(gather_rays, np.float64), 1.0)
         self.where = np.full(scene.n_triangles, -1, np.int64)    # triangle -> index in tris
@@ -155,6 +166,9 @@ class BrightFaces:
             far = dist >= near[h]
         bu, bv = hu[h].astype(np.float64), hv[h].astype(np.float64)
         w = np.stack([1 - bu - bv, bu, bv], axis=1)
+        q = KERNEL_SHRINK
+        if q != 1.0:                                       # the shrunk hat about each corner
+            w = np.maximum(q * (w - (1.0 - 1.0 / q)), 0.0)
         pts = sp.corner.reshape(-1, 3)[f]                  # (h, 3)
         cos_s = -np.einsum("hc,hkc->hk", d[h], sp.N[pts])
         w *= np.maximum(cos_s, 0.0) / cos_f[:, None]

@@ -136,7 +136,7 @@ def addon_bake(path, name, workdir):
     outb = os.path.join(workdir, name + "_baked.blend")
     rep = os.path.join(workdir, name + "_report.json")
     cmd = [sys.executable, "-m", "radiosity_addon.cli", path, "-o", outb, "--domain", "point",
-           "--report", rep, "--quiet"]
+           "--report", rep, "--quiet"] + os.environ.get("BENCH_REAL_ARGS", "").split()
     t0 = time.perf_counter()
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.perf_counter() - t0
