@@ -37,15 +37,19 @@ BRIGHT_FACTOR = 16.0
 #: _MIN_RAYS each).
 SHOT_RAYS = 1 << 20
 _MIN_RAYS = 16
-#: A shot ray counts for a corner on the hat shrunk by this factor about the vertex (a
+#: A shot ray counts for a corner on its hat shrunk by a factor q about the vertex (a
 #: 1/q-size copy of the face's blend weight, q max(w - (1 - 1/q), 0); its area is the
 #: hat's over q^2).  The whole hat reads the mean light over the faces around the
-#: vertex, and a coarse wall beside a shaded lamp has the sharp edge of the shade's
-#: light cone across one face: a room corner 0.45 m from the lamp came out 50 % too
-#: bright, a vertex in the cone's light 15 % too dark.  Shrunk by 2 the interior's
-#: error went from 5.3 to 4.6-5.0 % (three seeds), by 3 4.9 %, by 4 5.1 % (the shot
-#: estimate gets noisier and the MIS weights lean on the gather).
-KERNEL_SHRINK = 2.0
+#: vertex: on a coarse wall beside a shaded lamp, across the sharp edge of the shade's
+#: light cone (a room corner 0.45 m from the lamp came out 50 % too bright, a vertex in
+#: the cone's light 15 % too dark), and under a bright panel 0.4 m over a floor of 1 m
+#: cells, across all of the panel's light.  q is at least KERNEL_SHRINK, and large
+#: enough that the shrunk hat's size (the square root of its area) is at most
+#: KERNEL_REACH times the distance the shot rays came from (their harmonic mean over
+#: the hat): the light from a face at distance d changes over about d.  At most
+#: KERNEL_MAX_SHRINK; a small kernel catches few rays, and the MIS weights, which
+#: follow the kernel's area, then lean on the gather.
+KERNEL_SHRINK, KERNEL_REACH, KERNEL_MAX_SHRINK = 2.0, 0.15, 16.0
 _CHUNK = 1 << 16
 
 
@@ -96,12 +100,12 @@ class BrightFaces:
         self.rows[1 + e] = n / area[e]
         # Each point's hat area: a third of each triangle around it (of ``tris``).
         hat = np.bincount(sp.corner, weights=np.repeat(scene.area[tris] / 3.0, 3), minlength=len(sp))
-        hat = hat / KERNEL_SHRINK ** 2               # the shrunk hat's area
-        self.hat = hat
-        self.k = hat / np.maximum(np.asarray(gather_rays, np.float64), 1.0)
         self.where = np.full(scene.n_triangles, -1, np.int64)    # triangle -> index in tris
         self.where[tris] = np.arange(len(tris))
         self._trace(seed, meter)
+        q = self._shrink(hat)
+        self.hat = hat / q ** 2                       # the shrunk hat's area
+        self.k = self.hat / np.maximum(np.asarray(gather_rays, np.float64), 1.0)
 
     def __bool__(self):
         return len(self.entries) > 0
@@ -148,8 +152,29 @@ class BrightFaces:
         self.ray_owner_all = owner
         self.ray = np.concatenate([p[0] for p in parts])
         self.point = np.concatenate([p[1] for p in parts])
-        self.weight = np.concatenate([p[2] for p in parts])
-        self.far = np.concatenate([p[3] for p in parts])
+        self.blend = np.concatenate([p[2] for p in parts])      # the corner's blend weight
+        self.cos_ratio = np.concatenate([p[3] for p in parts])  # shading over face cosine
+        self.far = np.concatenate([p[4] for p in parts])
+        self.dist = np.concatenate([p[5] for p in parts])       # the ray's length
+
+    def _shrink(self, hat):
+        """(P,) each point's kernel shrink q (see KERNEL_SHRINK), and ``weight``: each
+        landing's weight on the shrunk hat times the cosine ratio."""
+        P = len(hat)
+        inv = np.bincount(self.point, weights=self.blend / np.maximum(self.dist, 1e-12), minlength=P)
+        wsum = np.bincount(self.point, weights=self.blend, minlength=P)
+        d = np.where(inv > 0, wsum / np.maximum(inv, 1e-300), np.inf)     # harmonic mean
+        with np.errstate(divide="ignore", invalid="ignore"):
+            q = np.sqrt(hat) / (KERNEL_REACH * d)
+        q = np.clip(np.nan_to_num(q, nan=KERNEL_SHRINK, posinf=KERNEL_MAX_SHRINK),
+                    KERNEL_SHRINK, KERNEL_MAX_SHRINK)
+        qp = q[self.point]
+        w = np.maximum(qp * (self.blend - (1.0 - 1.0 / qp)), 0.0) * self.cos_ratio
+        keep = w > 0
+        self.ray, self.point, self.far = self.ray[keep], self.point[keep], self.far[keep]
+        self.weight = w[keep]
+        del self.blend, self.cos_ratio, self.dist
+        return q
 
     def _land(self, org, d, near):
         scene, sp = self.scene, self.sp
@@ -160,21 +185,19 @@ class BrightFaces:
         f = self.where[t]
         ok = (cos_f > 0) & (f >= 0)                        # fronts of the baked faces
         h, t, f, cos_f = h[ok], t[ok], f[ok], cos_f[ok]
+        dist = np.abs(np.einsum("ij,ij->i", scene.tri_vertices[t, 0] - org[h], scene.normal[t])) / cos_f
         far = np.ones(len(h), bool)
         if self.near_factor > 0:
-            dist = np.abs(np.einsum("ij,ij->i", scene.tri_vertices[t, 0] - org[h], scene.normal[t])) / cos_f
             far = dist >= near[h]
         bu, bv = hu[h].astype(np.float64), hv[h].astype(np.float64)
         w = np.stack([1 - bu - bv, bu, bv], axis=1)
-        q = KERNEL_SHRINK
-        if q != 1.0:                                       # the shrunk hat about each corner
-            w = np.maximum(q * (w - (1.0 - 1.0 / q)), 0.0)
         pts = sp.corner.reshape(-1, 3)[f]                  # (h, 3)
         cos_s = -np.einsum("hc,hkc->hk", d[h], sp.N[pts])
-        w *= np.maximum(cos_s, 0.0) / cos_f[:, None]
-        keep = w > 0
+        c = np.maximum(cos_s, 0.0) / cos_f[:, None]
+        keep = (w > 0) & (c > 0)
         ray = np.repeat(np.arange(len(org))[h], 3)[keep.ravel()]
-        return (ray, pts[keep], w[keep], np.repeat(far, 3)[keep.ravel()])
+        rep = lambda x: np.repeat(x, 3)[keep.ravel()]  # noqa: E731
+        return (ray, pts[keep], w[keep], c[keep], rep(far), rep(dist))
 
     def _radiance(self, refl, refl_back, bubble):
         """(R,3) each shot ray's reflected radiance at its origin: the corners' blend (plus

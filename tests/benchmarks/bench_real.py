@@ -85,7 +85,7 @@ def targets():
 
 
 #: vertex classes whose Cycles reference is an artefact, left out of the second total
-REFERENCE_ARTEFACTS = ("decal coplanar with a top",)
+REFERENCE_ARTEFACTS = ("decal coplanar with a top", "top under the coplanar decal")
 
 
 def geometry_key(obs, samples, seed):
@@ -254,7 +254,7 @@ def print_scene(r):
           f"{100 * t['noise']:.2f}% at {r['cycles_samples']} samples)")
     c = r.get("total_without_artefacts")
     if c:
-        print(f"   without {', '.join(REFERENCE_ARTEFACTS)} (Cycles bakes it 0, an artefact of coplanar faces): "
+        print(f"   without the {' and the '.join(REFERENCE_ARTEFACTS)} (Cycles bakes them 0, an artefact of coplanar faces): "
               f"RMSE {fmt_pct(c['rmse']).strip()}  mean ratio {c['ratio']:.3f}")
     print(f"   add-on {r['addon_wall_seconds']:.1f} s wall (report {r['addon_report_seconds'] or 0:.1f} s)"
           f"  |  Cycles {cyc}")

@@ -45,7 +45,7 @@ import numpy as np
 
 import bpy
 
-VERSION = 5
+VERSION = 6
 DEFAULT_OUT = os.environ.get("RSCENES", "/tmp/rscenes")
 
 # ------------------------------------------------------------------ Cornell Box Data (mm, Y up)
@@ -582,11 +582,18 @@ def make_interior(path):
     dec1 = add_mesh(sc, "Decal Table", transform(grid(np.array([[-0.2, -0.1, zt], [0.1, -0.1, zt],
                                                                [0.1, 0.12, zt], [-0.2, 0.12, zt]]), 2, 2),
                                                   R, tc), paper)
-    add_mesh(sc, "Sideboard", box((3.3, 3.5, 0.0), (4.6, 3.95, 0.8), 0.15), wood)
+    board = add_mesh(sc, "Sideboard", box((3.3, 3.5, 0.0), (4.6, 3.95, 0.8), 0.15), wood)
     dec2 = add_mesh(sc, "Decal Sideboard", grid(np.array([[3.6, 3.6, 0.8], [3.9, 3.6, 0.8],
                                                           [3.9, 3.82, 0.8], [3.6, 3.82, 0.8]]), 2, 2), paper)
     lab("decal 0.1 mm above a top", dec1)
     lab("decal coplanar with a top", dec2)
+    # The sideboard top's own vertices under that decal (the same two coplanar surfaces:
+    # Cycles bakes them 0 too).
+    Vb = vco(board)
+    under = ((Vb[:, 0] > 3.6 - 1e-6) & (Vb[:, 0] < 3.9 + 1e-6) & (Vb[:, 1] > 3.6 - 1e-6)
+             & (Vb[:, 1] < 3.82 + 1e-6) & (np.abs(Vb[:, 2] - 0.8) < 1e-6))
+    if under.any():
+        lab("top under the coplanar decal", board, np.nonzero(under)[0])
     # Floor lamp: a stand, and an open shade 2.5 cm around a small bulb.
     lx, ly, lz = 4.55, 0.45, 1.5
     stand = add_mesh(sc, "Lamp Stand", transform(cylinder(0.012, 0.0, lz - 0.15, 8, 6), t=(lx, ly, 0)), metal)
