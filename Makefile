@@ -29,7 +29,7 @@ REQUIREMENTS ?= $(if $(filter 3.13,$(PYTHON_VERSION)),requirements-bpy53.txt,req
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 
-.PHONY: venv which-python test test-compat bench bench-formfactors bench-accuracy bench-refine bench-real bench-scale bench-split bench-scenes clean fuzz
+.PHONY: venv which-python test test-compat bench bench-furnace bench-formfactors bench-accuracy bench-refine bench-real bench-scale bench-split bench-scenes clean fuzz
 
 NO_PYTHON = no Python 3.11 or 3.13 found$(if $(PYTHON), ($(PYTHON) $(if $(PYTHON_VERSION),is \
   Python $(PYTHON_VERSION),does not run))): install \
@@ -70,6 +70,11 @@ bench: venv
 
 bench-formfactors: venv
 	$(PY) tests/benchmarks/bench_formfactors.py
+
+# The progressive solve's own noise in a closed furnace box (every face glowing), default
+# rays and tolerance 1e-3, with and without the patch filter.
+bench-furnace: venv
+	$(PY) tests/benchmarks/bench_furnace.py
 
 # Time to 2 % per vertex, add-on vs Cycles side by side: the published Cornell box with both
 # blocks (headline) and the block-less box, at SIZES quads per wall (two Cycles references
