@@ -30,16 +30,20 @@ class ElementMap:
     def parent_corners(self, values):
         """(T,3,...) values at the parent scene's corners from per-element-corner values
         (E,3,...): each parent corner takes the value of the element corner that sits on it."""
+        e_c, slot = self._corner_slots()
+        return np.asarray(values)[e_c, slot]
+
+    def _corner_slots(self):
+        """(T,3) the element holding each parent corner, and (T,3) which of its corners
+        sits there."""
         e_c = self.corner_element
         # bary[e, s, k] = 1 for the element corner s that sits on parent corner k
-        slot = np.argmax(np.einsum("tksk->tks", self.bary[e_c]), axis=2)
-        return np.asarray(values)[e_c, slot]
+        return e_c, np.argmax(np.einsum("tksk->tks", self.bary[e_c]), axis=2)
 
     def written_corners(self):
         """(E,3) bool: the element corners that sit on a parent corner (their values are
         the parents' colors; the others only hold light)."""
-        e_c = self.corner_element
-        slot = np.argmax(np.einsum("tksk->tks", self.bary[e_c]), axis=2)
+        e_c, slot = self._corner_slots()
         out = np.zeros((self.scene.n_triangles, 3), bool)
         out[e_c, slot] = True
         return out

@@ -430,6 +430,15 @@ _CORNERS_MAX = 4
 _MAX_LEVEL = 4
 
 
+def _points_kw(kw, q):
+    """:func:`corner_gather`'s options ``kw`` for the points ``q`` only (their per-point
+    arrays: triangles, face normals, the bright faces' MIS factors)."""
+    kq = dict(kw, **{k: None if kw.get(k) is None else kw[k][q] for k in ("tris", "geometric")})
+    if kw.get("bright") is not None:
+        kq["bright"] = (kw["bright"][0], kw["bright"][1][q]) + tuple(kw["bright"][2:])
+    return kq
+
+
 def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, written=None, **kw):
     """(P,3) the final gather's irradiance at the shading points ``sp``.
 
@@ -476,11 +485,9 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
         if len(q) == 0:
             continue
         extra = n0 * (2 ** k - 1)
-        kq = dict(kw, **{k: None if kw.get(k) is None else kw[k][q] for k in ("tris", "geometric")})
-        if kw.get("bright") is not None:
-            kq["bright"] = (kw["bright"][0], kw["bright"][1][q]) + tuple(kw["bright"][2:])
         _, Ek, m2k, _ = corner_gather(scene, caster, sp.X[q], sp.N[q], refl, None, samples=extra,
-                                      seed=seed + seeds.GATHER_LEVEL * k, moments=True, meter=meter, **kq)
+                                      seed=seed + seeds.GATHER_LEVEL * k, moments=True, meter=meter,
+                                      **_points_kw(kw, q))
         acc[q] += Ek * extra
         acc2[q] += m2k * extra
         n[q] += extra
@@ -539,17 +546,16 @@ def _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, w
     if len(keep) == 0:
         return E, se
     cand, gain = cand[keep], gain[keep]
+    if meter is not None:                     # the pass's rays, with these
+        meter.expect(int(n.sum() + (gain * n[cand]).sum()))
     E, se = E.copy(), se.copy()
     for g in np.unique(gain):
         for nq in np.unique(n[cand[gain == g]]):
             q = cand[(gain == g) & (n[cand] == nq)]
             rays = int(g * nq)
-            kq = dict(kw, **{k: None if kw.get(k) is None else kw[k][q] for k in ("tris", "geometric")})
-            if kw.get("bright") is not None:
-                kq["bright"] = (kw["bright"][0], kw["bright"][1][q]) + tuple(kw["bright"][2:])
             _, Eq, m2q, _ = corner_gather(scene, caster, sp.X[q], sp.N[q], refl, None, samples=rays,
                                           seed=seed + seeds.GATHER_NOISY + rays, moments=True,
-                                          meter=meter, **kq)
+                                          meter=meter, **_points_kw(kw, q))
             E[q] = Eq
             se[q] = np.sqrt(np.maximum(m2q - luminance(Eq) ** 2, 0.0) / rays)
     return E, se
