@@ -30,3 +30,5 @@ def test_scalar_expressions():
     np.testing.assert_allclose(ev(("MATH", "SUBTRACT", c, ("ALPHA", "img"), False)), [0.3, -0.3])
     np.testing.assert_allclose(ev(("MATH", "POWER", ("CONST", -1.0), c, False)), 0.0)   # nan -> 0
     np.testing.assert_allclose(ev(("MATH", "MINIMUM", c, ("ALPHA", "img"), False)), [0.2, 0.5])
+    np.testing.assert_allclose(ev(("MATH", "LESS_THAN", ("ALPHA", "img"), c, False)), [1.0, 0.0])
+    np.testing.assert_allclose(ev(("MATH", "GREATER_THAN", ("ALPHA", "img"), c, False)), [0.0, 1.0])

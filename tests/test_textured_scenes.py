@@ -303,6 +303,17 @@ def leaf_material(bpy, pattern):
     nt.links.new(tex.outputs["Color"], p.inputs["Base Color"])
     if pattern == "principled":
         nt.links.new(tex.outputs["Alpha"], p.inputs["Alpha"])
+    elif pattern == "gltf_mask":
+        # The glTF importer's alphaMode MASK: Alpha = 1 - (alpha < cutoff).
+        lt = nt.nodes.new("ShaderNodeMath")
+        lt.operation = "LESS_THAN"
+        lt.inputs[1].default_value = 0.5
+        sub = nt.nodes.new("ShaderNodeMath")
+        sub.operation = "SUBTRACT"
+        sub.inputs[0].default_value = 1.0
+        nt.links.new(tex.outputs["Alpha"], lt.inputs[0])
+        nt.links.new(lt.outputs[0], sub.inputs[1])
+        nt.links.new(sub.outputs[0], p.inputs["Alpha"])
     else:
         nt.nodes.remove(p)
         d = nt.nodes.new("ShaderNodeBsdfDiffuse")
@@ -331,10 +342,12 @@ def leaf_scene(bpy, pattern, n=24):
     return floor, leaf
 
 
-@pytest.mark.parametrize("pattern", ["principled", "mix_transparent"])
+@pytest.mark.parametrize("pattern", ["principled", "mix_transparent", "gltf_mask"])
 def test_alpha_cutout_leaf_casts_a_patterned_shadow_like_cycles(bpy_clean, pattern):
     """A leaf-like alpha-textured quad over a fine floor grid, per floor vertex against
-    Cycles: light passes the holes, half of it the half-transparent vein."""
+    Cycles: light passes the holes, half of it the half-transparent vein (the glTF
+    importer's mask, Alpha = 1 - (alpha < 0.5), makes the vein opaque: Sponza's foliage
+    and chains)."""
     bpy = bpy_clean
     floor, leaf = leaf_scene(bpy, pattern)
     r1, r2 = cycles_pair(bpy, [floor], 128)

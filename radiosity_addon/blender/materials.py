@@ -189,7 +189,8 @@ def _scalar(node, names, default):
 # evaluates both):
 #   ("CONST", v) | ("CHAN", terms, channel 0..2 or "LUM") | ("ALPHA", image source)
 #   | ("MATH", operation, a, b, clamp)
-_MATH = {"ADD", "SUBTRACT", "MULTIPLY", "DIVIDE", "MINIMUM", "MAXIMUM", "POWER"}
+_MATH = {"ADD", "SUBTRACT", "MULTIPLY", "DIVIDE", "MINIMUM", "MAXIMUM", "POWER",
+         "LESS_THAN", "GREATER_THAN"}     # (the glTF importer's alpha mask: 1 - (a < cutoff))
 
 
 def _scalar_expr(socket):

@@ -45,5 +45,7 @@ def evaluate_scalar(expr, n, sample, sample_alpha) -> np.ndarray:
         v = {"ADD": lambda: a + b, "SUBTRACT": lambda: a - b, "MULTIPLY": lambda: a * b,
              "DIVIDE": lambda: np.where(b != 0, a / np.where(b != 0, b, 1), 0.0),
              "MINIMUM": lambda: np.minimum(a, b), "MAXIMUM": lambda: np.maximum(a, b),
-             "POWER": lambda: np.nan_to_num(np.power(a, b))}[op]()
+             "POWER": lambda: np.nan_to_num(np.power(a, b)),
+             "LESS_THAN": lambda: (a < b).astype(np.float64),
+             "GREATER_THAN": lambda: (a > b).astype(np.float64)}[op]()
     return np.clip(v, 0.0, 1.0) if clamp else v
