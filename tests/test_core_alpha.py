@@ -73,3 +73,36 @@ def test_no_alpha_no_change():
     up = np.tile([0.0, 0.0, 1.0], (n, 1))
     with RayCaster(plain) as c:
         assert c._prim_tested is None and c.occluded(org, up, np.full(n, 10.0)).all()
+
+
+def test_shadow_ray_through_a_transparent_leaf_is_blocked_by_the_next():
+    """Two alpha-tested leaves stacked over a floor: the lower one transparent where
+    x < 0, the upper one opaque there.  A shadow ray up from the floor at x < 0 passes
+    the first and stops at the second.  (Embree writes the first hit's distance back into
+    the ray lengths; the ray that passed a leaf then counted as unblocked: sunlight through
+    Sponza's potted plants.)"""
+    V = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0],
+                  [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1],
+                  [-1, -1, 1.5], [1, -1, 1.5], [1, 1, 1.5], [-1, 1, 1.5]], float)
+    T = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6], [8, 10, 9], [8, 11, 10]])
+    rho = np.full((6, 3), 0.5)
+    tri_v = PatchScene(V, T, rho, np.zeros((6, 3))).tri_vertices
+
+    def lookup(tri, u, v):
+        p = (1 - u - v)[:, None] * tri_v[tri, 0] + u[:, None] * tri_v[tri, 1] + v[:, None] * tri_v[tri, 2]
+        lower = p[:, 2] < 1.25
+        return np.where(lower, np.where(p[:, 0] < 0, 0.0, 1.0), np.where(p[:, 0] < 0, 1.0, 0.0))
+    sc = PatchScene(V, T, rho, np.zeros((6, 3)), alpha=AlphaCutout([False, False, True, True, True, True], lookup))
+    n = 2000
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-0.95, 0.95, (n, 2))
+    org = np.column_stack([xy, np.full(n, 0.01)])
+    up = np.tile([0.0, 0.0, 1.0], (n, 1))
+    for dists in (np.full(n, 10.0), np.full(n, 10.0, np.float32)):
+        with RayCaster(sc) as c:
+            blocked = c.occluded(org, up, dists)
+        assert blocked.all()                           # by the lower leaf or the upper one
+        np.testing.assert_array_equal(dists, 10.0)     # the caller's lengths untouched
+    with RayCaster(sc) as c:
+        hit = c.intersect(org, up)
+    assert set(hit[xy[:, 0] < 0]) <= {4, 5} and set(hit[xy[:, 0] >= 0]) <= {2, 3}

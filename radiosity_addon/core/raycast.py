@@ -262,6 +262,12 @@ class RayCaster:
                 self._since = time.perf_counter()
             self._active += 1
         t0 = time.thread_time()
+        if dd is not None:
+            # Embree writes each ray's tfar back into the distances: on the caller's own
+            # array, a query through alpha cut-outs then took the first hit's distance
+            # for the ray's length, and every shadow ray that passed one transparent
+            # leaf was unblocked (sunlight through Sponza's potted plants).
+            dd = np.array(dd, np.float32)
         try:
             res = self._embree.run(o, d, dists=dd, query=query, output=output)
         finally:
