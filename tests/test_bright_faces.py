@@ -24,12 +24,12 @@ pytestmark = pytest.mark.blender
 from cycles_ref import cycles_bake  # noqa: E402
 
 
-def _panel_over_coarse_floor(bpy):
+def _panel_over_coarse_floor(bpy, quads=8):
     sc = bpy.context.scene
     sc.world = bpy.data.worlds.new("Black")
     white = diffuse(bpy, "White", (0.8, 0.8, 0.8))
     floor = grid_mesh(bpy, "Floor", (-2, -2, 0), (4, 0, 0), (0, 4, 0), n=4, material=white)
-    grid_mesh(bpy, "Panel", (-0.2, -0.2, 0.4), (0, 0.4, 0), (0.4, 0, 0), n=8, material=white)
+    grid_mesh(bpy, "Panel", (-0.2, -0.2, 0.4), (0, 0.4, 0), (0.4, 0, 0), n=quads, material=white)
     ld = bpy.data.lights.new("Lamp", "POINT")
     ld.energy, ld.shadow_soft_size = 100.0, 0.0
     lo = bpy.data.objects.new("Lamp", ld)
@@ -38,9 +38,13 @@ def _panel_over_coarse_floor(bpy):
     return sc, floor
 
 
-def test_bright_panel_lights_a_coarse_floor_per_vertex(bpy_clean):
+@pytest.mark.parametrize("quads", [8, 2])
+def test_bright_panel_lights_a_coarse_floor_per_vertex(bpy_clean, quads):
+    """``quads`` 2: the panel itself coarse, the lamp's hot spot 3 cm under it between
+    its corners.  The light it shoots was the corners' blend: 21 % of it was missing on
+    the floor (mean 0.79); it is now the light at each shot ray's origin."""
     bpy = bpy_clean
-    sc, floor = _panel_over_coarse_floor(bpy)
+    sc, floor = _panel_over_coarse_floor(bpy, quads)
     r1 = cycles_bake(bpy, [floor], samples=2048, seed=1)["Floor"]
     r2 = cycles_bake(bpy, [floor], samples=2048, seed=2)["Floor"]
     from radiosity_addon.blender.pipeline import BakeSettings, bake
@@ -54,7 +58,7 @@ def test_bright_panel_lights_a_coarse_floor_per_vertex(bpy_clean):
     P = np.array([floor.matrix_world @ v.co for v in floor.data.vertices])
     c = int(np.argmin(np.linalg.norm(P, axis=1)))           # the vertex under the panel
     under = float(X[c].sum() / R[c].sum())
-    print(f"\n[bright faces] panel over a coarse floor: noise-corrected RMSE {err:.4f}, "
+    print(f"\n[bright faces] {quads} x {quads} panel over a coarse floor: noise-corrected RMSE {err:.4f}, "
           f"add-on/Cycles {ratio:.4f}, vertex under the panel {under:.4f}")
     assert err < 0.10, err
     assert abs(ratio - 1) < 0.03, ratio

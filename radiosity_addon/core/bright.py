@@ -28,6 +28,7 @@ import numpy as np
 
 from .bins import bincount_rows
 from .color import luminance
+from . import seeds
 from .direct import _cosine_directions
 
 #: A face side is bright when its reflected radiance is this many times the median of the
@@ -37,6 +38,9 @@ BRIGHT_FACTOR = 16.0
 #: _MIN_RAYS each).
 SHOT_RAYS = 1 << 20
 _MIN_RAYS = 16
+#: Light samples for the direct light at the shot rays' origins, in all (an origin is
+#: shared by consecutive rays of a face when there are many sources).
+SHOT_DIRECT_RAYS = 1 << 20
 #: A shot ray counts for a corner on its hat shrunk by a factor q about the vertex (a
 #: 1/q-size copy of the face's blend weight, q max(w - (1 - 1/q), 0); its area is the
 #: hat's over q^2).  The whole hat reads the mean light over the faces around the
@@ -49,7 +53,7 @@ _MIN_RAYS = 16
 #: the hat): the light from a face at distance d changes over about d.  At most
 #: KERNEL_MAX_SHRINK; a small kernel catches few rays, and the MIS weights, which
 #: follow the kernel's area, then lean on the gather.
-KERNEL_SHRINK, KERNEL_REACH, KERNEL_MAX_SHRINK = 2.0, 0.15, 16.0
+KERNEL_SHRINK, KERNEL_REACH, KERNEL_MAX_SHRINK = 2.0, 0.07, 16.0
 _CHUNK = 1 << 16
 
 
@@ -66,8 +70,10 @@ class BrightFaces:
     """
 
     def __init__(self, scene, caster, sp, tris, refl, refl_back, gather_rays, seed, meter=None,
-                 exclude=None, near_factor=0.0):
+                 exclude=None, near_factor=0.0, sources=None, face_light=None):
         self.scene, self.caster, self.sp = scene, caster, sp
+        self.sources = list(sources or [])
+        self.direct_L = None
         p2t = caster.prim_to_tri
         self.n_prim = n_prim = len(p2t)
         two_sided = refl_back is not None
@@ -76,6 +82,11 @@ class BrightFaces:
             rb = np.asarray(refl_back, np.float64)[p2t]
             L.append(rb.mean(axis=1) if rb.ndim == 3 else rb)
         L = np.vstack(L)                                   # (rows - 1, 3) per side
+        if face_light is not None:
+            # The faces' own mean light, where their corners miss it (the face a lamp
+            # hangs 3 cm under: its hot spot lies between the corners).
+            fl = np.asarray(face_light, np.float64)[:len(L)]
+            L[:len(fl)] = np.maximum(L[:len(fl)], fl)
         lum = luminance(L)
         area = np.tile(scene.area[p2t], len(L) // max(n_prim, 1))
         # The typical face: the median over the lit fronts (a huge dark ground under a
@@ -102,6 +113,12 @@ class BrightFaces:
         hat = np.bincount(sp.corner, weights=np.repeat(scene.area[tris] / 3.0, 3), minlength=len(sp))
         self.where = np.full(scene.n_triangles, -1, np.int64)    # triangle -> index in tris
         self.where[tris] = np.arange(len(tris))
+        # Each side's corner luminance: where on the face its rays leave from (see _trace).
+        corner_lum = [luminance(np.asarray(refl, np.float64)[p2t])]
+        if two_sided:
+            rb = np.asarray(refl_back, np.float64)[p2t]
+            corner_lum.append(luminance(rb) if rb.ndim == 3 else np.repeat(luminance(rb)[:, None], 3, axis=1))
+        self.corner_lum = np.vstack(corner_lum)            # (rows - 1, 3)
         self._trace(seed, meter)
         q = self._shrink(hat)
         self.hat = hat / q ** 2                       # the shrunk hat's area
@@ -110,6 +127,15 @@ class BrightFaces:
     def __bool__(self):
         return len(self.entries) > 0
 
+    def sides(self, n_triangles):
+        """((T,) bool, (T,) bool): the triangles whose front, and whose back, is shot."""
+        p2t, e = self.caster.prim_to_tri, self.entries
+        front = np.zeros(n_triangles, bool)
+        back = np.zeros(n_triangles, bool)
+        front[p2t[e[e < self.n_prim]]] = True
+        back[p2t[e[e >= self.n_prim] - self.n_prim]] = True
+        return front, back
+
     def _trace(self, seed, meter):
         """Shoot: per ray its entry (bright face side) and the (point, weight) it lands
         on, weight = blend weight x the shading normal's cosine over the face's."""
@@ -117,8 +143,16 @@ class BrightFaces:
         n_prim = self.n_prim
         owner = np.repeat(np.arange(len(e)), n)
         R = len(owner)
+        sources = self.sources
+        # The rays of a face leave from origins shared by g consecutive rays, so that the
+        # light samples at the origins stay about SHOT_DIRECT_RAYS in all.
+        g = max(1, -(-R * len(sources) // SHOT_DIRECT_RAYS)) if sources else 1
+        start = np.cumsum(n) - n
+        local = np.arange(R) - start[owner]
+        first = start[owner] + (local // g) * g           # each ray's group's first ray
+        orig = np.flatnonzero(local % g == 0)              # one origin per group
         if meter is not None:
-            meter.step("bright faces", R)
+            meter.step("bright faces", R + len(orig) * len(sources))
         rng = np.random.default_rng(seed)
         u = rng.random((R, 4))
         tri = self.caster.prim_to_tri[e % n_prim][owner]
@@ -126,8 +160,16 @@ class BrightFaces:
         tv = scene.tri_vertices[tri]
         su = np.sqrt(u[:, 0])
         bary = np.stack([1 - su, su * (1 - u[:, 1]), su * u[:, 1]], axis=1)
+        self.origin_w = np.ones(R)
+        if sources:
+            bary = self._origins_by_light(bary, owner, rng)
+        bary = bary[first]
+        if sources:
+            self.origin_w = self.origin_w[first]
         P = np.einsum("nk,nkc->nc", bary, tv)
         nrm = scene.normal[tri] * side[:, None]
+        if sources:
+            self._direct_at_origins(P, nrm, bary, tri, orig, first, seed, meter)
         d = _cosine_directions(nrm, u[:, 2], u[:, 3])
         org = P + scene.ray_epsilon(P, nrm, tri)[:, None] * nrm
         # A ray that lands nearer than its face's size (x the gather's near factor) is a
@@ -156,6 +198,52 @@ class BrightFaces:
         self.cos_ratio = np.concatenate([p[3] for p in parts])  # shading over face cosine
         self.far = np.concatenate([p[4] for p in parts])
         self.dist = np.concatenate([p[5] for p in parts])       # the ray's length
+
+    def _origins_by_light(self, bary, owner, rng):
+        """(R,3) barycentric origins drawn half uniformly, half in proportion to the blend
+        of the face's corner luminance (a corner's share: Dirichlet(2,1,1) about it), and
+        ``origin_w`` 1 / their density against uniform: near a lamp a face's light changes
+        several times across it, and the shot power, the light at each origin, varies as
+        much from ray to ray (a lamp stand 15 cm under a shade's bulb came out 9-21 %
+        off per vertex instead of 6-14 %)."""
+        cl = np.maximum(self.corner_lum[self.entries][owner], 0.0)     # (R,3)
+        tot = cl.sum(axis=1)
+        R = len(owner)
+        lin = (rng.random(R) < 0.5) & (tot > 0)
+        k = np.flatnonzero(lin)
+        if len(k):
+            c = (rng.random(len(k))[:, None] * tot[k, None] > np.cumsum(cl[k], axis=1)).sum(axis=1)
+            c = np.minimum(c, 2)
+            g = rng.exponential(size=(len(k), 3))
+            g[np.arange(len(k)), c] += rng.exponential(size=len(k))       # Gamma(2) there
+            bary = bary.copy()
+            bary[k] = g / g.sum(axis=1, keepdims=True)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lin_pdf = np.where(tot > 0, 3.0 * np.einsum("nk,nk->n", bary, cl) / np.maximum(tot, 1e-300), 1.0)
+        self.origin_w = 1.0 / (0.5 + 0.5 * lin_pdf)
+        return bary
+
+    def _direct_at_origins(self, P, nrm, bary, tri, orig, first, seed, meter):
+        """``direct_L`` (R,3): the reflected radiance of the direct light at each shot
+        ray's origin, from light samples there (one per source and origin).  The corners'
+        blend misses a lamp's hot spot between them -- a 2 x 2 panel 3 cm over a point
+        lamp read the floor below it 21 % dark -- where the light at the origins does
+        not: the face's shot power is then the light it really reflects."""
+        from .direct import direct_irradiance
+        from .reconstruct import shading_normals
+
+        scene = self.scene
+        to = tri[orig]
+        sn = shading_normals(scene, to).reshape(-1, 3, 3)
+        Ns = np.einsum("nk,nkc->nc", bary[orig], sn) * np.sign(
+            np.einsum("nc,nc->n", nrm[orig], scene.normal[to]))[:, None]
+        ln = np.linalg.norm(Ns, axis=1, keepdims=True)
+        Ns = np.where(ln > 1e-9, Ns / np.maximum(ln, 1e-30), nrm[orig])
+        E = direct_irradiance(scene, self.caster, P[orig], Ns, self.sources, samples=1,
+                              seed=seed + seeds.SHADE_BRIGHT_DIRECT - seeds.SHADE_BRIGHT,
+                              meter=meter, tris=to, geometric=nrm[orig], offset=nrm[orig])
+        grp = np.searchsorted(orig, first)
+        self.direct_L = (E * (scene.reflectance[to] / np.pi))[grp]
 
     def _shrink(self, hat):
         """(P,) each point's kernel shrink q (see KERNEL_SHRINK), and ``weight``: each
@@ -217,7 +305,9 @@ class BrightFaces:
         if len(g):
             rb = np.asarray(refl_back, np.float64)[tri[g]]
             L[g] = np.einsum("nk,nkc->nc", b[g], rb) if rb.ndim == 3 else rb
-        return L
+        if self.direct_L is not None:
+            L += self.direct_L
+        return L * self.origin_w[:, None]
 
     def irradiance(self, refl, refl_back, merged=True, bubble=None):
         """(P,3) the shot part of the points' irradiance from the bright faces, with their

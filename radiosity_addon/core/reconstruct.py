@@ -439,7 +439,8 @@ def _points_kw(kw, q):
     return kq
 
 
-def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, written=None, **kw):
+def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, written=None,
+                    pilot=None, **kw):
     """(P,3) the final gather's irradiance at the shading points ``sp``.
 
     The noise of a point's value is that of all the rays that went into it, its own and
@@ -459,6 +460,12 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
        kept; so is everything on a mesh coarser than the light's changes.
     4. the points far noisier than the rest take a new estimate (:func:`_noisiest_again`;
        only those ``written`` (P,) bool, when given: the others' values are not kept).
+    ``pilot`` (sigma, limit), each (P,): the per-ray standard deviation of the luminance
+    each point's rays read, measured by an earlier, independent pass, and the standard
+    error it may have after the filter (see _GATHER_TARGET); with it, a point takes no
+    more of its aim than brings its error under that: the dark galleries of a sunlit
+    level need few rays.  (Decided on another pass's rays, the counts do not bias this
+    one.)
     ``kw``: :func:`corner_gather`'s options (valid corners, back sides, ...).
     """
     from .direct import corner_gather
@@ -474,6 +481,11 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
     deg = np.bincount(sp.edges[near].ravel(), minlength=P)
     share = 1 + 3 * deg                                       # two rings of a mesh
     want = np.maximum(aim / share, n0)
+    if pilot is not None:
+        sigma, limit = pilot
+        with np.errstate(divide="ignore", invalid="ignore"):
+            need = np.where(limit > 0, (sigma / np.maximum(limit, 1e-300)) ** 2 / share, want)
+        want = np.clip(np.nan_to_num(need, nan=n0, posinf=np.inf), n0, want)
     level = np.clip(np.ceil(np.log2(want / n0) - 1e-9), 0, _MAX_LEVEL).astype(np.int64)
     if meter is not None:
         meter.expect(int((n0 * 2 ** level).sum()))
@@ -499,6 +511,15 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
         E = neighbour_filter(sp, E, se, near)
     return E
 
+
+#: The last gather pass's error target (filtered_gather's ``pilot``): a point's standard
+#: error after the filter at most this times the mean light of the vertex colors
+#: (reflectance x irradiance, over the points), divided by its own reflectance -- the
+#: error of its color, against the colors' mean, which is what per-vertex RMSE measures.
+_GATHER_TARGET = 0.005
+#: The same for the passes before the last (:meth:`_Shade._first_pass`), against the
+#: solve's indirect light at each point.
+_FIRST_PASS_TARGET = 0.02
 
 #: The noise rule (:func:`_noisiest_again`): a point whose expected standard error after
 #: the filter is over _NOISE_TARGET times the points' mean light takes a new estimate
@@ -1284,6 +1305,7 @@ class _Shade:
         near = (NearHits(self.lights.sources, scene, _NEAR_FACTOR)
                 if nee and _NEAR_FACTOR > 0 else None)
         rho_pi = scene.reflectance[:, None, :] / np.pi
+        pilot = None
         patch_ind = np.broadcast_to(
             (_patch_indirect(scene, self.sol) + np.asarray(self.sol.ambient, np.float64))[:, None, :],
             (scene.n_triangles, 3, 3))
@@ -1292,48 +1314,111 @@ class _Shade:
             # at the corners, indirect from the patches or the previous gather); the
             # gather rays read it, interpolated, where they land.
             refl = rho_pi * (field_dir + field_ind)
+            if bounce == 0:
+                baked = np.zeros(scene.n_triangles, bool)
+                baked[tri_ok] = True
+                # Small, very bright reflectors: shot onto the points as well (MIS), with
+                # the direct light they reflect taken at the shot rays' origins.
+                bright = BrightFaces(scene, self.caster, sp, tri_ok, refl, refl_back,
+                                     self.gather_samples * self.sets,
+                                     self.seed + seeds.SHADE_BRIGHT, meter,
+                                     exclude=self._not_shot(valid, refl_back is not None),
+                                     near_factor=_NEAR_FACTOR if near is not None else 0.0,
+                                     sources=nee, face_light=self._face_light(patch_ind))
+                # The gather's hits on them take the light at the hit as well: the two
+                # halves of the MIS pair must read the same light (the gather's corner
+                # blend of a 2 x 2 panel 3 cm over a lamp read 17 % of it short).
+                nee_front, nee_back = front_flags, back_flags
+                if bright and bright.direct_L is not None:
+                    bf, bb = bright.sides(scene.n_triangles)
+                    nee_front = front_flags | bf
+                    if back_ind is not None:
+                        nee_back = bb if back_flags is None else back_flags | bb
+                use_nee = bool(nee) and (nee_front.any() or (nee_back is not None and nee_back.any()))
             # At such hits: the lights' direct light there, plus the rest -- with the
             # face's patch-level indirect light, which, like its direct light, the
-            # corners of such a face miss.
+            # corners of a face too large for its light miss.
             hit_light = None
             if use_nee:
                 rest = field_ind.copy()
                 rest[front_flags] = patch_ind[front_flags]
-                hit_light = HitLight(nee, front_flags, rho_pi * rest, back_flags, back_ind)
-            bub = None
+                hit_light = HitLight(nee, nee_front, rho_pi * rest, nee_back, back_ind)
+            bub = bub_ind = None
             if bubble is not None:
-                bub = rho_pi[:, 0, :] * (bubble + self._indirect_bubble(patch_ind, field_ind, valid))
-            if bounce == 0:
-                baked = np.zeros(scene.n_triangles, bool)
-                baked[tri_ok] = True
-                # Small, very bright reflectors: shot onto the points as well (MIS).
-                bright = BrightFaces(scene, self.caster, sp, tri_ok, refl, refl_back,
-                                     self.gather_samples * self.sets,
-                                     self.seed + seeds.SHADE_BRIGHT, meter,
-                                     exclude=self._not_shot(front_flags, back_flags, valid,
-                                                            refl_back is not None),
-                                     near_factor=_NEAR_FACTOR if near is not None else 0.0)
+                bub_ind = rho_pi[:, 0, :] * self._indirect_bubble(patch_ind, field_ind, valid)
+                bub = rho_pi[:, 0, :] * bubble + bub_ind
+            # What the bright faces shoot besides the direct light at the origins.
+            shot = ((rho_pi * field_ind, back_ind, bub_ind) if bright and bright.direct_L is not None
+                    else (refl, refl_back, bub))
             kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
                       meter=meter, tris=sp.tri, near=near, geometric=sp.Ng,
                       reflected_bubble=bub,
-                      bright=((bright.rows, bright.k, bright.corner_table(refl, refl_back, tri_ok, bub),
+                      bright=((bright.rows, bright.k, bright.corner_table(shot[0], shot[1], tri_ok, shot[2]),
                                baked) if bright else None))
             meter.step(f"gather {bounce + 1}/{self.passes}")
             seed = self.seed + seeds.SHADE_GATHER + bounce
             if bounce < self.passes - 1:
-                # An earlier pass only feeds the next one's hits: fewer rays.
-                _, gr = corner_gather(scene, self.caster, sp.X, sp.N, refl, None,
-                                      samples=_first_pass_samples(self.gather_samples),
-                                      seed=seed, **kw)
+                # An earlier pass only feeds the next one's hits: fewer rays.  Its rays'
+                # spread tells the last pass how many each point needs.
+                gr, m2 = self._first_pass(refl, seed, kw, field_dir, field_ind)
+                pilot = self._pilot(gr, m2, field_dir)
             else:
                 gr = filtered_gather(scene, self.caster, sp, refl, self.gather_samples, seed,
-                                     written=self.written, **kw)
+                                     written=self.written, pilot=pilot, **kw)
             if bright:
-                gr = gr + bright.irradiance(refl, refl_back, bubble=bub)
+                gr = gr + bright.irradiance(shot[0], shot[1], bubble=shot[2])
             field_ind = field_ind.copy()
             field_ind[tri_ok] = sp.to_corners(gr)
             ind = smooth_corner_values(scene, field_ind, self.angle_deg)
         return ind
+
+    def _first_pass(self, refl, seed, kw, field_dir, field_ind):
+        """(gr, m2) (P,3), (P,): a gather pass before the last, whose values only the
+        next pass's hits read: _first_pass_samples rays per point, fewer where the solve's
+        indirect light is dark against the colors' mean (_FIRST_PASS_TARGET, the ray
+        spread taken as the indirect light itself): a dark point's noise there reaches
+        the colors only through the little light it sends on.  (The sunlit courtyard of a
+        262k-triangle level and its dark galleries: most points take the fewest.)"""
+        from .direct import corner_gather
+
+        sp = self.sp
+        G1 = _first_pass_samples(self.gather_samples)
+        rho = luminance(self.scene.reflectance[sp.tri])
+        direct = luminance(group_mean(sp.corner, field_dir[self.tri_ok].reshape(-1, 3), len(sp)))
+        ind = luminance(group_mean(sp.corner, field_ind[self.tri_ok].reshape(-1, 3), len(sp)))
+        level = float(np.mean(rho * (direct + ind)))
+        low = max(16, G1 // 8)
+        n = np.full(len(sp), G1, np.int64)
+        if level > 0:
+            limit = _FIRST_PASS_TARGET * level / np.maximum(rho, 1e-3)
+            need = (ind / limit) ** 2
+            # In powers of two from the fewest (one gather call each).
+            k = np.ceil(np.log2(np.maximum(need, 1.0) / low) - 1e-9)
+            n = np.minimum(low * 2 ** np.clip(k, 0, 30), G1).astype(np.int64)
+        gr = np.zeros((len(sp), 3))
+        m2 = np.zeros(len(sp))
+        if self.meter is not None:
+            self.meter.expect(int(n.sum()))
+        for c in np.unique(n):
+            q = np.flatnonzero(n == c)
+            _, g, m, _ = corner_gather(self.scene, self.caster, sp.X[q], sp.N[q], refl, None,
+                                       samples=int(c), seed=seed + int(c), moments=True,
+                                       **_points_kw(kw, q))
+            gr[q], m2[q] = g, m
+        return gr, m2
+
+    def _pilot(self, gr, m2, field_dir):
+        """(sigma, limit) per point for the last pass (filtered_gather's ``pilot``): the
+        per-ray standard deviation of the luminance the rays read, and the error each point
+        may have: _GATHER_TARGET x the mean over the points of reflectance x (direct +
+        indirect irradiance), over the point's own reflectance."""
+        sp = self.sp
+        sigma = np.sqrt(np.maximum(m2 - luminance(gr) ** 2, 0.0))
+        rho = luminance(self.scene.reflectance[sp.tri])
+        direct = group_mean(sp.corner, field_dir[self.tri_ok].reshape(-1, 3), len(sp))
+        level = float(np.mean(rho * luminance(direct + gr)))
+        limit = _GATHER_TARGET * level / np.maximum(rho, 1e-3)
+        return sigma, limit
 
     def _indirect_bubble(self, patch_ind, field_ind, valid):
         """(T,3) the bubble 27 u v w whose height makes the mean over each baked face of
@@ -1352,19 +1437,25 @@ class _Shade:
             out[~valid.all(axis=1)] = 0.0
         return out
 
-    def _not_shot(self, front_flags, back_flags, valid, two_sided):
+    def _not_shot(self, valid, two_sided):
         """(rows,) bool per face side (fronts, then backs): those not to shoot from, whose
-        gather hits read something else than the corners' blend (the light at the hit on
-        faces too large for it, a blend of only some corners where one is buried)."""
+        gather hits read a blend of only some corners (one is buried).  (Faces too large
+        for their light are shot: the shot takes the direct light at its origins, as the
+        gather's hits on them do.)"""
         p2t = self.caster.prim_to_tri
-        front = np.asarray(front_flags, bool)[p2t]
-        if valid is not None:
-            front = front | ~valid[p2t].all(axis=1)
+        front = np.zeros(len(p2t), bool) if valid is None else ~valid[p2t].all(axis=1)
         if not two_sided:
             return front
-        back = (np.zeros(len(p2t), bool) if back_flags is None
-                else np.asarray(back_flags, bool)[p2t])
-        return np.concatenate([front, back])
+        return np.concatenate([front, np.zeros(len(p2t), bool)])
+
+    def _face_light(self, patch_ind):
+        """(n_prim, 3) each front's reflected radiance from its patch-level light (the
+        solve's), for choosing the bright faces: a face whose corners miss its light."""
+        sol = self.sol
+        if sol.irradiance_direct is None:
+            return None
+        rho_pi = self.scene.reflectance / np.pi
+        return (rho_pi * (sol.irradiance_direct + patch_ind[:, 0, :]))[self.caster.prim_to_tri]
 
 
 def _press_contact_corners(scene, tri_ok, rho_d, L):

@@ -37,6 +37,8 @@ GATHER_LEVEL = 1000003
 GATHER_NOISY = 2000003
 #: The rays shot from the bright faces onto the shading points (core.bright).
 SHADE_BRIGHT = 179424691
+#: Light samples at those rays' origins (the direct light the bright faces reflect).
+SHADE_BRIGHT_DIRECT = 179424697
 #: Light samples at the corners of the back sides (two-sided scenes).
 SHADE_BACK_DIRECT = 179424673
 #: Next-event estimation at gather hits: the seed + HIT_LIGHT_CHUNK * chunk + 1.
