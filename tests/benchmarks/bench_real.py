@@ -61,7 +61,8 @@ SCENES = {"a": "cornell_blocks_n16", "b": "interior", "c": "statue", "d": "corne
 #: takes one to two minutes on 2 cores; BENCH_REAL_SAMPLES overrides them all.
 SAMPLES = {"cornell_blocks_n16": 2048, "cornell_blocks_n16_welded": 2048, "interior": 4096,
            "statue": 1024, "cornell_coarse": 8192, "cornell_blocks_n16_welded_flat": 2048,
-           "cornell_coarse_smooth": 8192}
+           "cornell_coarse_smooth": 8192, "sponza": 128,
+           "sponza_normalmaps": 128}
 SEEDS = (1, 2)
 #: part of every reference's cache key (with the geometry, lights, samples, seed and
 #: Blender version): bump it to drop every cached reference
@@ -85,7 +86,8 @@ def targets():
 
 
 #: vertex classes whose Cycles reference is an artefact, left out of the second total
-REFERENCE_ARTEFACTS = ("decal coplanar with a top", "top under the coplanar decal")
+REFERENCE_ARTEFACTS = ("decal coplanar with a top", "top under the coplanar decal",
+                       scenes.TRANSPARENT_CORNERS)
 
 
 def geometry_key(obs, samples, seed):
@@ -254,8 +256,9 @@ def print_scene(r):
           f"{100 * t['noise']:.2f}% at {r['cycles_samples']} samples)")
     c = r.get("total_without_artefacts")
     if c:
-        print(f"   without the {' and the '.join(REFERENCE_ARTEFACTS)} (Cycles bakes them 0, an artefact of coplanar faces): "
-              f"RMSE {fmt_pct(c['rmse']).strip()}  mean ratio {c['ratio']:.3f}")
+        present = [k for k in REFERENCE_ARTEFACTS if k in r["classes"]]
+        print(f"   without the vertices where Cycles' bake is an artefact ({'; '.join(present)}: "
+              f"Cycles bakes them 0): RMSE {fmt_pct(c['rmse']).strip()}  mean ratio {c['ratio']:.3f}")
     print(f"   add-on {r['addon_wall_seconds']:.1f} s wall (report {r['addon_report_seconds'] or 0:.1f} s)"
           f"  |  Cycles {cyc}")
     if r["missing_objects"]:

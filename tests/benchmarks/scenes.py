@@ -28,6 +28,13 @@ Scenes (NAME):
     (pillars, arches, friezes, gallery slabs), curtains, vases, planters, statues, a
     roof rim; ~100 objects; grids that do not follow the objects; sun + sky.
 
+``sponza`` / ``sponza_normalmaps``  (f) The real Crytek Sponza (262,267 triangles, 25
+    materials, alpha-masked plants and chains), imported from glTF as a user does, one
+    object per material, under a sun and a sky color; not in the repository: read from
+    $SPONZA_GLTF (default ~/.cache/radiosity-bench/sponza/Sponza.gltf; KhronosGroup
+    glTF-Sample-Models 2.0/Sponza/glTF, CC BY 3.0, Frank Meinl / Crytek).  ``sponza``
+    unlinks the normal maps (the add-on does not read them), ``_normalmaps`` keeps them.
+
 Next to each ``NAME.blend`` a ``NAME.labels.json`` lists vertex classes the benches
 report separately ({"classes": {class: {object: [vertex index, ...]}}, "version": ...});
 a scene is rebuilt when its labels file is missing or from an older builder version.
@@ -716,6 +723,89 @@ def make_atrium(path, d):
 ATRIUM_DETAIL = {"atrium_250k": 1.1, "atrium_1m": 2.26}
 
 
+# ------------------------------------------------------------------ (f) Crytek Sponza
+#: Where the real Crytek Sponza is read from (glTF 2.0: Sponza.gltf + Sponza.bin + its
+#: textures, as in KhronosGroup/glTF-Sample-Models 2.0/Sponza/glTF; Frank Meinl / Crytek,
+#: modified by Morgan McGuire, PBR textures by Alexandre Pestana, CC BY 3.0).  Not in the
+#: repository (51 MB); $SPONZA_GLTF overrides the path.
+SPONZA_GLTF = os.environ.get("SPONZA_GLTF", os.path.expanduser("~/.cache/radiosity-bench/sponza/Sponza.gltf"))
+
+
+def make_sponza(path, src=None, normal_maps=False):
+    """The real Crytek Sponza as a user imports it (File > Import > glTF 2.0, the
+    importer's defaults: Principled BSDFs with their textures, alpha-masked foliage and
+    chains, split seams), under one sun through the courtyard and a sky color, its
+    normal maps unlinked (``sponza``; ``sponza_normalmaps`` keeps them); the
+    imported objects scaled by 2 and the scale left unapplied."""
+    src = src or SPONZA_GLTF
+    if not os.path.exists(src):
+        raise FileNotFoundError(
+            f"{src}: the Crytek Sponza glTF is not here. Get Sponza.gltf, Sponza.bin and the "
+            "textures from KhronosGroup/glTF-Sample-Models (2.0/Sponza/glTF) into that folder, "
+            "or set SPONZA_GLTF.")
+    sc = new_scene("Sponza")
+    import addon_utils
+
+    addon_utils.enable("io_scene_gltf2", default_set=True)
+    bpy.ops.import_scene.gltf(filepath=src)
+    # One object per material, as a level is usually split (the importer makes one mesh
+    # of the glTF's 103 primitives).
+    ob = next(o for o in sc.objects if o.type == "MESH")
+    bpy.context.view_layer.objects.active = ob
+    ob.select_set(True)
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.mesh.separate(type="MATERIAL")
+    bpy.ops.object.mode_set(mode="OBJECT")
+    if not normal_maps:
+        # The add-on does not read normal maps (a vertex holds one value, a normal map
+        # changes the shading from texel to texel); Cycles' vertex bake reads the one at
+        # the vertex's texel: a roof vertex came out 3x darker with it than without.
+        for mat in bpy.data.materials:
+            for node in (mat.node_tree.nodes if mat.node_tree else []):
+                if node.bl_idname == "ShaderNodeBsdfPrincipled":
+                    for link in list(node.inputs["Normal"].links):
+                        mat.node_tree.links.remove(link)
+    set_world(sc, (0.45, 0.55, 0.7), 1.0)
+    sun_lamp(sc, 5.0, 62.0, 75.0, angle_deg=0.5)
+    save(path, {TRANSPARENT_CORNERS: _transparent_corner_vertices(sc)}, {"source": src})
+
+
+#: Vertices of alpha cut-outs (leaves, chains) with a corner on a transparent texel:
+#: Cycles' bake there is alpha x the light (0 where the leaf card is transparent), the
+#: add-on's the light on the leaf (the visible part of the card is lit between them).
+TRANSPARENT_CORNERS = "alpha cut-out, transparent at a corner"
+
+
+def _transparent_corner_vertices(sc):
+    """{object: [vertex index]}: the vertices with a corner whose alpha is below 0.5
+    (read as the add-on reads the cut-out: its export's alpha at the corner)."""
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    from radiosity_addon.blender.export import export_scene
+
+    scene, emap = export_scene(bpy.context.evaluated_depsgraph_get(), view_layer=bpy.context.view_layer)
+    out = {}
+    if scene.alpha is None:
+        return out
+    tested = np.flatnonzero(scene.alpha.tested)
+    if not len(tested):
+        return out
+    t3 = np.repeat(tested, 3)
+    a = scene.alpha.lookup(t3, np.tile([0.0, 1.0, 0.0], len(tested)), np.tile([0.0, 0.0, 1.0], len(tested)))
+    loops = emap.tri_loops[tested].ravel()
+    obj = emap.tri_object[t3]
+    for k in np.unique(obj):
+        ob = bpy.data.objects[emap.objects[k].name]
+        vi = np.empty(len(ob.data.loops), np.int64)
+        ob.data.loops.foreach_get("vertex_index", vi)
+        m = (obj == k) & (a < 0.5)
+        if m.any():
+            out[ob.name] = sorted(set(int(v) for v in vi[loops[m]]))
+    return out
+
+
 def build(name, out=DEFAULT_OUT):
     """Build scene ``name`` into ``out``; return the .blend path."""
     path = os.path.join(out, name + ".blend")
@@ -736,6 +826,8 @@ def build(name, out=DEFAULT_OUT):
         make_interior(path)
     elif name == "statue":
         make_statue(path)
+    elif name in ("sponza", "sponza_normalmaps"):
+        make_sponza(path, normal_maps=name.endswith("normalmaps"))
     elif name in ATRIUM_DETAIL:
         make_atrium(path, ATRIUM_DETAIL[name])
     else:
