@@ -106,3 +106,33 @@ def test_shadow_ray_through_a_transparent_leaf_is_blocked_by_the_next():
     with RayCaster(sc) as c:
         hit = c.intersect(org, up)
     assert set(hit[xy[:, 0] < 0]) <= {4, 5} and set(hit[xy[:, 0] >= 0]) <= {2, 3}
+
+
+def test_a_scene_of_cut_outs_only_and_the_nearest_hit_across_both_scenes():
+    """The cut-outs are traced in an Embree scene of their own: a scene with no opaque
+    triangle still hits its opaque texels, and a ray meets whichever is nearer, an
+    opaque triangle or a cut-out's opaque texel."""
+    sc = scene_with_leaf(lambda x, y: np.where(x < 0, 0.0, 1.0))
+    n = 1000
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-0.95, 0.95, (n, 2))
+    down = np.tile([0.0, 0.0, -1.0], (n, 1))
+    org = np.column_stack([xy, np.full(n, 2.0)])
+    with RayCaster(sc) as c:
+        hit = c.intersect(org, down)
+        blocked = c.occluded(org, down, np.full(n, 1.5))      # ends between leaf and floor
+    np.testing.assert_array_equal(np.isin(hit, [2, 3]), xy[:, 0] >= 0)
+    np.testing.assert_array_equal(np.isin(hit, [0, 1]), xy[:, 0] < 0)
+    np.testing.assert_array_equal(blocked, xy[:, 0] >= 0)
+    # Every triangle a cut-out (the floor fully opaque): the same hits.
+    V, T = sc.vertices, sc.triangles
+    tri_v = sc.tri_vertices
+
+    def lookup(tri, u, v):
+        p = (1 - u - v)[:, None] * tri_v[tri, 0] + u[:, None] * tri_v[tri, 1] + v[:, None] * tri_v[tri, 2]
+        return np.where((p[:, 2] > 0.5) & (p[:, 0] < 0), 0.0, 1.0)
+    all_cut = PatchScene(V, T, np.full((4, 3), 0.5), np.zeros((4, 3)),
+                         alpha=AlphaCutout([True] * 4, lookup))
+    with RayCaster(all_cut, threads=1) as c:
+        np.testing.assert_array_equal(c.intersect(org, down), hit)
+        np.testing.assert_array_equal(c.occluded(org, down, np.full(n, 1.5)), blocked)

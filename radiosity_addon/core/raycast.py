@@ -125,6 +125,15 @@ class RayCaster:
         rtcore_scene, TriangleMesh = _import_embree()
         self.scene = scene
         self.prim_to_tri = np.flatnonzero(scene.valid).astype(np.int64)
+        # Alpha cut-outs: their triangles last, in an Embree scene of their own (below).
+        tested_tri = None
+        if scene.alpha is not None and len(self.prim_to_tri):
+            tested_tri = np.asarray(scene.alpha.tested, bool)
+            t = tested_tri[self.prim_to_tri]
+            if t.any():
+                self.prim_to_tri = np.concatenate([self.prim_to_tri[~t], self.prim_to_tri[t]])
+            else:
+                tested_tri = None
         self.normal32 = scene.normal.astype(np.float32)
         self.prim_normal = self.normal32[self.prim_to_tri]
         self.threads = max(1, int(threads or os.cpu_count() or 1))
@@ -137,28 +146,37 @@ class RayCaster:
         self._embree = rtcore_scene.EmbreeScene()
         self.seconds = time.thread_time() - t0
         self.wall_seconds = time.perf_counter() - w0
+        # The opaque primitives (all, without cut-outs) and the alpha-tested ones.
+        self._n_opaque = len(self.prim_to_tri)
+        if tested_tri is not None:
+            self._n_opaque = int(np.count_nonzero(~tested_tri[self.prim_to_tri]))
+        self._mesh = self._alpha_mesh = None
+        self._embree_alpha = None
+        self._empty = True
         if len(self.prim_to_tri):
             # Indexed (shared vertices): embreex copies them element by element, so this
             # is twice as fast as three vertices per triangle.
             verts = np.ascontiguousarray(scene.vertices, np.float32)
-            idx = np.ascontiguousarray(scene.triangles[self.prim_to_tri], np.int32)
             w0, t0 = time.perf_counter(), time.thread_time()
-            self._mesh = TriangleMesh(self._embree, verts, idx)
+            if self._n_opaque:
+                idx = np.ascontiguousarray(scene.triangles[self.prim_to_tri[:self._n_opaque]], np.int32)
+                self._mesh = TriangleMesh(self._embree, verts, idx)
+            if tested_tri is not None:
+                self._embree_alpha = rtcore_scene.EmbreeScene()
+                idx = np.ascontiguousarray(scene.triangles[self.prim_to_tri[self._n_opaque:]], np.int32)
+                self._alpha_mesh = TriangleMesh(self._embree_alpha, verts, idx)
             self.seconds += time.thread_time() - t0
             self.wall_seconds += time.perf_counter() - w0
-        else:
-            self._mesh = None
+            self._empty = False
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self._tracer = None
         # Alpha cut-outs: Embree primitive -> tested; None when the scene has none (then
         # every query is the plain Embree call).
         self._alpha = scene.alpha
         self._prim_tested = None
-        if self._alpha is not None and len(self.prim_to_tri):
-            tested = self._alpha.tested[self.prim_to_tri]
-            if tested.any():
-                self._prim_tested = tested
-                self._eps = float(scene.ray_epsilon())
+        if tested_tri is not None:
+            self._prim_tested = tested_tri[self.prim_to_tri]
+            self._eps = float(scene.ray_epsilon())
 
     def close(self):
         for pool in (self._pool, self._tracer):
@@ -179,7 +197,7 @@ class RayCaster:
             return np.zeros(0, np.int32)
         o, d = _rays(origins), _rays(directions)
         dd = None if dists is None else np.ascontiguousarray(dists, dtype=np.float32)
-        if self._mesh is None:
+        if self._empty:
             out = np.full(n, -1, np.int32)
         elif serial or self._pool is None or n < 2 * _MIN_RAYS_PER_THREAD:
             out = self._traced(o, d, dd, query)
@@ -202,60 +220,93 @@ class RayCaster:
         return self._embree_call(o, d, dd, query, output)
 
     def _traced_alpha(self, o, d, dd, query, output):
-        """A query through alpha-tested triangles: a ray that hits one passes it with
-        probability 1 - alpha and goes on from just behind the hit (``occluded``: within
-        what is left of its distance).  Same results as ``_embree_call``."""
-        res = self._embree_call(o, d, dd, "INTERSECT", output=1)
-        prim = np.array(res["primID"], np.int64)
-        u = np.array(res["u"], np.float32)
-        v = np.array(res["v"], np.float32)
-        tfar = np.array(res["tfar"], np.float64)
-        tested = self._prim_tested
-        hit = np.flatnonzero(prim >= 0)
-        sel = hit[tested[prim[hit]]]               # rays whose first hit is alpha-tested
-        if len(sel):
-            # Work on those rays only: their origins move past each transparent hit.
-            o_sel = np.ascontiguousarray(o[sel], np.float32)
-            d_sel = np.ascontiguousarray(d[sel], np.float32)
-            cur = o_sel.copy()
-            rem = None if dd is None else np.asarray(dd, np.float64)[sel]
-            inv_len = 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->i", d_sel, d_sel, dtype=np.float64)), 1e-30)
-            p_s, u_s, v_s, t_s = prim[sel], u[sel], v[sel], tfar[sel]
-            active = np.arange(len(sel))
-            for k in range(MAX_ALPHA_PASSES):
-                alpha = np.clip(self._alpha.lookup(self.prim_to_tri[p_s[active]], u_s[active], v_s[active]),
-                                0.0, 1.0)
-                idx = active[_uniform(o_sel[active], d_sel[active], p_s[active], k) >= alpha]
-                if not len(idx):
-                    break
-                step = t_s[idx] + self._eps * inv_len[idx]
-                cur[idx] += d_sel[idx] * step[:, None].astype(np.float32)
-                sub_dd = None
-                if rem is not None:
-                    rem[idx] -= step
-                    left = rem[idx] > 0
-                    p_s[idx[~left]] = -1
-                    idx = idx[left]
-                    sub_dd = rem[idx]
-                    if not len(idx):
-                        break
-                sub = self._embree_call(cur[idx], d_sel[idx], sub_dd, "INTERSECT", output=1)
-                p_s[idx] = sub["primID"]
-                u_s[idx] = sub["u"]
-                v_s[idx] = sub["v"]
-                t_s[idx] = sub["tfar"]
-                h = idx[p_s[idx] >= 0]
-                active = h[tested[p_s[h]]]
-                if not len(active):
-                    break
-            prim[sel], u[sel], v[sel], tfar[sel] = p_s, u_s, v_s, t_s
+        """A query through alpha-tested triangles: the opaque scene first (an occlusion
+        test is then Embree's any-hit query), then the cut-outs' own small scene, up to
+        the opaque hit: a ray that hits a cut-out passes it with probability 1 - alpha
+        and goes on from just behind the hit.  Same results as ``_embree_call``.  (One
+        scene of all triangles took every shadow ray through a closest-hit query and
+        every pass of the walk through the whole level.)"""
+        n = len(o)
+        far = np.full(n, np.inf) if dd is None else np.asarray(dd, np.float64).copy()
+        if query == "OCCLUDED" and not output:
+            blocked = np.zeros(n, bool)
+            if self._mesh is not None:
+                blocked = np.asarray(self._embree_call(o, d, dd, "OCCLUDED")) != -1
+            rest = np.flatnonzero(~blocked)
+            if len(rest):
+                blocked[rest] = self._alpha_walk(o[rest], d[rest], far[rest])[0] >= 0
+            return np.where(blocked, 0, -1).astype(np.int32)
+        if self._mesh is not None:
+            res = self._embree_call(o, d, dd, "INTERSECT", output=1)
+            prim = np.array(res["primID"], np.int64)
+            u = np.array(res["u"], np.float32)
+            v = np.array(res["v"], np.float32)
+            tfar = np.array(res["tfar"], np.float64)
+        else:
+            prim = np.full(n, -1, np.int64)
+            u = np.zeros(n, np.float32)
+            v = np.zeros(n, np.float32)
+            tfar = far.copy()
+        limit = np.where(prim >= 0, tfar, far)
+        pa, ua, va, ta = self._alpha_walk(o, d, limit)
+        take = pa >= 0
+        prim[take], u[take], v[take], tfar[take] = pa[take], ua[take], va[take], ta[take]
         if query == "OCCLUDED":
             return np.where(prim >= 0, 0, -1).astype(np.int32)
         if output:
             return {"primID": prim.astype(np.int32), "u": u, "v": v, "tfar": tfar.astype(np.float32)}
         return prim.astype(np.int32)
 
-    def _embree_call(self, o, d, dd, query, output=0):
+    def _alpha_walk(self, o, d, limit):
+        """(prim, u, v, t) per ray: the first cut-out hit nearer than ``limit`` that the
+        ray does not pass (-1: none), in the global numbering, t from ``o``."""
+        n = len(o)
+        prim = np.full(n, -1, np.int64)
+        u = np.zeros(n, np.float32)
+        v = np.zeros(n, np.float32)
+        t = np.zeros(n, np.float64)
+        if n == 0 or self._alpha_mesh is None:
+            return prim, u, v, t
+        o32 = np.ascontiguousarray(o, np.float32)
+        d32 = np.ascontiguousarray(d, np.float32)
+        cur = o32.copy()
+        inv_len = 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->i", d32, d32, dtype=np.float64)), 1e-30)
+        done = np.zeros(n, np.float64)                  # the distance walked so far
+        active = np.flatnonzero(limit > 0)
+        for k in range(MAX_ALPHA_PASSES + 1):
+            if not len(active):
+                break
+            rem = limit[active] - done[active]
+            dd = np.where(np.isfinite(rem), rem, 3.0e38).astype(np.float32)
+            res = self._embree_alpha_call(cur[active], d32[active], dd)
+            pk = np.asarray(res["primID"], np.int64)
+            h = pk >= 0
+            active, pk = active[h], pk[h] + self._n_opaque
+            if not len(active):
+                break
+            uk = np.asarray(res["u"], np.float32)[h]
+            vk = np.asarray(res["v"], np.float32)[h]
+            tk = np.asarray(res["tfar"], np.float64)[h]
+            alpha = np.clip(self._alpha.lookup(self.prim_to_tri[pk], uk, vk), 0.0, 1.0)
+            passes = _uniform(o32[active], d32[active], pk, k) >= alpha
+            if k == MAX_ALPHA_PASSES:
+                passes[:] = False
+            stop = ~passes
+            s_ = active[stop]
+            prim[s_], u[s_], v[s_] = pk[stop], uk[stop], vk[stop]
+            t[s_] = done[s_] + tk[stop]
+            go = active[passes]
+            step = tk[passes] + self._eps * inv_len[go]
+            cur[go] += d32[go] * step[:, None].astype(np.float32)
+            done[go] += step
+            active = go[done[go] < limit[go]]
+        return prim, u, v, t
+
+    def _embree_alpha_call(self, o, d, dd):
+        """One closest-hit query on the cut-outs' scene (counted like _embree_call)."""
+        return self._embree_call(o, d, dd, "INTERSECT", output=1, scene=self._embree_alpha)
+
+    def _embree_call(self, o, d, dd, query, output=0, scene=None):
         """One embreex call on this thread, its CPU time, wall-clock cover and rays counted."""
         with self._lock:
             if not self._active:
@@ -269,7 +320,7 @@ class RayCaster:
             # leaf was unblocked (sunlight through Sponza's potted plants).
             dd = np.array(dd, np.float32)
         try:
-            res = self._embree.run(o, d, dists=dd, query=query, output=output)
+            res = (scene or self._embree).run(o, d, dists=dd, query=query, output=output)
         finally:
             dt = time.thread_time() - t0
             with self._lock:
@@ -285,7 +336,7 @@ class RayCaster:
         threads, while the caller, the remaining thread, goes on; returns an object with
         ``done()`` and ``result()`` (the primitive ids).  With one thread it traces now."""
         o, d = _rays(origins), _rays(directions)
-        if self.threads < 2 or self._mesh is None or len(o) == 0:
+        if self.threads < 2 or self._empty or len(o) == 0:
             return _Done(self._run(o, d, None, "INTERSECT", serial=True))
         if self._tracer is None:
             self._tracer = ThreadPoolExecutor(self.threads - 1)
@@ -311,7 +362,7 @@ class RayCaster:
         numbering (``prim_to_tri[id]`` is the PatchScene triangle); the hit point is
         (1-u-v) p0 + u p1 + v p2 of that triangle."""
         n = len(origins)
-        if n == 0 or self._mesh is None:
+        if n == 0 or self._empty:
             return np.full(n, -1, np.int32), np.zeros(n, np.float32), np.zeros(n, np.float32)
         res = self._traced(_rays(origins), _rays(directions), None, "INTERSECT", output=1)
         return np.asarray(res["primID"]), np.asarray(res["u"]), np.asarray(res["v"])
