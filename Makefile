@@ -101,7 +101,7 @@ fuzz: venv
 SCENES  ?= a,b,c,d
 JSON    ?=
 bench-real: venv
-	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_real.py --scenes $(SCENES) $(if $(JSON),--json $(JSON))
+	RSCENES=$(RSCENES) nice -n 10 $(PY) tests/benchmarks/bench_real.py --scenes $(SCENES) $(if $(JSON),--json $(JSON)) $(if $(LIGHT),--light)
 
 # Direct and indirect light per object against Cycles, apart (which half of the light is
 # off): SPLIT="cornell_blocks_n8 cornell_blocks_n8_drop50" by default.

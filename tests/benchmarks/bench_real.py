@@ -87,7 +87,7 @@ def targets():
 
 #: vertex classes whose Cycles reference is an artefact, left out of the second total
 REFERENCE_ARTEFACTS = ("decal coplanar with a top", "top under the coplanar decal",
-                       scenes.TRANSPARENT_CORNERS)
+                       scenes.TRANSPARENT_CORNERS, scenes.METAL)
 
 
 def geometry_key(obs, samples, seed):
@@ -112,21 +112,25 @@ def geometry_key(obs, samples, seed):
     return h.hexdigest()[:16]
 
 
-def reference(path, name, samples):
-    """{seed: ({object: (N,3)}, seconds)} for both seeds, cached."""
+def reference(path, name, samples, light=False):
+    """{seed: ({object: (N,3)}, seconds)} for both seeds, cached.  ``light``: the light
+    alone (Cycles' Diffuse bake, direct + indirect without its color: the irradiance / pi
+    that the add-on's ``--content light`` writes)."""
     bpy.ops.wm.open_mainfile(filepath=path)
     obs = targets()
     os.makedirs(CACHE, exist_ok=True)
     out = {}
     for seed in SEEDS:
-        f = os.path.join(CACHE, f"real_{name}_{geometry_key(obs, samples, seed)}.npz")
+        tag = f"{name}_light" if light else name
+        f = os.path.join(CACHE, f"real_{tag}_{geometry_key(obs, samples, seed)}.npz")
         if os.path.exists(f):
             z = np.load(f, allow_pickle=False)
             names = [str(s) for s in z["names"]]
             out[seed] = ({n: z[f"o{i}"] for i, n in enumerate(names)}, float(z["seconds"]), True)
             continue
         t = []
-        ref = cycles_bake(bpy, obs, samples=samples, seed=seed, timing=t)
+        kw = dict(bake_type="DIFFUSE", pass_filter={"DIRECT", "INDIRECT"}) if light else {}
+        ref = cycles_bake(bpy, obs, samples=samples, seed=seed, timing=t, **kw)
         names = list(ref)
         np.savez_compressed(f, names=np.array(names), seconds=t[0],
                             **{f"o{i}": ref[n] for i, n in enumerate(names)})
@@ -134,11 +138,12 @@ def reference(path, name, samples):
     return out
 
 
-def addon_bake(path, name, workdir):
+def addon_bake(path, name, workdir, light=False):
     outb = os.path.join(workdir, name + "_baked.blend")
     rep = os.path.join(workdir, name + "_report.json")
-    cmd = [sys.executable, "-m", "radiosity_addon.cli", path, "-o", outb, "--domain", "point",
-           "--report", rep, "--quiet"] + os.environ.get("BENCH_REAL_ARGS", "").split()
+    cmd = ([sys.executable, "-m", "radiosity_addon.cli", path, "-o", outb, "--domain", "point",
+            "--report", rep, "--quiet"] + (["--content", "light"] if light else [])
+           + os.environ.get("BENCH_REAL_ARGS", "").split())
     t0 = time.perf_counter()
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -173,13 +178,13 @@ def measure(X, R1, R2):
             "mean_x": float(X.mean()), "mean_ref": mr, "values": int(X.size)}
 
 
-def run_scene(key, name, workdir, samples_override=None):
+def run_scene(key, name, workdir, samples_override=None, light=False):
     path = scenes.ensure(name)
     meta = scenes.load_labels(path)
     samples = samples_override or SAMPLES.get(name, 1024)
-    refs = reference(path, name, samples)
+    refs = reference(path, name, samples, light)
     (R1d, t1, c1), (R2d, t2, c2) = refs[SEEDS[0]], refs[SEEDS[1]]
-    X, wall, report = addon_bake(path, name, workdir)
+    X, wall, report = addon_bake(path, name, workdir, light)
     names = [n for n in R1d if n in X]
     missing = sorted(set(R1d) - set(X))
     bad_domain = [n for n in names if X[n][0].shape != R1d[n].shape]
@@ -234,7 +239,7 @@ def run_scene(key, name, workdir, samples_override=None):
                         "x": [round(float(v), 4) for v in Xs[n][j]],
                         "ref": [round(float(v), 4) for v in 0.5 * (R1d[n][j] + R2d[n][j])]})
     phases = {k: v for k, v in report.items() if k.endswith("_seconds") or k == "phases"}
-    return {"key": key, "scene": name, "blend": path, "triangles": meta.get("triangles"),
+    return {"key": key, "scene": name + (" (light only)" if light else ""), "blend": path, "triangles": meta.get("triangles"),
             "vertices": int(sum(len(Xs[n]) for n in names)), "objects": len(names),
             "missing_objects": missing, "cycles_samples": samples,
             "cycles_seconds": [t1, t2], "cycles_cached": [c1, c2],
@@ -257,8 +262,8 @@ def print_scene(r):
     c = r.get("total_without_artefacts")
     if c:
         present = [k for k in REFERENCE_ARTEFACTS if k in r["classes"]]
-        print(f"   without the vertices where Cycles' bake is an artefact ({'; '.join(present)}: "
-              f"Cycles bakes them 0): RMSE {fmt_pct(c['rmse']).strip()}  mean ratio {c['ratio']:.3f}")
+        print(f"   without the vertices where Cycles' bake is an artefact or not comparable ({'; '.join(present)}): "
+              f"RMSE {fmt_pct(c['rmse']).strip()}  mean ratio {c['ratio']:.3f}")
     print(f"   add-on {r['addon_wall_seconds']:.1f} s wall (report {r['addon_report_seconds'] or 0:.1f} s)"
           f"  |  Cycles {cyc}")
     if r["missing_objects"]:
@@ -292,6 +297,10 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=int(os.environ.get("BENCH_REAL_SAMPLES", "0")) or None,
                     help="Cycles samples per reference bake (default: per scene)")
     ap.add_argument("--keep", metavar="DIR", help="keep the baked files and reports here")
+    ap.add_argument("--light", action="store_true",
+                    help="compare the light alone (add-on --content light against Cycles' Diffuse "
+                         "bake without its color): the light transport, without the albedo at the "
+                         "vertices (Cycles reads each texture at its own sample point)")
     a = ap.parse_args(argv)
     keys = [k.strip() for k in a.scenes.split(",") if k.strip()]
     print(f"bench-real: add-on CLI at default settings vs two Cycles seeds, per vertex; Blender "
@@ -302,7 +311,7 @@ def main(argv=None):
     os.makedirs(workdir, exist_ok=True)
     for k in keys:
         name = SCENES.get(k, k)
-        r = run_scene(k, name, workdir, a.samples)
+        r = run_scene(k, name, workdir, a.samples, a.light)
         print_scene(r)
         results.append(r)
     print(f"\nsummary (load average {os.getloadavg()[0]:.1f})")

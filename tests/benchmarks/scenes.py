@@ -768,7 +768,63 @@ def make_sponza(path, src=None, normal_maps=False):
                         mat.node_tree.links.remove(link)
     set_world(sc, (0.45, 0.55, 0.7), 1.0)
     sun_lamp(sc, 5.0, 62.0, 75.0, angle_deg=0.5)
-    save(path, {TRANSPARENT_CORNERS: _transparent_corner_vertices(sc)}, {"source": src})
+    save(path, {TRANSPARENT_CORNERS: _transparent_corner_vertices(sc), METAL: _metal_vertices(sc)},
+         {"source": src})
+
+
+#: Vertices of metal (Metallic >= 0.5 at a corner): Cycles' Diffuse bake, the light alone,
+#: is 0 there; the add-on's --content light writes the light (its full colors are dark).
+METAL = "metal (no diffuse light in Cycles' bake)"
+
+
+def _metal_vertices(sc):
+    """{object: [vertex index]}: the vertices with a corner whose Principled BSDF's
+    Metallic (a constant, or an image channel through Separate Color) is at least 0.5
+    (the texel nearest the corner's UV)."""
+    out = {}
+    for ob in sc.objects:
+        if ob.type != "MESH" or not ob.data.uv_layers:
+            continue
+        me = ob.data
+        mi = np.empty(len(me.polygons), np.int64)
+        me.polygons.foreach_get("material_index", mi)
+        start = np.empty(len(me.polygons), np.int64)
+        me.polygons.foreach_get("loop_start", start)
+        total = np.empty(len(me.polygons), np.int64)
+        me.polygons.foreach_get("loop_total", total)
+        loop_mat = np.repeat(mi, total)
+        uv = np.empty(len(me.loops) * 2, np.float32)
+        me.uv_layers.active.data.foreach_get("uv", uv)
+        uv = uv.reshape(-1, 2)
+        vi = np.empty(len(me.loops), np.int64)
+        me.loops.foreach_get("vertex_index", vi)
+        metal = np.zeros(len(me.loops), bool)
+        for k, slot in enumerate(ob.material_slots):
+            m = slot.material
+            p = m.node_tree.nodes.get("Principled BSDF") if m and m.node_tree else None
+            if p is None:
+                continue
+            sock = p.inputs["Metallic"]
+            sel = loop_mat == k
+            if not sock.is_linked:
+                metal[sel] = sock.default_value >= 0.5
+                continue
+            node = sock.links[0].from_node
+            chan = {"Red": 0, "Green": 1, "Blue": 2}.get(sock.links[0].from_socket.name)
+            if node.bl_idname != "ShaderNodeSeparateColor" or chan is None or not node.inputs[0].is_linked:
+                continue
+            tex = node.inputs[0].links[0].from_node
+            if tex.bl_idname != "ShaderNodeTexImage" or tex.image is None:
+                continue
+            img = tex.image
+            w, h = img.size
+            px = np.array(img.pixels[:], np.float32).reshape(h, w, -1)
+            x = np.floor(uv[sel, 0] % 1.0 * w).astype(np.int64) % w
+            y = np.floor(uv[sel, 1] % 1.0 * h).astype(np.int64) % h
+            metal[sel] = px[y, x, chan] >= 0.5
+        if metal.any():
+            out[ob.name] = sorted(set(int(v) for v in vi[metal]))
+    return out
 
 
 #: Vertices of alpha cut-outs (leaves, chains) with a corner on a transparent texel:
