@@ -228,6 +228,9 @@ class RayCaster:
         every pass of the walk through the whole level.)"""
         n = len(o)
         far = np.full(n, np.inf) if dd is None else np.asarray(dd, np.float64).copy()
+        if self._mesh is None:
+            with self._lock:
+                self.rays += n
         if query == "OCCLUDED" and not output:
             blocked = np.zeros(n, bool)
             if self._mesh is not None:
@@ -303,10 +306,12 @@ class RayCaster:
         return prim, u, v, t
 
     def _embree_alpha_call(self, o, d, dd):
-        """One closest-hit query on the cut-outs' scene (counted like _embree_call)."""
-        return self._embree_call(o, d, dd, "INTERSECT", output=1, scene=self._embree_alpha)
+        """One closest-hit query on the cut-outs' scene (its time counted like
+        _embree_call's; its rays are those of the query that walks them, counted once)."""
+        return self._embree_call(o, d, dd, "INTERSECT", output=1, scene=self._embree_alpha,
+                                 count=False)
 
-    def _embree_call(self, o, d, dd, query, output=0, scene=None):
+    def _embree_call(self, o, d, dd, query, output=0, scene=None, count=True):
         """One embreex call on this thread, its CPU time, wall-clock cover and rays counted."""
         with self._lock:
             if not self._active:
@@ -328,7 +333,8 @@ class RayCaster:
                 if not self._active:
                     self.wall_seconds += time.perf_counter() - self._since
                 self.seconds += dt
-                self.rays += len(o)
+                if count:                 # (not the cut-outs' passes of a ray counted once)
+                    self.rays += len(o)
         return res
 
     def submit(self, origins, directions):
