@@ -307,7 +307,9 @@ def main(argv=None):
           f"{bpy.app.version_string}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; "
           f"scenes in {scenes.DEFAULT_OUT}", flush=True)
     results = []
-    workdir = a.keep or tempfile.mkdtemp(prefix="bench_real_")
+    # The baked copies are removed unless kept (a 262k-triangle scene's is ~50 MB).
+    tmp = None if a.keep else tempfile.TemporaryDirectory(prefix="bench_real_")
+    workdir = a.keep or tmp.name
     os.makedirs(workdir, exist_ok=True)
     for k in keys:
         name = SCENES.get(k, k)
