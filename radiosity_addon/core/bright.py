@@ -204,8 +204,8 @@ class BrightFaces:
         of the face's corner luminance (a corner's share: Dirichlet(2,1,1) about it), and
         ``origin_w`` 1 / their density against uniform: near a lamp a face's light changes
         several times across it, and the shot power, the light at each origin, varies as
-        much from ray to ray (a lamp stand 15 cm under a shade's bulb came out 9-21 %
-        off per vertex instead of 6-14 %)."""
+        much from ray to ray; more origins go where it is bright.  (The defensive half
+        keeps the weights bounded where the corners miss a hot spot.)"""
         cl = np.maximum(self.corner_lum[self.entries][owner], 0.0)     # (R,3)
         tot = cl.sum(axis=1)
         R = len(owner)

@@ -1300,7 +1300,6 @@ class _Shade:
         scene, sp, tri_ok, meter = self.scene, self.sp, self.tri_ok, self.meter
         ind = field_ind
         nee = self.lights.nee_sources
-        use_nee = bool(nee) and (front_flags.any() or (back_flags is not None and back_flags.any()))
         # Hits right beside a point (a room's corner, an object's foot): a local estimate.
         near = (NearHits(self.lights.sources, scene, _NEAR_FACTOR)
                 if nee and _NEAR_FACTOR > 0 else None)
@@ -1383,8 +1382,8 @@ class _Shade:
 
         sp = self.sp
         G1 = _first_pass_samples(self.gather_samples)
-        rho = luminance(self.scene.reflectance[sp.tri])
-        direct = luminance(group_mean(sp.corner, field_dir[self.tri_ok].reshape(-1, 3), len(sp)))
+        rho, direct = self._point_light(field_dir)
+        direct = luminance(direct)
         ind = luminance(group_mean(sp.corner, field_ind[self.tri_ok].reshape(-1, 3), len(sp)))
         level = float(np.mean(rho * (direct + ind)))
         low = max(16, G1 // 8)
@@ -1407,15 +1406,20 @@ class _Shade:
             gr[q], m2[q] = g, m
         return gr, m2
 
+    def _point_light(self, field_dir):
+        """((P,), (P,3)): each point's reflectance (luminance) and direct irradiance (the
+        mean of its corners'), what the gather passes weigh their errors by."""
+        sp = self.sp
+        return (luminance(self.scene.reflectance[sp.tri]),
+                group_mean(sp.corner, field_dir[self.tri_ok].reshape(-1, 3), len(sp)))
+
     def _pilot(self, gr, m2, field_dir):
         """(sigma, limit) per point for the last pass (filtered_gather's ``pilot``): the
         per-ray standard deviation of the luminance the rays read, and the error each point
         may have: _GATHER_TARGET x the mean over the points of reflectance x (direct +
         indirect irradiance), over the point's own reflectance."""
-        sp = self.sp
         sigma = np.sqrt(np.maximum(m2 - luminance(gr) ** 2, 0.0))
-        rho = luminance(self.scene.reflectance[sp.tri])
-        direct = group_mean(sp.corner, field_dir[self.tri_ok].reshape(-1, 3), len(sp))
+        rho, direct = self._point_light(field_dir)
         level = float(np.mean(rho * luminance(direct + gr)))
         limit = _GATHER_TARGET * level / np.maximum(rho, 1e-3)
         return sigma, limit
