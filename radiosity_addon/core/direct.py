@@ -393,6 +393,10 @@ class NearHits:
 
     def __init__(self, sources, scene=None, factor=1.0):
         self.sources = [s for s in sources if not isinstance(s, EmitterLight)]
+        # The uniform sky is read by the bounce ray (it escapes: pi L cos / pdf = L per
+        # ray), the other sources by a shadow ray each.
+        sky = [s.radiance for s in self.sources if isinstance(s, SkyLight)]
+        self.sky = np.sum(sky, axis=0) if sky else None
         self.emitters = None
         if scene is not None:
             em = EmitterLight(scene)
@@ -400,6 +404,7 @@ class NearHits:
                 em.mis, em.mis_ratio = True, 1.0
                 self.emitters = em
                 self.sources.append(em)
+        self.shadowed = [s for s in self.sources if not isinstance(s, SkyLight)]
         self.factor = float(factor)
 
 
@@ -414,7 +419,8 @@ def _cosine_directions(normals, u1, u2):
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
                   hit_light=None, moments=False, meter=None, tris=None, near=None, geometric=None,
-                  reflected_bubble=None, bright=None, open_backs=None, emitted_below=False):
+                  reflected_bubble=None, bright=None, open_backs=None, emitted_below=False,
+                  groups=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -448,20 +454,104 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     patches): a hit there does not count toward the back fraction.
     ``bright`` (rows, k): hits on the bright faces that are also shot onto the points
     (:mod:`.bright`) count with the gather's MIS weight 1 / (1 + rows[row] k[point]).
+    ``groups`` (M,) int, with ``geometric``: points with the same id share their rays (see
+    :func:`_ray_groups`): one vertex of a smooth, low-poly column is several points, one
+    per face plane around it (light from below a face counts 0 for its corners), with
+    the same position and shading normal; each keeps the rays above its own plane.
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
     M = len(X)
     out = [np.zeros((M, 3)), np.zeros((M, 3)), np.zeros(M), np.zeros(M), np.zeros(M)]
     if M > 0 and (reflected is not None or emitters is not None):
-        g = _Gather(scene, caster, X, N, reflected, emitters, max(int(samples), 1), seed,
-                    valid_corners, reflected_back, hit_light, moments, meter, tris, near, geometric,
-                    reflected_bubble, bright, open_backs, emitted_below)
+        plan = None if groups is None or geometric is None else _ray_groups(groups, N, geometric)
+        if plan is None:
+            g = _Gather(scene, caster, X, N, reflected, emitters, max(int(samples), 1), seed,
+                        valid_corners, reflected_back, hit_light, moments, meter, tris, near,
+                        geometric, reflected_bubble, bright, open_backs, emitted_below)
+            at = slice(None)
+        else:
+            rep, slot_of, slot_g, off = plan
+            S = slot_g.shape[1]
+            gi = slot_of[0]
+            if bright is not None:
+                ks = np.zeros((len(rep), S))
+                ks[gi, slot_of[1]] = np.asarray(bright[1], np.float64)
+                bright = (bright[0], ks) + tuple(bright[2:])
+            g = _Gather(scene, caster, X[rep], N[rep], reflected, emitters, max(int(samples), 1),
+                        seed, valid_corners, reflected_back, hit_light, moments, meter,
+                        None if tris is None else np.asarray(tris)[rep], near, slot_g,
+                        reflected_bubble, bright, open_backs, emitted_below, offset=off)
+            at = gi * S + slot_of[1]
+        S = g.S
+        full = [np.zeros((len(g.X) * S, 3)), np.zeros((len(g.X) * S, 3)), np.zeros(len(g.X) * S),
+                np.zeros(len(g.X) * S), np.zeros(len(g.X) * S)]
         for (a, b), parts in zip(g.chunks, caster.map(g.chunk, list(range(len(g.chunks))))):
-            for o, p in zip(out, parts):
-                o[a:b] = p
+            for o, p in zip(full, parts):
+                o[a * S:b * S] = p
+        out = [o[at] for o in full]
     E_emit, E_refl, back, m2, inv_t = out
     return (E_emit, E_refl) + ((back,) if back_fraction else ()) + ((m2, inv_t) if moments else ())
+
+
+#: Ray groups (:func:`_ray_groups`): at most this many points share one set of rays; they
+#: share it only if their shading normals agree to this cosine and each one's face lies
+#: within acos(_GROUP_MIN_COS) of it (the rays start above every member's plane).
+_GROUP_SLOTS = 6
+_GROUP_COS_N = 0.9995
+_GROUP_MIN_COS = 0.3
+
+
+def _ray_groups(groups, N, G):
+    """The points that share their gather rays, or None when none do: (rep (Mg,) the point
+    whose position, normal and triangle the rays of each group start from, (group, slot)
+    (M,) each point's place, (Mg, S, 3) the face normal of each slot (0: empty), (Mg, 3)
+    the rays' offset direction: a single point's face normal, or for a group its shading
+    normal scaled so that the origin lies an epsilon above every member's plane).
+
+    Points share when ``groups`` gives them the same id, their normals ``N`` agree and
+    each member's face normal ``G`` is within reach of the group's normal; the others
+    keep rays of their own."""
+    groups = np.asarray(groups, np.int64)
+    N = np.asarray(N, np.float64)
+    G = np.asarray(G, np.float64)
+    M = len(groups)
+    gid = np.unique(groups, return_inverse=True)[1].ravel()
+    if gid.max() + 1 == M:
+        return None
+    idx = np.arange(M)
+    for _ in range(2):
+        first = np.full(gid.max() + 1, M)
+        np.minimum.at(first, gid, idx)
+        r = first[gid]
+        ok = ((np.einsum("ij,ij->i", N, N[r]) > _GROUP_COS_N)
+              & (np.einsum("ij,ij->i", N[r], G) > _GROUP_MIN_COS)
+              & (np.einsum("ij,ij->i", N[r], G[r]) > _GROUP_MIN_COS))
+        order = np.argsort(gid, kind="stable")
+        rank = np.empty(M, np.int64)
+        start = np.searchsorted(gid[order], gid[order])
+        rank[order] = np.arange(M) - start
+        alone = ~ok | (rank >= _GROUP_SLOTS)
+        if not alone.any():
+            break
+        gid = np.where(alone, gid.max() + 1 + idx, gid)
+        gid = np.unique(gid, return_inverse=True)[1].ravel()
+    Mg = int(gid.max()) + 1
+    if Mg == M:
+        return None
+    first = np.full(Mg, M)
+    np.minimum.at(first, gid, idx)
+    order = np.argsort(gid, kind="stable")
+    rank = np.empty(M, np.int64)
+    rank[order] = np.arange(M) - np.searchsorted(gid[order], gid[order])
+    S = int(rank.max()) + 1
+    slot_g = np.zeros((Mg, S, 3), np.float32)
+    slot_g[gid, rank] = G
+    size = np.bincount(gid, minlength=Mg)
+    c = np.full(Mg, np.inf)
+    np.minimum.at(c, gid, np.einsum("ij,ij->i", N[first[gid]], G))
+    off = np.where((size > 1)[:, None], N[first] / np.maximum(c, _GROUP_MIN_COS)[:, None], G[first])
+    return first, (gid, rank), slot_g, off
 
 
 class _Gather:
@@ -473,7 +563,8 @@ class _Gather:
 
     def __init__(self, scene, caster, X, N, reflected, emitters, samples, seed, valid_corners,
                  reflected_back, hit_light, moments, meter, tris, near=None, geometric=None,
-                 reflected_bubble=None, bright=None, open_backs=None, emitted_below=False):
+                 reflected_bubble=None, bright=None, open_backs=None, emitted_below=False,
+                 offset=None):
         self.scene, self.caster, self.X, self.N = scene, caster, X, N
         self.emitted_below = bool(emitted_below)
         self.open_ext = (None if open_backs is None
@@ -488,9 +579,13 @@ class _Gather:
         self.emitters, self.samples, self.seed = emitters, samples, seed
         self.moments, self.meter, self.hit_light = moments, meter, hit_light
         self.G = None if geometric is None else np.asarray(geometric, np.float32)
+        # (M, S, 3): ray groups (:func:`_ray_groups`), each slot a point with its own face.
+        self.S = 1 if self.G is None or self.G.ndim == 2 else self.G.shape[1]
         # Rays leave off the face itself (its geometric normal, when known), as Cycles'.
-        self.off = N if geometric is None else np.asarray(geometric, np.float64)
-        self.eps = scene.ray_epsilon(X, self.off, tris)   # (M,): each point's own precision
+        self.off = (np.asarray(offset, np.float64) if offset is not None
+                    else N if geometric is None else np.asarray(geometric, np.float64))
+        ln = np.linalg.norm(self.off, axis=1, keepdims=True)
+        self.eps = scene.ray_epsilon(X, self.off / np.maximum(ln, 1e-30), tris)   # (M,): each point's own precision
         rng = np.random.default_rng(seed)
         self.chunks = _chunks(len(X), samples, caster.threads)
         self.starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64) for a, b in self.chunks]
@@ -601,7 +696,10 @@ class _Gather:
                         samples, axis=0)
         prim, hu, hv = self.caster.intersect_uv(org, d)
         prim_e = prim
-        if self.G is not None:                            # rays below the face: nothing
+        mask = None                                       # (rays, S): rays above each slot's face
+        if self.S > 1:
+            mask = np.einsum("mrc,msc->mrs", d.reshape(m, samples, 3), self.G[a:b]).reshape(-1, self.S) > 0
+        elif self.G is not None:                          # rays below the face: nothing
             prim = np.where(np.einsum("ij,ij->i", d, np.repeat(self.G[a:b], samples, axis=0)) > 0,
                             prim, -1)
         # Embree's numbering + 1: row 0 is a miss, with normal 0 (so it is no front hit).
@@ -613,15 +711,23 @@ class _Gather:
         cos_y_all += d[:, 2] * nh[:, 2]
         np.negative(cos_y_all, out=cos_y_all)
         front = cos_y_all > 0                             # back faces absorb
-        out_e = np.zeros((m, 3))
-        out_r = np.zeros((m, 3))
+        S = self.S
+        out_e = np.zeros((m * S, 3))
+        out_r = np.zeros((m * S, 3))
         out_m2 = out_inv_t = 0.0
         if self.moments:
-            out_inv_t = self._mean_inverse_distance(prim, j, nh, org, cos_y_all, m)
+            out_inv_t = self._mean_inverse_distance(
+                prim if mask is None else np.where(mask.any(axis=1), prim, -1), j, nh, org, cos_y_all, m)
+            if S > 1:
+                out_inv_t = np.repeat(out_inv_t, S)
         if self.refl_ext is not None:
-            out_r, out_m2 = self._reflected(k, prim, j, hu, hv, front, m, org, nh, cos_y_all)
+            out_r, out_m2 = self._reflected(k, prim, j, hu, hv, front, m, org, nh, cos_y_all, mask)
         if self.emitters is not None:
-            if self.emitted_below and prim_e is not prim:
+            if mask is not None:
+                em_mask = (np.repeat(np.abs(self.G[a:b]).sum(axis=2) > 0, samples, axis=0)
+                           if self.emitted_below else mask)
+                out_e = self._emitted(prim, j, d, org, cos_y_all, front, N, m, em_mask)
+            elif self.emitted_below and prim_e is not prim:
                 # The emitters below the face count too (see corner_gather).
                 je = prim_e.astype(np.int64) + 1
                 nh_e = np.take(self.nrm_ext, je, axis=0, mode="clip")
@@ -632,7 +738,10 @@ class _Gather:
         hit_back = (prim >= 0) & ~front
         if self.open_ext is not None:                     # a back patch is a surface
             hit_back &= ~np.take(self.open_ext, j, mode="clip")
-        n_back = hit_back.reshape(m, samples).sum(axis=1) / samples
+        if mask is not None:
+            n_back = (hit_back[:, None] & mask).reshape(m, samples, S).sum(axis=1).ravel() / samples
+        else:
+            n_back = hit_back.reshape(m, samples).sum(axis=1) / samples
         if self.meter is not None:
             self.meter.add(len(d))
         return out_e * (np.pi / samples), out_r * (np.pi / samples), n_back, out_m2, out_inv_t
@@ -648,12 +757,13 @@ class _Gather:
         return (np.bincount(hf // self.samples, weights=inv_t, minlength=m)
                 / np.maximum(np.bincount(hf // self.samples, minlength=m), 1))
 
-    def _reflected(self, k, prim, j, hu, hv, front, m, org, nh, cos_y_all):
+    def _reflected(self, k, prim, j, hu, hv, front, m, org, nh, cos_y_all, mask=None):
         """(m,3) the sum of the reflected radiance the rays read at their hits, and (m,)
         the mean square of its luminance (x pi^2 / n; 0 without moments).  A barycentric
         blend of the hit triangle's corner values (smooth where the patch solution is
         smooth), one channel at a time on 1-D arrays (a (H,3) blend runs NumPy's inner
-        loop over 3 elements: 2.5x slower)."""
+        loop over 3 elements: 2.5x slower).  ``mask`` (rays, S): ray groups, (m S, 3) and
+        (m S,), each hit counted for the slots whose face it lies above."""
         samples, moments = self.samples, self.moments
         if self.two_sided:                                # backs read their back row
             h = np.flatnonzero(prim >= 0)
@@ -682,7 +792,8 @@ class _Gather:
                 near_val = self._near_values(k, prim, hu, hv, h[qn], jh[qn])
             else:
                 qn = None
-        out_r = np.zeros((m, 3))
+        S = self.S
+        out_r = np.zeros((m * S, 3))
         at = np.empty(len(h), np.float32)
         tmp = np.empty(len(h), np.float32)
         bub = bw = None
@@ -694,11 +805,17 @@ class _Gather:
         if self.bright is not None and len(h):
             s = np.take(self.bright[0], jh, mode="clip")
             qb = np.flatnonzero(s > 0)
-            wb = (1.0 / (1.0 + s[qb] * self.bright[1][self.chunks[k][0] + ih[qb]])).astype(np.float32)
+            kb = self.bright[1][self.chunks[k][0] + ih[qb]]          # (Q,) or (Q, S): per slot
+            sb = s[qb] if kb.ndim == 1 else s[qb][:, None]
+            wb = (1.0 / (1.0 + sb * kb)).astype(np.float32)
         if qb is not None and qn is not None and len(qb):
             is_near = np.zeros(len(h), bool)
             is_near[qn] = True
             wb[is_near[qb]] = 1.0
+        if mask is not None:
+            return self._reflected_slots(k, h, ih, mask, rows, w0, bu, bv, bub, bw, q,
+                                         fixed if q is not None and len(q) else None, qn,
+                                         near_val if qn is not None else None, qb, wb, m)
         for c in range(3):
             np.multiply(rows[:, c], w0, out=at)
             at += np.multiply(rows[:, 3 + c], bu, out=tmp)
@@ -718,6 +835,43 @@ class _Gather:
         if not moments:
             return out_r, 0.0
         return out_r, np.bincount(ih, weights=np.square(lum, out=lum), minlength=m) * (np.pi ** 2 / samples)
+
+    def _reflected_slots(self, k, h, ih, mask, rows, w0, bu, bv, bub, bw, q, fixed, qn,
+                         near_val, qb, wb, m):
+        """:meth:`_reflected` for ray groups: each hit's value once, summed into every slot
+        whose face it lies above (the bright faces' MIS weight per slot: each point has
+        its own)."""
+        S, moments = self.S, self.moments
+        ph, ps = np.nonzero(mask[h])
+        pbin = ih[ph] * S + ps
+        wpair = None
+        if qb is not None and len(qb):
+            wfull = np.ones((len(h), S), np.float32)
+            wfull[qb] = wb
+            wpair = wfull[ph, ps]
+        out_r = np.zeros((m * S, 3))
+        at = np.empty(len(h), np.float32)
+        tmp = np.empty(len(h), np.float32)
+        lum = np.zeros(len(h), np.float32) if moments else None
+        for c in range(3):
+            np.multiply(rows[:, c], w0, out=at)
+            at += np.multiply(rows[:, 3 + c], bu, out=tmp)
+            at += np.multiply(rows[:, 6 + c], bv, out=tmp)
+            if bub is not None:
+                at += np.multiply(bub[:, c], bw, out=tmp)
+                np.maximum(at, 0.0, out=at)
+            if fixed is not None:
+                at[q] = fixed[:, c]
+            if qn is not None:
+                at[qn] = near_val[:, c]
+            vals = at[ph] if wpair is None else at[ph] * wpair
+            out_r[:, c] = np.bincount(pbin, weights=vals, minlength=m * S)
+            if moments:
+                lum += _LUMINANCE[c] * at
+        if not moments:
+            return out_r, 0.0
+        lp = lum[ph] if wpair is None else lum[ph] * wpair
+        return out_r, np.bincount(pbin, weights=np.square(lp), minlength=m * S) * (np.pi ** 2 / self.samples)
 
     def _readable_weights(self, jh, w0, bu, bv):
         """Hits on a buried corner's triangle blend only the readable corners:
@@ -763,15 +917,18 @@ class _Gather:
         nq = scene.normal[tq] * np.where(jq > self.n_prim, -1.0, 1.0)[:, None]
         sq = self._hit_normals(prim[hq], uq, vq, nq)
         smooth = self.sn_ext is not None
-        Ed = direct_irradiance(scene, caster, P, sq, self.near.sources, samples=1,
+        Ed = direct_irradiance(scene, caster, P, sq, self.near.shadowed, samples=1,
                                seed=self.seed + seeds.HIT_LIGHT_CHUNK * k + seeds.NEAR_LIGHT,
                                serial=True, tris=tq, geometric=nq if smooth else None)
         rng = np.random.default_rng(self.seed + seeds.HIT_LIGHT_CHUNK * k + seeds.NEAR_BOUNCE)
         d2 = _cosine_directions(sq, rng.random(len(hq)), rng.random(len(hq)))
         o2 = P + scene.ray_epsilon(P, nq, tq)[:, None] * nq
         prim2, u2, v2 = caster.intersect_uv(o2.astype(np.float32), d2.astype(np.float32))
+        escaped = prim2 < 0
         if smooth:                               # bounces below the hit face: nothing
-            prim2 = np.where(np.einsum("ij,ij->i", d2, nq) > 0, prim2, -1)
+            above = np.einsum("ij,ij->i", d2, nq) > 0
+            prim2 = np.where(above, prim2, -1)
+            escaped &= above
         j2 = prim2.astype(np.int64) + 1
         cos2 = -(d2 * np.take(self.nrm_ext, j2, axis=0, mode="clip")).sum(axis=1)
         r = np.flatnonzero((prim2 >= 0) & ((cos2 > 0) | self.two_sided))
@@ -800,6 +957,10 @@ class _Gather:
             L2[fr] += np.einsum("hk,hkc->hc", wq, self.shot_ext[jq[fr]].reshape(-1, 3, 3))
         if self.near_emits_ext is not None:
             L2 += self._near_emitted(prim2, j2, d2, o2, sq, cos2)
+        if self.near.sky is not None:
+            # The sky, through the bounce ray: cosine-weighted like the sky's own shadow
+            # ray (SkyLight.sample_g), so the same estimate, one ray fewer.
+            L2[escaped] += self.near.sky
         if self.meter is not None:
             self.meter.add(len(hq))
         rho = np.take(self.rho_near, jq, axis=0)
@@ -823,10 +984,10 @@ class _Gather:
         out[he] = scene.emission[te] * (p_b * p_b / (p_b * p_b + p_l * p_l))[:, None]
         return out
 
-    def _emitted(self, prim, j, d, org, cos_y_all, front, N, m):
+    def _emitted(self, prim, j, d, org, cos_y_all, front, N, m, mask=None):
         """(m,3) the sum of the emitters' radiance the rays see, with the power-heuristic
         weight of the MIS pair."""
-        scene, emitters, out_e = self.scene, self.emitters, np.zeros((m, 3))
+        scene, emitters, out_e = self.scene, self.emitters, np.zeros((m * (1 if mask is None else self.S), 3))
         em = np.take(self.emits_ext, j, mode="clip")
         if emitters.side == "front":
             em &= front
@@ -847,4 +1008,7 @@ class _Gather:
         pe = he // self.samples
         p_b = emitters.mis_ratio * np.einsum("ij,ij->i", d[he], N[pe]) / np.pi
         w = p_b * p_b / (p_b * p_b + p_l * p_l)       # Veach's power heuristic
+        if mask is not None:                          # ray groups: per slot
+            ph, ps = np.nonzero(mask[he])
+            return bincount_rows(pe[ph] * self.S + ps, scene.emission[te[ph]] * w[ph, None], m * self.S)
         return bincount_rows(pe, scene.emission[te] * w[:, None], m)

@@ -216,10 +216,11 @@ class ShadingPoints:
             self.tri = np.zeros(0, np.int64)
             self.edges = np.zeros((0, 2), np.int64)
             self.X, self.N, self.Ng = pts, nrm, None
+            self.group = np.zeros(0, np.int64)
             return
-        key = self._keys(scene, tris, nrm, angle_deg)
+        key0 = self._keys(scene, tris, nrm, angle_deg)
         fn = np.repeat(scene.normal[tris], 3, axis=0)
-        key = self._by_plane(key, fn, nrm, angle_deg)
+        key = self._by_plane(key0, fn, nrm, angle_deg)
         w = np.repeat(scene.area[tris], 3)
         corner, X = self._group(key, pts)
         tick(0.2)
@@ -239,6 +240,12 @@ class ShadingPoints:
                 key = self._apart(key, own)
                 corner, X = self._group(key, pts)
                 self._finish(scene, tris, corner, X, nrm, fn, w)
+        # The points one vertex and shading normal were split into by their faces' planes
+        # share their gather rays (corner_gather's ``groups``); parted corners do not.
+        P = len(self.X)
+        first = np.zeros(P, np.int64)
+        first[self.corner[::-1]] = np.arange(len(self.corner))[::-1]
+        self.group = np.where(key[first] < 0, -1 - np.arange(P), key0[first])
 
     @staticmethod
     def _keys(scene, tris, nrm, angle_deg):
@@ -433,10 +440,22 @@ _MAX_LEVEL = 4
 def _points_kw(kw, q):
     """:func:`corner_gather`'s options ``kw`` for the points ``q`` only (their per-point
     arrays: triangles, face normals, the bright faces' MIS factors)."""
-    kq = dict(kw, **{k: None if kw.get(k) is None else kw[k][q] for k in ("tris", "geometric")})
+    kq = dict(kw, **{k: None if kw.get(k) is None else kw[k][q] for k in ("tris", "geometric", "groups")})
     if kw.get("bright") is not None:
         kq["bright"] = (kw["bright"][0], kw["bright"][1][q]) + tuple(kw["bright"][2:])
     return kq
+
+
+def _group_max(group, values):
+    """(P,) each point's ``values`` raised to the largest in its ray group (``group`` (P,)
+    or None): the points that share rays take them in one call."""
+    if group is None or len(values) == 0:
+        return values
+    g = np.unique(group, return_inverse=True)[1].ravel()
+    top = np.full(g.max() + 1, np.iinfo(np.int64).min if values.dtype.kind == "i" else -np.inf,
+                  values.dtype)
+    np.maximum.at(top, g, values)
+    return top[g]
 
 
 def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, written=None,
@@ -487,6 +506,7 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
             need = np.where(limit > 0, (sigma / np.maximum(limit, 1e-300)) ** 2 / share, want)
         want = np.clip(np.nan_to_num(need, nan=n0, posinf=np.inf), n0, want)
     level = np.clip(np.ceil(np.log2(want / n0) - 1e-9), 0, _MAX_LEVEL).astype(np.int64)
+    level = _group_max(kw.get("groups"), level)
     if meter is not None:
         meter.expect(int((n0 * 2 ** level).sum()))
     n = np.full(P, n0, np.int64)
@@ -1350,7 +1370,7 @@ class _Shade:
             shot = ((rho_pi * field_ind, back_ind, bub_ind) if bright and bright.direct_L is not None
                     else (refl, refl_back, bub))
             kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
-                      meter=meter, tris=sp.tri, near=near, geometric=sp.Ng,
+                      meter=meter, tris=sp.tri, near=near, geometric=sp.Ng, groups=sp.group,
                       reflected_bubble=bub,
                       bright=((bright.rows, bright.k, bright.corner_table(shot[0], shot[1], tri_ok, shot[2]),
                                baked) if bright else None))
@@ -1394,6 +1414,7 @@ class _Shade:
             # In powers of two from the fewest (one gather call each).
             k = np.ceil(np.log2(np.maximum(need, 1.0) / low) - 1e-9)
             n = np.minimum(low * 2 ** np.clip(k, 0, 30), G1).astype(np.int64)
+            n = _group_max(kw.get("groups"), n)
         gr = np.zeros((len(sp), 3))
         m2 = np.zeros(len(sp))
         if self.meter is not None:
