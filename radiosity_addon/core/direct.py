@@ -780,8 +780,6 @@ class _Gather:
             self._readable_weights(jh, w0, bu, bv)
         ih = h // samples                                 # a point's rays are consecutive
         q = None if self.nee_ext is None else np.flatnonzero(np.take(self.nee_ext, jh, mode="clip"))
-        if q is not None and len(q):
-            fixed = self._light_at_hits(k, prim, hu, hv, h[q], jh[q], w0[q], bu[q], bv[q])
         qn = None
         if self.size_ext is not None and len(h):
             # Hits right beside the point (nearer than their face's size): a local estimate.
@@ -790,8 +788,12 @@ class _Gather:
             qn = np.flatnonzero(dist < np.take(self.size_ext, jh, mode="clip"))
             if len(qn):
                 near_val = self._near_values(k, prim, hu, hv, h[qn], jh[qn])
+                if q is not None and len(q):      # (the near estimate has the light at the hit)
+                    q = np.setdiff1d(q, qn, assume_unique=True)
             else:
                 qn = None
+        if q is not None and len(q):
+            fixed = self._light_at_hits(k, prim, hu, hv, h[q], jh[q], w0[q], bu[q], bv[q])
         S = self.S
         out_r = np.zeros((m * S, 3))
         at = np.empty(len(h), np.float32)

@@ -1102,16 +1102,29 @@ class _Shade:
     def direct_light(self):
         """(P,3) direct irradiance at the points, and (P,) the fraction of the emitters'
         cosine rays that hit backs (None without emitters)."""
-        from .direct import corner_gather, direct_irradiance
+        from .direct import _ray_groups, direct_irradiance
 
         sp, meter, em = self.sp, self.meter, self.lights.emitters
         meter.step("direct light")
         # A point's samples: one set per corner it stands for (at most _CORNERS_MAX);
         # the rest of a set only where its shadow rays disagree (a penumbra).
-        e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, self.lights.sources,
-                              samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
-                              seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
-                              tris=sp.tri, offset=sp.Ng, neighbours=sp.corner.reshape(-1, 3))
+        plan = None if sp.Ng is None else _ray_groups(sp.group, sp.N, sp.Ng)
+        if plan is None:
+            e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, self.lights.sources,
+                                  samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
+                                  seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
+                                  tris=sp.tri, offset=sp.Ng, neighbours=sp.corner.reshape(-1, 3))
+        else:
+            # The points of one vertex and shading normal that the face planes split (the
+            # gather's ray groups) see the same direct light (it counts light from below
+            # their faces, see direct_irradiance): one estimate, with the samples of all
+            # their corners, from an origin above all their faces.
+            rep, (gi, _), _, off = plan
+            n = np.minimum(np.bincount(gi, weights=sp.count).astype(np.int64), _CORNERS_MAX)
+            e = direct_irradiance(self.scene, self.caster, sp.X[rep], sp.N[rep], self.lights.sources,
+                                  samples=self.samples * n, seed=self.seed + seeds.SHADE_DIRECT,
+                                  meter=meter, adaptive=True, tris=sp.tri[rep], offset=off,
+                                  neighbours=gi[sp.corner].reshape(-1, 3))[gi]
         back = None
         if em is not None:
             # The other half of the MIS pair: mis_rays cosine rays, as many per point as
