@@ -316,3 +316,97 @@ def test_direct_out_is_the_direct_part_of_the_colors():
     ratio = (ind.mean(axis=1) * area).sum() / (d["radiance"].mean(axis=1) * area).sum()
     print("indirect / direct", ratio)
     assert 1.35 < ratio < 1.65, ratio
+
+
+def _smooth_prism_on_floor(sides=8, r=0.3, h=1.0):
+    """A welded, smooth-shaded low-poly column (radial vertex normals, 22.5 degrees off
+    each side face) standing on a floor grid that does not follow it, as Sponza's columns:
+    every side vertex is one position and shading normal split into a point per face
+    plane."""
+    fv, ft = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 7, 7)
+    a = 2 * np.pi * (np.arange(sides) + 0.5) / sides
+    ring = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+    cv = np.vstack([np.c_[ring, np.zeros(sides)], np.c_[ring, np.full(sides, h)]])
+    ct = []
+    for i in range(sides):
+        j = (i + 1) % sides
+        ct += [[i, j, sides + j], [i, sides + j, sides + i]]
+    ct = np.array(ct)
+    vn = np.c_[ring / r, np.zeros(2 * sides)[:sides]]
+    cn = np.vstack([vn, vn])[ct]
+    V = np.vstack([fv, cv])
+    T = np.vstack([ft, ct + len(fv)])
+    corner_normal = np.zeros((len(T), 3, 3))
+    corner_normal[len(ft):] = cn
+    sc = PatchScene(V, T, np.full((len(T), 3), 0.6), np.zeros((len(T), 3)),
+                    corner_normal=corner_normal,
+                    lights=[PointLight([0.8, 0.5, 1.5], [30.0, 30.0, 30.0])])
+    return sc, len(ft)
+
+
+def test_points_split_by_their_faces_planes_share_gather_rays_without_bias():
+    """The points of one vertex and shading normal that the face planes split (a smooth
+    low-poly column's side) share one set of gather rays, each keeping those above its own
+    face: fewer rays, the same estimate as rays of their own (within the noise)."""
+    from radiosity_addon.core.direct import corner_gather
+
+    sc, n_floor = _smooth_prism_on_floor()
+    rc = RayCaster(sc)
+    tri_ok = np.flatnonzero(sc.valid)
+    sp = ShadingPoints(sc, tri_ok, 30.0, rc)
+    _, size = np.unique(sp.group, return_counts=True)
+    assert (size >= 2).sum() >= 8          # the top ring (the foot on the floor parts)
+    rng = np.random.default_rng(3)
+    refl = np.repeat(rng.uniform(0.05, 0.5, (sc.n_triangles, 1, 3)), 3, axis=1)
+    out = {}
+    for name, groups in (("own", None), ("shared", sp.group)):
+        before = rc.rays
+        _, E, m2, _ = corner_gather(sc, rc, sp.X, sp.N, refl, None, samples=2048, seed=11,
+                                    moments=True, tris=sp.tri, geometric=sp.Ng, groups=groups)
+        lum = E @ np.array([0.2126, 0.7152, 0.0722])
+        se = np.sqrt(np.maximum(m2 - lum ** 2, 0.0) / 2048)
+        out[name] = (lum, se, rc.rays - before)
+    (l1, s1, r1), (l2, s2, r2) = out["own"], out["shared"]
+    split = np.isin(sp.group, np.unique(sp.group)[size >= 2])
+    # One set of rays per group: the split points' own sets saved.
+    assert r1 - r2 == (split.sum() - (size >= 2).sum()) * 2048, (r1, r2)
+    z = (l1 - l2)[split] / np.sqrt(s1[split] ** 2 + s2[split] ** 2 + 1e-30)
+    assert abs(z.mean()) < 4 / np.sqrt(split.sum()) + 0.3, z.mean()
+    assert np.sqrt(np.mean(z ** 2)) < 1.6, np.sqrt(np.mean(z ** 2))
+    assert abs(l2[split].mean() / l1[split].mean() - 1) < 0.02
+
+
+def test_near_hits_read_the_sky_through_their_bounce_ray_as_a_shadow_ray_would():
+    """A near hit's sky light is read by its bounce ray (cosine-weighted like the sky's
+    own shadow ray): the same estimate as one more shadow ray to the sky, one ray fewer.
+    A box on a floor under a sun and a sky: the box's foot gathers near hits on the floor."""
+    from radiosity_addon.core.direct import NearHits, corner_gather, light_sources
+    from radiosity_addon.core.lights import SunLight
+
+    fv, ft = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 3, 3)
+    bv, bt, _ = _welded_box([-0.2, -0.2, 0.0], [0.2, 0.2, 0.4])
+    V = np.vstack([fv, bv])
+    T = np.vstack([ft, bt + len(fv)])
+    sc = PatchScene(V, T, np.full((len(T), 3), 0.6), np.zeros((len(T), 3)), sky=[0.5, 0.6, 0.7],
+                    lights=[SunLight([-0.4, -0.3, -0.85], [3.0, 3.0, 3.0])])
+    rc = RayCaster(sc)
+    # Points along the box's foot, on the floor beside it.
+    x = np.linspace(-0.18, 0.18, 40)
+    X = np.c_[x, np.full(40, -0.205), np.full(40, 1e-3)]
+    Nrm = np.tile([0.0, 0.0, 1.0], (40, 1))
+    refl = np.full((sc.n_triangles, 3, 3), 0.05)
+    sources = light_sources(sc, emitters=False)
+    assert any(type(s).__name__ == "SkyLight" for s in sources)
+    res = []
+    for through_bounce in (True, False):
+        near = NearHits(sources, sc, 1.0)
+        if not through_bounce:                       # the sky as one more shadow ray
+            near.sky, near.shadowed = None, list(near.sources)
+        before = rc.rays
+        _, E, m2, _ = corner_gather(sc, rc, X, Nrm, refl, None, samples=4096, seed=5,
+                                    moments=True, near=near)
+        res.append((E.mean(axis=0), rc.rays - before))
+    (e1, r1), (e2, r2) = res
+    assert np.all(np.abs(e1 / e2 - 1) < 0.02), (e1, e2)
+    assert e1[2] > e1[0] * 1.05                      # the sky's blue is in it
+    assert r1 < r2
