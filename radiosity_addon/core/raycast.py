@@ -272,37 +272,58 @@ class RayCaster:
             return prim, u, v, t
         o32 = np.ascontiguousarray(o, np.float32)
         d32 = np.ascontiguousarray(d, np.float32)
-        cur = o32.copy()
-        inv_len = 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->i", d32, d32, dtype=np.float64)), 1e-30)
-        done = np.zeros(n, np.float64)                  # the distance walked so far
-        active = np.flatnonzero(limit > 0)
+        # Every ray once through the cut-outs' scene; the walk's state only for the few
+        # that meet one (a whole-batch state cost more than the cut-outs' own query).
+        act = np.flatnonzero(limit > 0)
+        if not len(act):
+            return prim, u, v, t
+        whole = len(act) == n                           # (no copies of the batch)
+        lim = limit if whole else limit[act]
+        res = self._embree_alpha_call(o32 if whole else o32[act], d32 if whole else d32[act],
+                                      np.where(np.isfinite(lim), lim, 3.0e38).astype(np.float32))
+        pk = np.asarray(res["primID"], np.int64)
+        h = pk >= 0
+        if not h.any():
+            return prim, u, v, t
+        g = act[h]                                      # the rays that met a cut-out
+        uk = np.asarray(res["u"], np.float32)[h]
+        vk = np.asarray(res["v"], np.float32)[h]
+        tk = np.asarray(res["tfar"], np.float64)[h]
+        pk = pk[h] + self._n_opaque
+        O, D, L = o32[g], d32[g], limit[g]
+        cur = O.copy()
+        inv_len = 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->i", D, D, dtype=np.float64)), 1e-30)
+        done = np.zeros(len(g), np.float64)             # the distance walked so far
+        live = np.arange(len(g))
         for k in range(MAX_ALPHA_PASSES + 1):
-            if not len(active):
-                break
-            rem = limit[active] - done[active]
-            dd = np.where(np.isfinite(rem), rem, 3.0e38).astype(np.float32)
-            res = self._embree_alpha_call(cur[active], d32[active], dd)
-            pk = np.asarray(res["primID"], np.int64)
-            h = pk >= 0
-            active, pk = active[h], pk[h] + self._n_opaque
-            if not len(active):
-                break
-            uk = np.asarray(res["u"], np.float32)[h]
-            vk = np.asarray(res["v"], np.float32)[h]
-            tk = np.asarray(res["tfar"], np.float64)[h]
+            if k:
+                rem = L[live] - done[live]
+                dd = np.where(np.isfinite(rem), rem, 3.0e38).astype(np.float32)
+                res = self._embree_alpha_call(cur[live], D[live], dd)
+                pk = np.asarray(res["primID"], np.int64)
+                h = pk >= 0
+                live, pk = live[h], pk[h] + self._n_opaque
+                if not len(live):
+                    break
+                uk = np.asarray(res["u"], np.float32)[h]
+                vk = np.asarray(res["v"], np.float32)[h]
+                tk = np.asarray(res["tfar"], np.float64)[h]
             alpha = np.clip(self._alpha.lookup(self.prim_to_tri[pk], uk, vk), 0.0, 1.0)
-            passes = _uniform(o32[active], d32[active], pk, k) >= alpha
+            passes = _uniform(O[live], D[live], pk, k) >= alpha
             if k == MAX_ALPHA_PASSES:
                 passes[:] = False
             stop = ~passes
-            s_ = active[stop]
-            prim[s_], u[s_], v[s_] = pk[stop], uk[stop], vk[stop]
-            t[s_] = done[s_] + tk[stop]
-            go = active[passes]
+            s_ = live[stop]
+            gs = g[s_]
+            prim[gs], u[gs], v[gs] = pk[stop], uk[stop], vk[stop]
+            t[gs] = done[s_] + tk[stop]
+            go = live[passes]
             step = tk[passes] + self._eps * inv_len[go]
-            cur[go] += d32[go] * step[:, None].astype(np.float32)
+            cur[go] += D[go] * step[:, None].astype(np.float32)
             done[go] += step
-            active = go[done[go] < limit[go]]
+            live = go[done[go] < L[go]]
+            if not len(live):
+                break
         return prim, u, v, t
 
     def _embree_alpha_call(self, o, d, dd):
