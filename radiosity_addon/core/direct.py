@@ -554,6 +554,23 @@ def _ray_groups(groups, N, G):
     return first, (gid, rank), slot_g, off
 
 
+def _hit_channel(at, tmp, c, rows, w0, bu, bv, bub, bw, q, fixed, qn, near_val):
+    """Channel ``c`` of the reflected radiance at the hits, into ``at`` (``tmp``: scratch):
+    the blend of the hit face's corner values (``rows`` (H, 9), weights ``w0, bu, bv``),
+    plus the bubble (``bub`` x ``bw``), with the light-at-hit values ``fixed`` at the hits
+    ``q`` and the near estimates ``near_val`` at ``qn`` (None: none)."""
+    np.multiply(rows[:, c], w0, out=at)
+    at += np.multiply(rows[:, 3 + c], bu, out=tmp)
+    at += np.multiply(rows[:, 6 + c], bv, out=tmp)
+    if bub is not None:
+        at += np.multiply(bub[:, c], bw, out=tmp)
+        np.maximum(at, 0.0, out=at)
+    if fixed is not None:
+        at[q] = fixed[:, c]
+    if qn is not None:
+        at[qn] = near_val[:, c]
+
+
 class _Gather:
     """:func:`corner_gather`'s rays, one chunk of points at a time (:meth:`chunk`, run on
     the caster's threads).  Per Embree primitive (row 0 of each table is the dummy that
@@ -815,20 +832,13 @@ class _Gather:
             is_near[qn] = True
             wb[is_near[qb]] = 1.0
         if mask is not None:
-            return self._reflected_slots(k, h, ih, mask, rows, w0, bu, bv, bub, bw, q,
+            return self._reflected_slots(h, ih, mask, rows, w0, bu, bv, bub, bw, q,
                                          fixed if q is not None and len(q) else None, qn,
                                          near_val if qn is not None else None, qb, wb, m)
+        fixed = fixed if q is not None and len(q) else None
         for c in range(3):
-            np.multiply(rows[:, c], w0, out=at)
-            at += np.multiply(rows[:, 3 + c], bu, out=tmp)
-            at += np.multiply(rows[:, 6 + c], bv, out=tmp)
-            if bub is not None:
-                at += np.multiply(bub[:, c], bw, out=tmp)
-                np.maximum(at, 0.0, out=at)
-            if q is not None and len(q):
-                at[q] = fixed[:, c]
-            if qn is not None:
-                at[qn] = near_val[:, c]
+            _hit_channel(at, tmp, c, rows, w0, bu, bv, bub, bw, q, fixed, qn,
+                         near_val if qn is not None else None)
             if qb is not None and len(qb):
                 at[qb] *= wb                    # (near hits: all the gather's, wb = 1)
             out_r[:, c] = np.bincount(ih, weights=at, minlength=m)
@@ -838,7 +848,7 @@ class _Gather:
             return out_r, 0.0
         return out_r, np.bincount(ih, weights=np.square(lum, out=lum), minlength=m) * (np.pi ** 2 / samples)
 
-    def _reflected_slots(self, k, h, ih, mask, rows, w0, bu, bv, bub, bw, q, fixed, qn,
+    def _reflected_slots(self, h, ih, mask, rows, w0, bu, bv, bub, bw, q, fixed, qn,
                          near_val, qb, wb, m):
         """:meth:`_reflected` for ray groups: each hit's value once, summed into every slot
         whose face it lies above (the bright faces' MIS weight per slot: each point has
@@ -856,16 +866,7 @@ class _Gather:
         tmp = np.empty(len(h), np.float32)
         lum = np.zeros(len(h), np.float32) if moments else None
         for c in range(3):
-            np.multiply(rows[:, c], w0, out=at)
-            at += np.multiply(rows[:, 3 + c], bu, out=tmp)
-            at += np.multiply(rows[:, 6 + c], bv, out=tmp)
-            if bub is not None:
-                at += np.multiply(bub[:, c], bw, out=tmp)
-                np.maximum(at, 0.0, out=at)
-            if fixed is not None:
-                at[q] = fixed[:, c]
-            if qn is not None:
-                at[qn] = near_val[:, c]
+            _hit_channel(at, tmp, c, rows, w0, bu, bv, bub, bw, q, fixed, qn, near_val)
             vals = at[ph] if wpair is None else at[ph] * wpair
             out_r[:, c] = np.bincount(pbin, weights=vals, minlength=m * S)
             if moments:
