@@ -85,6 +85,11 @@ class Meter:
         if self._name is not None:
             self.plan[self._name] = int(rays)
 
+    def expect_more(self, rays):
+        """The current part will take ``rays`` more rays than its estimate said."""
+        if self._name is not None:
+            self.plan[self._name] = int(self.plan.get(self._name, 0) + rays)
+
     def close(self):
         if self._name is not None:
             done = int(self.rays - self._rays_step)

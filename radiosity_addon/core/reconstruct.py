@@ -458,6 +458,15 @@ def _group_max(group, values):
     return top[g]
 
 
+def _group_rays(group, rays):
+    """The rays the points cast, ``rays`` (P,) each, when those of one ray group (``group``
+    (P,) or None) cast one set (the progress meter's estimate)."""
+    if group is None or len(rays) == 0:
+        return int(np.sum(rays))
+    _, first = np.unique(group, return_index=True)
+    return int(np.sum(np.asarray(rays)[first]))
+
+
 def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, written=None,
                     pilot=None, **kw):
     """(P,3) the final gather's irradiance at the shading points ``sp``.
@@ -492,6 +501,7 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
     P = len(sp)
     G = max(int(gather_samples), 1)
     n0 = max(16, G // 4) if G >= 64 else G
+    r0 = meter.rays if meter is not None else 0
     _, E, m2, inv_t = corner_gather(scene, caster, sp.X, sp.N, refl, None, samples=n0, seed=seed,
                                     moments=True, meter=meter, **kw)
     R = 1.0 / np.maximum(inv_t, 1e-30)
@@ -508,7 +518,12 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
     level = np.clip(np.ceil(np.log2(want / n0) - 1e-9), 0, _MAX_LEVEL).astype(np.int64)
     level = _group_max(kw.get("groups"), level)
     if meter is not None:
-        meter.expect(int((n0 * 2 ** level).sum()))
+        # The pass's rays: as many per ray group as its points' level, the first round's
+        # included, times the rays per gather ray the first round took (near hits cast
+        # two or three more): the estimate of the time left holds to the end.
+        first = _group_rays(kw.get("groups"), np.full(P, n0))
+        per_ray = max((meter.rays - r0) / max(first, 1), 1.0)
+        meter.expect(int(per_ray * _group_rays(kw.get("groups"), n0 * 2 ** level)))
     n = np.full(P, n0, np.int64)
     acc = E * n0
     acc2 = m2 * n0
@@ -588,7 +603,7 @@ def _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, w
         return E, se
     cand, gain = cand[keep], gain[keep]
     if meter is not None:                     # the pass's rays, with these
-        meter.expect(int(n.sum() + (gain * n[cand]).sum()))
+        meter.expect_more(int((gain * n[cand]).sum()))
     E, se = E.copy(), se.copy()
     for g in np.unique(gain):
         for nq in np.unique(n[cand[gain == g]]):
@@ -1431,7 +1446,7 @@ class _Shade:
         gr = np.zeros((len(sp), 3))
         m2 = np.zeros(len(sp))
         if self.meter is not None:
-            self.meter.expect(int(n.sum()))
+            self.meter.expect(_group_rays(kw.get("groups"), n))
         for c in np.unique(n):
             q = np.flatnonzero(n == c)
             _, g, m, _ = corner_gather(self.scene, self.caster, sp.X[q], sp.N[q], refl, None,
