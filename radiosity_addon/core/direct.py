@@ -455,7 +455,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     ``bright`` (rows, k): hits on the bright faces that are also shot onto the points
     (:mod:`.bright`) count with the gather's MIS weight 1 / (1 + rows[row] k[point]).
     ``groups`` (M,) int, with ``geometric``: points with the same id share their rays (see
-    :func:`_ray_groups`): one vertex of a smooth, low-poly column is several points, one
+    :func:`ray_groups`): one vertex of a smooth, low-poly column is several points, one
     per face plane around it (light from below a face counts 0 for its corners), with
     the same position and shading normal; each keeps the rays above its own plane.
     """
@@ -464,7 +464,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     M = len(X)
     out = [np.zeros((M, 3)), np.zeros((M, 3)), np.zeros(M), np.zeros(M), np.zeros(M)]
     if M > 0 and (reflected is not None or emitters is not None):
-        plan = None if groups is None or geometric is None else _ray_groups(groups, N, geometric)
+        plan = None if groups is None or geometric is None else ray_groups(groups, N, geometric)
         if plan is None:
             g = _Gather(scene, caster, X, N, reflected, emitters, max(int(samples), 1), seed,
                         valid_corners, reflected_back, hit_light, moments, meter, tris, near,
@@ -472,17 +472,16 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
             at = slice(None)
         else:
             rep, slot_of, slot_g, off = plan
-            S = slot_g.shape[1]
             gi = slot_of[0]
             if bright is not None:
-                ks = np.zeros((len(rep), S))
+                ks = np.zeros((len(rep), slot_g.shape[1]))
                 ks[gi, slot_of[1]] = np.asarray(bright[1], np.float64)
                 bright = (bright[0], ks) + tuple(bright[2:])
             g = _Gather(scene, caster, X[rep], N[rep], reflected, emitters, max(int(samples), 1),
                         seed, valid_corners, reflected_back, hit_light, moments, meter,
                         None if tris is None else np.asarray(tris)[rep], near, slot_g,
                         reflected_bubble, bright, open_backs, emitted_below, offset=off)
-            at = gi * S + slot_of[1]
+            at = gi * slot_g.shape[1] + slot_of[1]
         S = g.S
         full = [np.zeros((len(g.X) * S, 3)), np.zeros((len(g.X) * S, 3)), np.zeros(len(g.X) * S),
                 np.zeros(len(g.X) * S), np.zeros(len(g.X) * S)]
@@ -494,7 +493,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     return (E_emit, E_refl) + ((back,) if back_fraction else ()) + ((m2, inv_t) if moments else ())
 
 
-#: Ray groups (:func:`_ray_groups`): at most this many points share one set of rays; they
+#: Ray groups (:func:`ray_groups`): at most this many points share one set of rays; they
 #: share it only if their shading normals agree to this cosine and each one's face lies
 #: within acos(_GROUP_MIN_COS) of it (the rays start above every member's plane).
 _GROUP_SLOTS = 6
@@ -502,7 +501,15 @@ _GROUP_COS_N = 0.9995
 _GROUP_MIN_COS = 0.3
 
 
-def _ray_groups(groups, N, G):
+def _ranks(gid):
+    """(M,) each item's place among those of its group ``gid`` (M,) (0, 1, ... in order)."""
+    order = np.argsort(gid, kind="stable")
+    rank = np.empty(len(gid), np.int64)
+    rank[order] = np.arange(len(gid)) - np.searchsorted(gid[order], gid[order])
+    return rank
+
+
+def ray_groups(groups, N, G):
     """The points that share their gather rays, or None when none do: (rep (Mg,) the point
     whose position, normal and triangle the rays of each group start from, (group, slot)
     (M,) each point's place, (Mg, S, 3) the face normal of each slot (0: empty), (Mg, 3)
@@ -527,10 +534,7 @@ def _ray_groups(groups, N, G):
         ok = ((np.einsum("ij,ij->i", N, N[r]) > _GROUP_COS_N)
               & (np.einsum("ij,ij->i", N[r], G) > _GROUP_MIN_COS)
               & (np.einsum("ij,ij->i", N[r], G[r]) > _GROUP_MIN_COS))
-        order = np.argsort(gid, kind="stable")
-        rank = np.empty(M, np.int64)
-        start = np.searchsorted(gid[order], gid[order])
-        rank[order] = np.arange(M) - start
+        rank = _ranks(gid)
         alone = ~ok | (rank >= _GROUP_SLOTS)
         if not alone.any():
             break
@@ -541,9 +545,7 @@ def _ray_groups(groups, N, G):
         return None
     first = np.full(Mg, M)
     np.minimum.at(first, gid, idx)
-    order = np.argsort(gid, kind="stable")
-    rank = np.empty(M, np.int64)
-    rank[order] = np.arange(M) - np.searchsorted(gid[order], gid[order])
+    rank = _ranks(gid)
     S = int(rank.max()) + 1
     slot_g = np.zeros((Mg, S, 3), np.float32)
     slot_g[gid, rank] = G
@@ -596,7 +598,7 @@ class _Gather:
         self.emitters, self.samples, self.seed = emitters, samples, seed
         self.moments, self.meter, self.hit_light = moments, meter, hit_light
         self.G = None if geometric is None else np.asarray(geometric, np.float32)
-        # (M, S, 3): ray groups (:func:`_ray_groups`), each slot a point with its own face.
+        # (M, S, 3): ray groups (:func:`ray_groups`), each slot a point with its own face.
         self.S = 1 if self.G is None or self.G.ndim == 2 else self.G.shape[1]
         # Rays leave off the face itself (its geometric normal, when known), as Cycles'.
         self.off = (np.asarray(offset, np.float64) if offset is not None
@@ -797,7 +799,7 @@ class _Gather:
             self._readable_weights(jh, w0, bu, bv)
         ih = h // samples                                 # a point's rays are consecutive
         q = None if self.nee_ext is None else np.flatnonzero(np.take(self.nee_ext, jh, mode="clip"))
-        qn = None
+        qn = fixed = near_val = None
         if self.size_ext is not None and len(h):
             # Hits right beside the point (nearer than their face's size): a local estimate.
             dist = (np.abs((nh[h] * org[h]).sum(axis=1) - np.take(self.plane_ext, j[h], mode="clip"))
@@ -811,15 +813,10 @@ class _Gather:
                 qn = None
         if q is not None and len(q):
             fixed = self._light_at_hits(k, prim, hu, hv, h[q], jh[q], w0[q], bu[q], bv[q])
-        S = self.S
-        out_r = np.zeros((m * S, 3))
-        at = np.empty(len(h), np.float32)
-        tmp = np.empty(len(h), np.float32)
         bub = bw = None
         if self.bub_ext is not None:
             bub = np.take(self.bub_ext, jh, axis=0, mode="clip")
             bw = 27.0 * w0 * bu * bv
-        lum = np.zeros(len(h), np.float32) if moments else None
         qb = wb = None
         if self.bright is not None and len(h):
             s = np.take(self.bright[0], jh, mode="clip")
@@ -832,13 +829,14 @@ class _Gather:
             is_near[qn] = True
             wb[is_near[qb]] = 1.0
         if mask is not None:
-            return self._reflected_slots(h, ih, mask, rows, w0, bu, bv, bub, bw, q,
-                                         fixed if q is not None and len(q) else None, qn,
-                                         near_val if qn is not None else None, qb, wb, m)
-        fixed = fixed if q is not None and len(q) else None
+            return self._reflected_slots(h, ih, mask, rows, w0, bu, bv, bub, bw, q, fixed, qn,
+                                         near_val, qb, wb, m)
+        out_r = np.zeros((m, 3))
+        at = np.empty(len(h), np.float32)
+        tmp = np.empty(len(h), np.float32)
+        lum = np.zeros(len(h), np.float32) if moments else None
         for c in range(3):
-            _hit_channel(at, tmp, c, rows, w0, bu, bv, bub, bw, q, fixed, qn,
-                         near_val if qn is not None else None)
+            _hit_channel(at, tmp, c, rows, w0, bu, bv, bub, bw, q, fixed, qn, near_val)
             if qb is not None and len(qb):
                 at[qb] *= wb                    # (near hits: all the gather's, wb = 1)
             out_r[:, c] = np.bincount(ih, weights=at, minlength=m)

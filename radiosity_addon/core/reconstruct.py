@@ -242,10 +242,8 @@ class ShadingPoints:
                 self._finish(scene, tris, corner, X, nrm, fn, w)
         # The points one vertex and shading normal were split into by their faces' planes
         # share their gather rays (corner_gather's ``groups``); parted corners do not.
-        P = len(self.X)
-        first = np.zeros(P, np.int64)
-        first[self.corner[::-1]] = np.arange(len(self.corner))[::-1]
-        self.group = np.where(key[first] < 0, -1 - np.arange(P), key0[first])
+        first = self._first
+        self.group = np.where(key[first] < 0, -1 - np.arange(len(first)), key0[first])
 
     @staticmethod
     def _keys(scene, tris, nrm, angle_deg):
@@ -364,6 +362,7 @@ class ShadingPoints:
         first = np.zeros(P, np.int64)
         first[corner[::-1]] = np.arange(len(corner))[::-1]
         self.tri = np.repeat(tris, 3)[first]              # a triangle each point lies on
+        self._first = first                               # a corner of each point
         # A point whose corners lie on faces of different planes (the edge of a welded,
         # smooth-shaded box: one shading normal for the top and the sides): the mean of
         # their nudged points lies inside the solid; such a point sits on the vertex
@@ -1117,13 +1116,13 @@ class _Shade:
     def direct_light(self):
         """(P,3) direct irradiance at the points, and (P,) the fraction of the emitters'
         cosine rays that hit backs (None without emitters)."""
-        from .direct import _ray_groups, direct_irradiance
+        from .direct import ray_groups, direct_irradiance
 
         sp, meter, em = self.sp, self.meter, self.lights.emitters
         meter.step("direct light")
         # A point's samples: one set per corner it stands for (at most _CORNERS_MAX);
         # the rest of a set only where its shadow rays disagree (a penumbra).
-        plan = None if sp.Ng is None else _ray_groups(sp.group, sp.N, sp.Ng)
+        plan = None if sp.Ng is None else ray_groups(sp.group, sp.N, sp.Ng)
         if plan is None:
             e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, self.lights.sources,
                                   samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
