@@ -40,6 +40,11 @@ def main(argv=None):
         except (ValueError, SyntaxError):
             over[k] = v
     bpy.ops.wm.open_mainfile(filepath=a.blend)
+    if not hasattr(bpy.types.Scene, "radiosity"):
+        # The file's own bake settings (unregistered, from_scene read the defaults: a
+        # Sponza vertex probed 0.07 where the CLI baked 0.83).
+        from radiosity_addon import register
+        register()
     sc = bpy.context.scene
     job = BakeJob(sc, settings=BakeSettings.from_scene(sc, domain="POINT", **over)).prepare()
     sol = job.solve()

@@ -653,12 +653,31 @@ class _Exporter:
                            two_sided=two_sided,
                            display_reflectance=_display_reflectance(p["rhod"]), alpha=alpha,
                            corner_normal=np.concatenate(p["cn"]))
+        scene.corner_weight = _loop_corner_weights(np.concatenate(p["tri_obj"]),
+                                                   np.concatenate(p["loops"]), scene.valid)
         emap = ExportMap(objects=self.objects, tri_object=np.concatenate(p["tri_obj"]),
                          tri_polygon=np.concatenate(p["poly"]), tri_loops=np.concatenate(p["loops"]),
                          materials=self.mats.names, warnings=warnings,
                          emissive_triangles=int(np.count_nonzero(le.max(axis=1) > 0)),
                          lights=len(lights), sky=sky)
         return scene, emap
+
+
+def _loop_corner_weights(tri_obj, loops, valid):
+    """(T, 3) 1 for the triangle corner that stands for its face corner (loop) in
+    Cycles' vertex bake -- the first valid triangle of the loop (``first triangle wins``
+    in Blender's bake_targets_populate_pixels_color_attributes) -- else 0: a quad's
+    corner on its diagonal lies in two triangles, and Cycles' vertex value is the mean
+    over the face corners of that one triangle's value."""
+    T = len(loops)
+    w = np.zeros(3 * T)
+    ok = np.repeat(np.asarray(valid, bool), 3)
+    key = (np.repeat(np.asarray(tri_obj, np.int64), 3) << 32) | np.asarray(loops, np.int64).ravel()
+    idx = np.flatnonzero(ok)
+    if len(idx):
+        _, first = np.unique(key[idx], return_index=True)
+        w[idx[first]] = 1.0
+    return w.reshape(T, 3)
 
 
 def _shown_colors(rho, rho_d, le, textured, st, light_only, receives, mirrored):

@@ -126,7 +126,16 @@ def subdivide(scene: PatchScene, element_size: float, max_elements: int = 4_000_
     el = _element_scene(scene, np.concatenate(verts), el_tris, parent, el_bary)
     # Sub-triangles of a valid parent are valid; degenerate parents stay degenerate.
     el.valid &= scene.valid[parent]
-    return ElementMap(el, parent, corner_el, el_bary)
+    emap = ElementMap(el, parent, corner_el, el_bary)
+    cw = getattr(scene, "corner_weight", None)
+    if cw is not None and el_bary is not None:
+        # The elements on the parents' corners weigh as those corners do; the others
+        # (inside a parent, not written) by their area.
+        w = np.repeat(el.area[:, None], 3, axis=1)
+        e_c, slot = emap._corner_slots()
+        w[e_c, slot] = cw
+        el.corner_weight = w
+    return emap
 
 
 def _element_scene(scene, V, el_tris, parent, el_bary):

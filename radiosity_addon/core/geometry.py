@@ -153,6 +153,10 @@ class PatchScene:
         #: bake reads it at each vertex.
         self.display_reflectance = rho if display_reflectance is None else _read_display(display_reflectance, T)
         self.corner_normal = None if corner_normal is None else _read_corner_normal(corner_normal, T)
+        #: optional (T, 3): the weight each triangle corner has in its vertex's value (1
+        #: for the triangle that stands for a face corner in Cycles' vertex bake, else 0;
+        #: set by the Blender export); None: area-weighted (reconstruct._smooth_plan).
+        self.corner_weight = None
         self.emission = le
         self.material_index = _read_flags("material_index", material_index, T, np.int64, 0)
         self.receives = _read_flags("receives", receives, T, bool, True)

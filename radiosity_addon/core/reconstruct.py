@@ -35,7 +35,8 @@ def corner_values(scene, tri_values, angle_deg: float = 30.0) -> np.ndarray:
 
 
 def smooth_corner_values(scene, corner_vals, angle_deg: float = 30.0) -> np.ndarray:
-    """(T, 3, C): per-corner values averaged (area-weighted) with the compatible corners of
+    """(T, 3, C): per-corner values averaged (area-weighted, or one weight per face corner
+    where the scene has ``corner_weight``, see _smooth_plan) with the compatible corners of
     the same vertex -- the same rule as :func:`corner_values`, for values that were
     computed at the corners themselves (direct light), so that faces that meet smoothly
     show one value at their shared vertex."""
@@ -69,6 +70,11 @@ def _smooth_plan(scene, angle_deg):
     deg = gcount[gid]                                  # partners of each sorted corner
     start = gstart[gid]
     w_tri = scene.area * scene.valid
+    # With the face corners known (a Blender export), each face corner counts once, on
+    # the triangle that stands for it in Cycles' vertex bake; else area-weighted.
+    cw = getattr(scene, "corner_weight", None)
+    if cw is not None:
+        cw = np.asarray(cw, np.float64).ravel() * np.repeat(scene.valid, 3)
     ends = np.cumsum(deg)
     idx = np.int32 if 3 * T < 2 ** 31 else np.int64
     a = 0
@@ -82,7 +88,7 @@ def _smooth_plan(scene, angle_deg):
         tb = corner_tri[partner]
         ok = ((scene.material_index[ta] == scene.material_index[tb])
               & (np.einsum("ij,ij->i", scene.normal[ta], scene.normal[tb]) >= cos_lim))
-        w = w_tri[tb] * ok
+        w = (w_tri[tb] if cw is None else cw[partner]) * ok
         local = (rep - a).astype(idx)
         den = np.bincount(local, weights=w, minlength=b - a)
         yield order[a:b], local, w, partner.astype(idx), tb.astype(idx), den
@@ -155,6 +161,23 @@ def _nudged_corners(scene, tris):
     return tri + to_c * (step / np.maximum(d, 1e-300))
 
 
+def _cycles_corners(scene, tris):
+    """(len(tris), 3, 3) the corners of ``tris`` where Cycles' vertex bake evaluates them
+    (``bake_offset_towards_center``): moved toward their triangle's centroid by 1e-4 of
+    the corner's largest coordinate (at least 1e-4, at most the way to the centroid):
+    about 1 mm in a 10 m hall, a hundred times :func:`_nudged_corners`.  Cycles' vertex
+    value is the mean of its corners' values there, so a corner that a surface separates
+    from its vertex there (a roof ornament's tip poking 0.9 mm through a fascia, Sponza:
+    Cycles 1.8, the vertex 0) is shaded there (:meth:`ShadingPoints._cut_off_corners`).
+    The shared points stay at the small nudge: the mean of these corners lies off a
+    curved surface (under a convex one, by 25 um for 3 degrees between faces)."""
+    tri = scene.tri_vertices[tris]
+    to_c = tri.mean(axis=1, keepdims=True) - tri
+    d = np.linalg.norm(to_c, axis=2, keepdims=True)
+    step = np.minimum(d, 1e-4 * np.maximum(np.abs(tri).max(axis=2, keepdims=True), 1.0))
+    return tri + to_c * (step / np.maximum(d, 1e-300))
+
+
 def _corner_points(scene, tris):
     """(3 len(tris), 3) the nudged corners of ``tris`` (:func:`_nudged_corners`)."""
     return _nudged_corners(scene, tris).reshape(-1, 3)
@@ -175,6 +198,20 @@ def shading_normals(scene, tris):
     c = c / np.maximum(ln, 1e-30)[:, None]
     ok = (ln > 1e-6) & (np.einsum("ij,ij->i", c, fn) > 0.09)
     return np.where(ok[:, None], c, fn)
+
+
+def sharp_lights(sources, limit=8):
+    """What :class:`ShadingPoints` probes shadow edges with: per sun, the unit direction
+    toward it; per point or spot lamp, ``(position,)``; the first ``limit`` of them."""
+    from .lights import PointLight, SunLight
+
+    out = []
+    for s in sources:
+        if isinstance(s, SunLight) and s.emits():
+            out.append(-np.asarray(s.direction, np.float64))
+        elif isinstance(s, PointLight) and s.emits():
+            out.append((np.asarray(s.position, np.float64),))
+    return out[:limit]
 
 
 #: A corner whose face leans more than this off its shading normal is shaded with light
@@ -203,7 +240,7 @@ class ShadingPoints:
     a triangle edge.
     """
 
-    def __init__(self, scene, tris, angle_deg=30.0, caster=None, tick=None):
+    def __init__(self, scene, tris, angle_deg=30.0, caster=None, tick=None, sharp=None):
         tris = np.asarray(tris, np.int64)
         # ``tick(part)``: called as each part of the work is done (a million triangles
         # take a few seconds: the progress lines go on meanwhile, and Esc works).
@@ -228,9 +265,17 @@ class ShadingPoints:
             flat = ~self._bent_points(corner, fn, nrm)[corner]     # corners of one-plane points
             tick(0.2)
             own = self._blocked_corners(scene, tris, caster, pts, nrm, corner, X, flat)
+            qc = _cycles_corners(scene, tris).reshape(-1, 3)
+            cut = self._cut_off_corners(scene, tris, caster, qc, fn)
+            own = np.union1d(own, cut)
+            if len(cut):
+                pts = pts.copy()
+                pts[cut] = qc[cut]
             if len(own):
                 key = self._apart(key, own)
                 corner, X = self._group(key, pts)
+            self._stay = np.zeros(len(pts), bool)
+            self._stay[cut] = True
         tick(0.2)
         self._finish(scene, tris, corner, X, nrm, fn, w)
         tick(0.2)
@@ -240,6 +285,13 @@ class ShadingPoints:
                 key = self._apart(key, own)
                 corner, X = self._group(key, pts)
                 self._finish(scene, tris, corner, X, nrm, fn, w)
+        # Corners on a sharp shadow's edge take the direct light at their own points in
+        # Cycles' bake (``edge``, ``edge_X``, ``edge_N``, ``edge_Ng``: corner indices, those
+        # points, their shading and face normals); the rest of their light is the point's.
+        self.edge = np.zeros(0, np.int64)
+        if caster is not None and sharp:
+            self.edge = self._shadow_edge_corners(scene, tris, caster, qc, nrm, corner, sharp)
+            self.edge_X, self.edge_N, self.edge_Ng = qc[self.edge], nrm[self.edge], fn[self.edge]
         # The points one vertex and shading normal were split into by their faces' planes
         # share their gather rays (corner_gather's ``groups``); parted corners do not.
         first = self._first
@@ -306,6 +358,70 @@ class ShadingPoints:
                 L[probe])
         return np.flatnonzero(blocked)
 
+    def _shadow_edge_corners(self, scene, tris, caster, qc, nrm, corner, sharp):
+        """Corners that see a sharp light (``sharp``: the sun and lamps, as
+        :func:`sharp_lights` lists them) otherwise than their point does: a shadow edge
+        runs between the vertex and the corner's point in Cycles' bake (``qc``), a
+        millimetre into its face, where Cycles evaluates the corner (its vertex value is
+        the mean of its corners'; Sponza's vertices on leaves' and ledges' shadow edges
+        baked twice or half of Cycles').  One shadow ray toward each light's centre from
+        every corner's point and from every shared point.  (Only their direct light is
+        taken there: giving them points of their own changed the gather's rays and hats
+        around them, and 420 more corners of Sponza came out over 0.2 brighter.)"""
+        fn = np.repeat(scene.normal[tris], 3, axis=0)
+        ep_c = scene.ray_epsilon(qc, fn, np.repeat(tris, 3))
+        oc = qc + 2 * ep_c[:, None] * fn
+        ep_p = scene.ray_epsilon(self.X, self.Ng, self.tri)
+        op = self.X + ep_p[:, None] * self.Ng
+        q = np.flatnonzero(~self._stay)          # (the others are at their points already)
+        edge = np.zeros(len(qc), bool)
+        for where in sharp:
+            vc = self._sees(caster, oc[q], nrm[q], where)
+            pp = np.unique(corner[q])
+            vp = np.zeros(len(self.X), bool)
+            vp[pp] = self._sees(caster, op[pp], self.N[pp], where)
+            edge[q] |= vc != vp[corner[q]]
+        return np.flatnonzero(edge)
+
+    @staticmethod
+    def _sees(caster, o, n, where):
+        """(M,) bool: from origins ``o`` facing ``n``, the light ``where`` (a unit
+        direction toward it, or ``(position,)`` a point) is above the normal and
+        unblocked."""
+        if isinstance(where, tuple):
+            d = where[0][None, :] - o
+            L = np.linalg.norm(d, axis=1)
+            d = d / np.maximum(L, 1e-300)[:, None]
+        else:
+            d = np.broadcast_to(where, o.shape)
+            L = np.full(len(o), np.inf)
+        up = np.flatnonzero((np.einsum("ij,ij->i", d, n) > 0) & (L > 0))
+        out = np.zeros(len(o), bool)
+        if len(up):
+            out[up] = ~caster.occluded(o[up].astype(np.float32),
+                                       np.ascontiguousarray(d[up], np.float32),
+                                       np.minimum(L[up], 1e30) * (1 - 1e-6))
+        return out
+
+    @staticmethod
+    def _cut_off_corners(scene, tris, caster, qc, fn):
+        """Corners whose point in Cycles' bake (``qc``, :func:`_cycles_corners`) a
+        surface separates from their vertex: a short ray along the face, a hair
+        above it, from that point toward the vertex (stopping short of it, where the
+        neighbouring faces meet) is blocked.  They keep a point of their own there."""
+        vpos = scene.vertices[scene.triangles[tris].ravel()]
+        ep = scene.ray_epsilon(qc, fn, np.repeat(tris, 3))
+        lift = 2 * ep[:, None] * fn
+        d = vpos - qc
+        L = np.linalg.norm(d, axis=1)
+        probe = np.flatnonzero(L > 8 * ep)
+        blocked = np.zeros(len(qc), bool)
+        if len(probe):
+            blocked[probe] = caster.occluded(
+                (qc[probe] + lift[probe]).astype(np.float32),
+                (d[probe] / L[probe, None]).astype(np.float32), L[probe] - 4 * ep[probe])
+        return np.flatnonzero(blocked)
+
     def _buried_corners(self, scene, tris, caster, pts, fn, corner):
         """The corners of the bent points (on the vertex of faces of different planes)
         whose rays would start behind another surface (the top edge of a baseboard pressed
@@ -370,6 +486,10 @@ class ShadingPoints:
         Fm = bincount_rows(corner, fn, P)
         Fm /= np.maximum(np.linalg.norm(Fm, axis=1, keepdims=True), 1e-300)
         bent = self._bent_points(corner, fn, nrm)
+        stay = getattr(self, "_stay", None)
+        if stay is not None and stay.any():
+            # Corners cut off from their vertex are shaded where they are.
+            bent[corner[stay]] = False
         if bent.any():
             # On the vertex, moved only by the part of its corners' mean nudge that does
             # not lead into the solid (the foot of a box's edge stays a hair above the
@@ -1043,7 +1163,8 @@ class _Shade:
         self.meter = Meter(progress)
         self.meter.step("placing shading points", len(tri_ok))
         self.meter.check()
-        self.sp = ShadingPoints(scene, tri_ok, angle_deg, caster, tick=lambda part: self.meter.ping())
+        self.sp = ShadingPoints(scene, tri_ok, angle_deg, caster, tick=lambda part: self.meter.ping(),
+                                sharp=sharp_lights(lights.sources))
         self.sets = np.minimum(self.sp.count, _CORNERS_MAX)   # sample sets per point
         # The points whose values are kept (all, but on an element scene).
         self.written = None
@@ -1080,6 +1201,7 @@ class _Shade:
         E_dir = np.zeros((T, 3, 3))
         E_dir[tri_ok] = sp.to_corners(e)
         field_dir = self._direct_field(E_dir)
+        self._edge_direct(E_dir)
         E_dir = smooth_corner_values(scene, E_dir, self.angle_deg)
         if self.passes and back is None:
             back = self.back_fractions()
@@ -1099,6 +1221,22 @@ class _Shade:
         if stats is not None:
             stats.update(phases=self.meter.phases, points=len(sp), rays=self.meter.rays)
         return E_dir, E_ind
+
+    def _edge_direct(self, E_dir):
+        """The direct light of the corners on a sharp shadow's edge (ShadingPoints.edge)
+        at their own points, into ``E_dir`` (T,3,3): what their vertex colors show.  The
+        gather's hits keep reading their points' (``field_dir``)."""
+        from .direct import direct_irradiance
+
+        sp = self.sp
+        if not len(sp.edge):
+            return
+        f, k = np.divmod(sp.edge, 3)
+        tri = self.tri_ok[f]
+        E_dir[tri, k] = direct_irradiance(
+            self.scene, self.caster, sp.edge_X, sp.edge_N, self.lights.sources,
+            samples=self.samples, seed=self.seed + seeds.SHADE_EDGE_DIRECT, meter=self.meter,
+            tris=tri, offset=sp.edge_Ng)
 
     def _plan(self):
         """The progress meter's phases and their rays."""
