@@ -410,3 +410,28 @@ def test_near_hits_read_the_sky_through_their_bounce_ray_as_a_shadow_ray_would()
     assert np.all(np.abs(e1 / e2 - 1) < 0.02), (e1, e2)
     assert e1[2] > e1[0] * 1.05                      # the sky's blue is in it
     assert r1 < r2
+
+
+def test_a_tiny_patch_s_noisy_solve_value_does_not_light_its_surroundings():
+    """One shot ray on a tiny patch: the solve's estimate there is the ray's power over
+    the patch's area (Sponza: 3000 W/m^2 where the light is about 5), and the gather's
+    hits, the bright faces and the near hits read it.  With the solve's value of one
+    patch of a lit room raised 10^4 times, no corner comes out brighter than the room's
+    brightest corner without it; the bound (reconstruct.indirect_cap) holds the
+    furnace's exact L = Le / (1 - rho) (test_core_lights)."""
+    from test_core_solve import box_room
+    import radiosity_addon.core.reconstruct as R
+
+    sc = box_room(6)
+    sol = solve(sc, tolerance=1e-3, seed=2)
+    ref = R.corner_radiance(sc, sol, samples=16, final_gather=2, gather_samples=64)
+    spiked = sol.irradiance_indirect.copy()
+    t = int(np.flatnonzero(sc.valid & (sc.emission.sum(1) == 0))[0])
+    spiked[t] *= 1e4
+    sol.irradiance_indirect = spiked
+    out = R.corner_radiance(sc, sol, samples=16, final_gather=2, gather_samples=64)
+    assert np.all(np.isfinite(out))
+    lit = sc.emission.sum(1) == 0
+    print(f"\n[tiny patch] brightest corner {ref[lit].max():.3f} -> {out[lit].max():.3f} "
+          f"with one patch's solve value x 1e4")
+    assert out[lit].max() < 1.5 * ref[lit].max(), (out[lit].max(), ref[lit].max())

@@ -320,13 +320,24 @@ class BrightFaces:
         tri = p2t[e % n_prim]
         # Power per ray: pi L A / n (L at its origin), split over the corners it lands
         # on by the blend weights.
-        per_ray = self._radiance(refl, refl_back, bubble) * (np.pi * self.scene.area[tri] / self.n)[self.ray_owner_all][:, None]
+        L = self._radiance(refl, refl_back, bubble)
+        per_ray = L * (np.pi * self.scene.area[tri] / self.n)[self.ray_owner_all][:, None]
         owner = self.ray_owner_all[self.ray]
         s = self.rows[1 + e][owner]
         # Merging's weight; 0 for a ray that lands near its face (the gather's near hit).
         ws = np.where(self.far, s * self.k[self.point] / (1.0 + s * self.k[self.point]), 0.0) if merged else 1.0
         E = bincount_rows(self.point, per_ray[self.ray] * (self.weight * ws)[:, None], P)
-        return E / np.maximum(self.hat, 1e-300)[:, None]
+        E /= np.maximum(self.hat, 1e-300)[:, None]
+        # No surface receives more than pi times the brightest face's radiance from the
+        # bright faces (all of its hemisphere filled with it).  A point with a tiny hat
+        # (a corner on a 4e-5 m^2 triangle) that one shot ray lands on read up to 14000
+        # W/m^2 on Sponza (the brightest faces: about 2), and the near hits beside it
+        # read that (corner_table): a floor vertex baked 6.4 where Cycles bakes 1.5.
+        if len(L):
+            ow = self.origin_w[:, None]
+            top = np.where(ow > 0, L / np.where(ow > 0, ow, 1.0), 0.0).max(axis=0)
+            np.minimum(E, np.pi * top[None, :], out=E)
+        return E
 
     def corner_table(self, refl, refl_back, tris, bubble=None):
         """(n_prim, 9) float32: all the shot irradiance / pi at the corners of every Embree

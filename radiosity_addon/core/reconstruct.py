@@ -54,9 +54,10 @@ _CACHED_PAIRS = 1 << 25
 
 
 def _smooth_plan(scene, angle_deg):
-    """Chunks of (corners, local pair index, pair weight, partner corner, partner triangle,
-    weight sum per corner): every corner's compatible partners at its vertex (same
-    material, normals within ``angle_deg``), area-weighted.  Depends only on the scene's
+    """Chunks of (corners, local pair index, pair weights, partner corner, partner
+    triangle, weight sums per corner): every corner's compatible partners at its vertex
+    (same material, normals within ``angle_deg``); the weights and sums as pairs (by
+    area, by the scene's ``corner_weight``, or by area twice without it).  Depends only on the scene's
     geometry and the angle, so a bake's several smoothing passes share it."""
     T = scene.n_triangles
     cos_lim = np.cos(np.radians(angle_deg))
@@ -88,10 +89,15 @@ def _smooth_plan(scene, angle_deg):
         tb = corner_tri[partner]
         ok = ((scene.material_index[ta] == scene.material_index[tb])
               & (np.einsum("ij,ij->i", scene.normal[ta], scene.normal[tb]) >= cos_lim))
-        w = (w_tri[tb] if cw is None else cw[partner]) * ok
+        w = w_tri[tb] * ok
         local = (rep - a).astype(idx)
         den = np.bincount(local, weights=w, minlength=b - a)
-        yield order[a:b], local, w, partner.astype(idx), tb.astype(idx), den
+        if cw is None:
+            wc, den_c = w, den
+        else:
+            wc = cw[partner] * ok
+            den_c = np.bincount(local, weights=wc, minlength=b - a)
+        yield order[a:b], local, (w, wc), partner.astype(idx), tb.astype(idx), (den, den_c)
         a = b
 
 
@@ -110,7 +116,12 @@ def _smooth(scene, x, tail, angle_deg, per_corner):
             plan = list(plan)
             if sum(len(c[1]) for c in plan) <= _CACHED_PAIRS:
                 cache[key] = plan
-    for corners, local, w, partner, tb, den in plan:
+    for corners, local, ws, partner, tb, dens in plan:
+        # Per-corner values (the shade stage's): one weight per face corner where the
+        # scene has them (Cycles' vertex value).  Per-patch values: by area -- a tiny
+        # patch's noisy solve value (one shot ray on 4e-5 m^2) must not weigh as much as
+        # its big neighbours' (Sponza: corners read 780 where the light is about 1).
+        w, den = (ws[1], dens[1]) if per_corner else (ws[0], dens[0])
         own = x[corners] if per_corner else x[corners // 3]
         src = partner if per_corner else tb
         safe = np.where(den > 0, den, 1.0)
@@ -202,15 +213,13 @@ def shading_normals(scene, tris):
 
 def sharp_lights(sources, limit=8):
     """What :class:`ShadingPoints` probes shadow edges with: per sun, the unit direction
-    toward it; per point or spot lamp, ``(position,)``; the first ``limit`` of them."""
-    from .lights import PointLight, SunLight
+    toward it (the first ``limit``).  Suns only: with the point lamps too, the interior's
+    lamp stand under a shaded bulb baked 0.58 of Cycles (not understood; a lamp's shadow
+    edges are soft at a millimetre anyway)."""
+    from .lights import SunLight
 
-    out = []
-    for s in sources:
-        if isinstance(s, SunLight) and s.emits():
-            out.append(-np.asarray(s.direction, np.float64))
-        elif isinstance(s, PointLight) and s.emits():
-            out.append((np.asarray(s.position, np.float64),))
+    out = [-np.asarray(s.direction, np.float64) for s in sources
+           if isinstance(s, SunLight) and s.emits()]
     return out[:limit]
 
 
@@ -359,7 +368,7 @@ class ShadingPoints:
         return np.flatnonzero(blocked)
 
     def _shadow_edge_corners(self, scene, tris, caster, qc, nrm, corner, sharp):
-        """Corners that see a sharp light (``sharp``: the sun and lamps, as
+        """Corners that see a sharp light (``sharp``: the suns, as
         :func:`sharp_lights` lists them) otherwise than their point does: a shadow edge
         runs between the vertex and the corner's point in Cycles' bake (``qc``), a
         millimetre into its face, where Cycles evaluates the corner (its vertex value is
@@ -385,22 +394,14 @@ class ShadingPoints:
 
     @staticmethod
     def _sees(caster, o, n, where):
-        """(M,) bool: from origins ``o`` facing ``n``, the light ``where`` (a unit
-        direction toward it, or ``(position,)`` a point) is above the normal and
-        unblocked."""
-        if isinstance(where, tuple):
-            d = where[0][None, :] - o
-            L = np.linalg.norm(d, axis=1)
-            d = d / np.maximum(L, 1e-300)[:, None]
-        else:
-            d = np.broadcast_to(where, o.shape)
-            L = np.full(len(o), np.inf)
-        up = np.flatnonzero((np.einsum("ij,ij->i", d, n) > 0) & (L > 0))
+        """(M,) bool: from origins ``o`` facing ``n``, the unit direction ``where`` (a sun)
+        is above the normal and unblocked."""
+        d = np.broadcast_to(np.asarray(where, np.float32), o.shape)
+        up = np.flatnonzero(np.einsum("ij,j->i", n, where) > 0)
         out = np.zeros(len(o), bool)
         if len(up):
-            out[up] = ~caster.occluded(o[up].astype(np.float32),
-                                       np.ascontiguousarray(d[up], np.float32),
-                                       np.minimum(L[up], 1e30) * (1 - 1e-6))
+            out[up] = ~caster.occluded(o[up].astype(np.float32), np.ascontiguousarray(d[up]),
+                                       np.full(len(up), 1e30))
         return out
 
     @staticmethod
@@ -944,7 +945,7 @@ def _join(q, sorted_keys, values, query_keys):
     return np.repeat(q, cnt), values[start + np.arange(int(cnt.sum()))]
 
 
-def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg, meter=None):
+def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg, meter=None, cap=None):
     """Two-sided scenes: what a gather ray that hits a back reads, for the triangles with
     a back patch (0 elsewhere): (reflected radiance (T,3,3), its indirect part (T,3,3),
     faces whose corners miss their light (T,) bool).  Direct light is evaluated at the
@@ -971,8 +972,10 @@ def _back_corner_radiance(scene, sol, caster, samples, seed, angle_deg, meter=No
         e = direct_irradiance(scene, caster, pts, nrm, sources, samples=samples,
                               seed=seed + seeds.SHADE_BACK_DIRECT, tris=np.repeat(backs, 3), meter=meter)
     e = e.reshape(-1, 3, 3)
-    ind = (sol.back_irradiance_indirect[backs][:, None, :]
-           + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1))
+    bi = sol.back_irradiance_indirect[backs]
+    if cap is not None:
+        bi = np.minimum(bi, cap)                    # (see indirect_cap)
+    ind = bi[:, None, :] + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1)
     rho_pi = scene.reflectance[backs][:, None, :] / np.pi
     out[backs] = rho_pi * (e + ind)
     ind_out[backs] = rho_pi * ind                   # all but the direct light
@@ -1117,19 +1120,33 @@ class _ShadeLights:
             self.nee_sources.append(EmitterLight(scene))     # light sampling alone
 
 
-def _indirect_at_corners(scene, sol, angle_deg):
+def _indirect_at_corners(scene, sol, angle_deg, cap=None):
     """(T,3,3) the solve's indirect irradiance at the corners, plus its ambient term."""
-    ind = corner_values(scene, _patch_indirect(scene, sol), angle_deg)
+    ind = corner_values(scene, _patch_indirect(scene, sol, cap), angle_deg)
     # The power the solve left unshot arrives, in the end, as (roughly uniform) reflected
     # light: Cohen's ambient term, so that a loose tolerance does not darken the colors.
     return ind + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1)
 
 
-def _patch_indirect(scene, sol):
-    """(T,3) the solve's indirect irradiance per patch (0 if it has none)."""
+def _patch_indirect(scene, sol, cap=None):
+    """(T,3) the solve's indirect irradiance per patch (0 if it has none), at most
+    ``cap`` (see :func:`indirect_cap`)."""
     if sol.irradiance_indirect is not None:
-        return sol.irradiance_indirect
+        return sol.irradiance_indirect if cap is None else np.minimum(sol.irradiance_indirect, cap)
     return np.zeros((scene.n_triangles, 3))
+
+
+def indirect_cap(scene, E_dir_max):
+    """(3,) an upper bound of the indirect irradiance anywhere: light reflected any
+    number of times off surfaces of albedo at most rho, from direct irradiance at most
+    E: rho / (1 - rho) E (the furnace's equality), twice that for the direct light's
+    peaks between the points.  The solve's estimate on a tiny patch is a few shot rays
+    over its area: on Sponza, patches of 4e-5 m^2 read 3000 W/m^2 where the light is
+    about 5; the gather's hits, the bright faces and the near hits read them."""
+    ok = scene.valid
+    rho = float(np.max(scene.reflectance[ok], initial=0.0)) if ok.any() else 0.0
+    rho = min(rho, 0.95)
+    return 2.0 * rho / (1.0 - rho) * np.maximum(np.asarray(E_dir_max, np.float64), 0.0)
 
 
 #: Light samples per source at each face's centre (:meth:`_Shade.face_centres`).
@@ -1159,6 +1176,7 @@ class _Shade:
         self.scene, self.sol, self.caster, self.tri_ok = scene, sol, caster, tri_ok
         self.lights, self.angle_deg, self.samples, self.seed = lights, angle_deg, samples, seed
         self.passes, self.gather_samples = final_gather, int(gather_samples)
+        self.ind_cap = None                  # the indirect light's bound (run, indirect_cap)
         # The points take a few seconds on a million triangles: a step of their own.
         self.meter = Meter(progress)
         self.meter.step("placing shading points", len(tri_ok))
@@ -1198,6 +1216,12 @@ class _Shade:
 
         scene, sp, tri_ok, T = self.scene, self.sp, self.tri_ok, self.scene.n_triangles
         e, back = self.direct_light()
+        top = e.max(axis=0) if len(e) else np.zeros(3)
+        if self.sol.irradiance_direct is not None and len(self.sol.irradiance_direct):
+            top = np.maximum(top, self.sol.irradiance_direct[self.scene.valid].max(axis=0, initial=0.0))
+        self.ind_cap = indirect_cap(scene, top)
+        if self.sol.irradiance_indirect is not None:
+            E_ind = _indirect_at_corners(scene, self.sol, self.angle_deg, self.ind_cap)
         E_dir = np.zeros((T, 3, 3))
         E_dir[tri_ok] = sp.to_corners(e)
         field_dir = self._direct_field(E_dir)
@@ -1225,7 +1249,9 @@ class _Shade:
     def _edge_direct(self, E_dir):
         """The direct light of the corners on a sharp shadow's edge (ShadingPoints.edge)
         at their own points, into ``E_dir`` (T,3,3): what their vertex colors show.  The
-        gather's hits keep reading their points' (``field_dir``)."""
+        gather's hits keep reading their points' (``field_dir``).  Glowing faces are
+        light-sampled alone here (``nee_sources``; the MIS pair's light half alone baked
+        a lamp stand under a glowing bulb at 0.58 of Cycles)."""
         from .direct import direct_irradiance
 
         sp = self.sp
@@ -1234,7 +1260,7 @@ class _Shade:
         f, k = np.divmod(sp.edge, 3)
         tri = self.tri_ok[f]
         E_dir[tri, k] = direct_irradiance(
-            self.scene, self.caster, sp.edge_X, sp.edge_N, self.lights.sources,
+            self.scene, self.caster, sp.edge_X, sp.edge_N, self.lights.nee_sources,
             samples=self.samples, seed=self.seed + seeds.SHADE_EDGE_DIRECT, meter=self.meter,
             tris=tri, offset=sp.edge_Ng)
 
@@ -1432,7 +1458,7 @@ class _Shade:
         self.meter.step("back sides' light",
                         3 * len(sol.backs) * self.samples * max(len(self.lights.sources), 1))
         return _back_corner_radiance(self.scene, sol, self.caster, self.samples, self.seed,
-                                     self.angle_deg, self.meter)
+                                     self.angle_deg, self.meter, self.ind_cap)
 
     def hit_light_faces(self, field_dir, valid):
         """(T,) bool: faces whose corners miss their direct light (a big face next to a
@@ -1491,7 +1517,7 @@ class _Shade:
         rho_pi = scene.reflectance[:, None, :] / np.pi
         pilot = None
         patch_ind = np.broadcast_to(
-            (_patch_indirect(scene, self.sol) + np.asarray(self.sol.ambient, np.float64))[:, None, :],
+            (_patch_indirect(scene, self.sol, self.ind_cap) + np.asarray(self.sol.ambient, np.float64))[:, None, :],
             (scene.n_triangles, 3, 3))
         for bounce in range(self.passes):
             # Reflected radiance at every corner from the current estimate (direct light
