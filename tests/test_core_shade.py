@@ -414,24 +414,41 @@ def test_near_hits_read_the_sky_through_their_bounce_ray_as_a_shadow_ray_would()
 
 def test_a_tiny_patch_s_noisy_solve_value_does_not_light_its_surroundings():
     """One shot ray on a tiny patch: the solve's estimate there is the ray's power over
-    the patch's area (Sponza: 3000 W/m^2 where the light is about 5), and the gather's
-    hits, the bright faces and the near hits read it.  With the solve's value of one
-    patch of a lit room raised 10^4 times, no corner comes out brighter than the room's
-    brightest corner without it; the bound (reconstruct.indirect_cap) holds the
-    furnace's exact L = Le / (1 - rho) (test_core_lights)."""
+    the patch's area (Sponza: 3000 W/m^2 where the light is about 5; 25 patches held a
+    fifth of the solve's indirect power), and the gather's hits, the bright faces and
+    the near hits read it.  With four fifths of a lit room's indirect power moved onto a
+    1 mm^2 chip (the rest scaled down: the same power), no corner comes out brighter than
+    1.5 times the room's brightest corner without it, and the mean stays within 3 % (1.12
+    without the bound; the power above it, reconstruct.indirect_cap, is spread as ambient light; the
+    bound holds the furnace's exact L = Le / (1 - rho), test_core_lights)."""
     from test_core_solve import box_room
     import radiosity_addon.core.reconstruct as R
 
-    sc = box_room(6)
+    room = box_room(6)
+    # A 1 mm^2 chip lying 1 cm over the floor's middle (a bolt's head in a hall).
+    chip = np.array([[0.5, 0.5, 0.01], [0.5014, 0.5, 0.01], [0.5, 0.5014, 0.01]])
+    V = np.vstack([room.vertices, chip])
+    n0 = len(room.vertices)
+    Tr = np.vstack([room.triangles, [[n0, n0 + 1, n0 + 2]]])
+    sc = PatchScene(V, Tr, np.vstack([room.reflectance, [[0.7, 0.7, 0.7]]]),
+                    np.vstack([room.emission, [[0.0, 0.0, 0.0]]]),
+                    material_index=np.r_[room.material_index, 9])
     sol = solve(sc, tolerance=1e-3, seed=2)
     ref = R.corner_radiance(sc, sol, samples=16, final_gather=2, gather_samples=64)
-    spiked = sol.irradiance_indirect.copy()
-    t = int(np.flatnonzero(sc.valid & (sc.emission.sum(1) == 0))[0])
-    spiked[t] *= 1e4
-    sol.irradiance_indirect = spiked
+    E = sol.irradiance_indirect.copy()
+    A = sc.area * sc.valid
+    total = (E * A[:, None]).sum(axis=0)
+    t = sc.n_triangles - 1                      # the chip
+    others = np.ones(len(E), bool)
+    others[t] = False
+    E[others] *= 0.2 * total / (E[others] * A[others, None]).sum(axis=0)
+    E[t] = 0.8 * total / A[t]
+    sol.irradiance_indirect = E
     out = R.corner_radiance(sc, sol, samples=16, final_gather=2, gather_samples=64)
     assert np.all(np.isfinite(out))
     lit = sc.emission.sum(1) == 0
-    print(f"\n[tiny patch] brightest corner {ref[lit].max():.3f} -> {out[lit].max():.3f} "
-          f"with one patch's solve value x 1e4")
+    ratio = out[lit].mean() / ref[lit].mean()
+    print(f"\n[tiny patch] brightest corner {ref[lit].max():.3f} -> {out[lit].max():.3f}, mean "
+          f"{ratio:.4f} of the unmoved solve's, with 4/5 of the power on a 1 mm^2 chip")
     assert out[lit].max() < 1.5 * ref[lit].max(), (out[lit].max(), ref[lit].max())
+    assert abs(ratio - 1) < 0.03, ratio

@@ -1125,7 +1125,20 @@ def _indirect_at_corners(scene, sol, angle_deg, cap=None):
     ind = corner_values(scene, _patch_indirect(scene, sol, cap), angle_deg)
     # The power the solve left unshot arrives, in the end, as (roughly uniform) reflected
     # light: Cohen's ambient term, so that a loose tolerance does not darken the colors.
-    return ind + np.asarray(sol.ambient, np.float64).reshape(1, 1, -1)
+    return ind + _ambient(scene, sol, cap).reshape(1, 1, -1)
+
+
+def _ambient(scene, sol, cap=None):
+    """(3,) the solve's ambient term, plus, with ``cap``, the power the cap takes off
+    the patches spread over all of them (the cap moves light, it does not remove it:
+    on Sponza 25 patches held a fifth of the solve's indirect power)."""
+    amb = np.asarray(sol.ambient, np.float64).reshape(-1)
+    E = sol.irradiance_indirect
+    if cap is None or E is None or not scene.valid.any():
+        return amb
+    A = scene.area * scene.valid
+    lost = ((E - np.minimum(E, cap)) * A[:, None]).sum(axis=0)
+    return amb + lost / A.sum()
 
 
 def _patch_indirect(scene, sol, cap=None):
@@ -1142,7 +1155,8 @@ def indirect_cap(scene, E_dir_max):
     E: rho / (1 - rho) E (the furnace's equality), twice that for the direct light's
     peaks between the points.  The solve's estimate on a tiny patch is a few shot rays
     over its area: on Sponza, patches of 4e-5 m^2 read 3000 W/m^2 where the light is
-    about 5; the gather's hits, the bright faces and the near hits read them."""
+    about 5; the gather's hits, the bright faces and the near hits read them.  The power
+    above the cap is spread over the patches as ambient light (:func:`_ambient`)."""
     ok = scene.valid
     rho = float(np.max(scene.reflectance[ok], initial=0.0)) if ok.any() else 0.0
     rho = min(rho, 0.95)
@@ -1517,7 +1531,7 @@ class _Shade:
         rho_pi = scene.reflectance[:, None, :] / np.pi
         pilot = None
         patch_ind = np.broadcast_to(
-            (_patch_indirect(scene, self.sol, self.ind_cap) + np.asarray(self.sol.ambient, np.float64))[:, None, :],
+            (_patch_indirect(scene, self.sol, self.ind_cap) + _ambient(scene, self.sol, self.ind_cap))[:, None, :],
             (scene.n_triangles, 3, 3))
         for bounce in range(self.passes):
             # Reflected radiance at every corner from the current estimate (direct light
