@@ -73,8 +73,15 @@ def _cube(bpy, name, location, size, rot_z=0.0, cuts=3, color=(0.6, 0.6, 0.6)):
     from mathutils import Matrix
 
     bmesh.ops.transform(bm, matrix=Matrix((T @ R @ M).tolist()), verts=bm.verts[:])
+    return _bmesh_object(bpy, name, me, bm, color)
+
+
+def _bmesh_object(bpy, name, me, bm, color):
+    """The bmesh ``bm`` written to the mesh ``me`` (and freed), as a new object in the
+    scene with a diffuse material of ``color``."""
     bm.to_mesh(me)
     bm.free()
+    me.update()
     ob = bpy.data.objects.new(name, me)
     bpy.context.scene.collection.objects.link(ob)
     me.materials.append(diffuse(bpy, name, color))

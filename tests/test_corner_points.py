@@ -30,7 +30,7 @@ pytest.importorskip("bpy")
 pytestmark = pytest.mark.blender
 
 from cycles_ref import cycles_bake  # noqa: E402
-from test_contact_lines import _bake, _cube, _light, _sky, _verts  # noqa: E402
+from test_contact_lines import _bake, _bmesh_object, _cube, _light, _sky, _verts  # noqa: E402
 
 SAMPLES = 1024
 TOL_VERTEX = 0.05
@@ -68,13 +68,7 @@ def _pyramid(bpy, name, apex, base_center, half, color):
     bm = bmesh.new()
     bm.from_mesh(me)
     bmesh.ops.recalc_face_normals(bm, faces=bm.faces[:])       # outward
-    bm.to_mesh(me)
-    bm.free()
-    me.update()
-    ob = bpy.data.objects.new(name, me)
-    bpy.context.scene.collection.objects.link(ob)
-    me.materials.append(diffuse(bpy, name, color))
-    return ob
+    return _bmesh_object(bpy, name, me, bm, color)
 
 
 def test_an_ornament_tip_poking_through_a_fascia_bakes_its_faces_light(bpy_clean):

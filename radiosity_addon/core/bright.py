@@ -329,10 +329,10 @@ class BrightFaces:
         E = bincount_rows(self.point, per_ray[self.ray] * (self.weight * ws)[:, None], P)
         E /= np.maximum(self.hat, 1e-300)[:, None]
         # No surface receives more than pi times the brightest face's radiance from the
-        # bright faces (all of its hemisphere filled with it).  A point with a tiny hat
-        # (a corner on a 4e-5 m^2 triangle) that one shot ray lands on read up to 14000
-        # W/m^2 on Sponza (the brightest faces: about 2), and the near hits beside it
-        # read that (corner_table): a floor vertex baked 6.4 where Cycles bakes 1.5.
+        # bright faces (all of its hemisphere filled with it): a point with a tiny hat (a
+        # corner on a 4e-5 m^2 triangle) that one shot ray lands on must not read more.
+        # (On Sponza this bound did not bind while the solve's tiny-patch spikes made the
+        # shot radiance itself up to 1,700; reconstruct.indirect_cap removed those.)
         if len(L):
             ow = self.origin_w[:, None]
             top = np.where(ow > 0, L / np.where(ow > 0, ow, 1.0), 0.0).max(axis=0)

@@ -1030,17 +1030,19 @@ def corner_radiance(scene, sol, angle_deg: float = 30.0, samples: int = 64, seed
     tri_ok = np.flatnonzero(scene.valid & scene.receives)
     lights = _ShadeLights(scene, samples, mis_rays or gather_samples)
     E_dir = np.zeros((T, 3, 3))
-    E_ind = _indirect_at_corners(scene, sol, angle_deg)
+    E_ind = None
     if len(tri_ok) and (lights.sources or final_gather):
         own = caster is None
         caster = caster or RayCaster(scene)
         try:
             shade = _Shade(scene, sol, caster, tri_ok, lights, angle_deg, samples, seed,
                            int(final_gather), gather_samples, progress, written)
-            E_dir, E_ind = shade.run(E_ind, progress, stats)
+            E_dir, E_ind = shade.run(progress, stats)
         finally:
             if own:
                 caster.close()
+    if E_ind is None:                       # nothing shaded: the solve's, unbounded
+        E_ind = _indirect_at_corners(scene, sol, angle_deg)
     rho_d = scene.display_reflectance
     rho_d = rho_d if rho_d.ndim == 3 else rho_d[:, None, :]          # per corner or triangle
     L = scene.emission[:, None, :] + rho_d / np.pi * (E_dir + E_ind)
@@ -1224,7 +1226,7 @@ class _Shade:
         lit[backs[got > level]] = True
         return lit if lit.any() else None
 
-    def run(self, E_ind, progress=None, stats=None):
+    def run(self, progress=None, stats=None):
         """(E_dir, E_ind) (T,3,3) the smoothed direct and indirect irradiance."""
         from .progress import Meter
 
@@ -1234,8 +1236,7 @@ class _Shade:
         if self.sol.irradiance_direct is not None and len(self.sol.irradiance_direct):
             top = np.maximum(top, self.sol.irradiance_direct[self.scene.valid].max(axis=0, initial=0.0))
         self.ind_cap = indirect_cap(scene, top)
-        if self.sol.irradiance_indirect is not None:
-            E_ind = _indirect_at_corners(scene, self.sol, self.angle_deg, self.ind_cap)
+        E_ind = _indirect_at_corners(scene, self.sol, self.angle_deg, self.ind_cap)
         E_dir = np.zeros((T, 3, 3))
         E_dir[tri_ok] = sp.to_corners(e)
         field_dir = self._direct_field(E_dir)
