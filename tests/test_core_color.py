@@ -27,3 +27,17 @@ def test_to_display_clips_first_and_keeps_shape():
 def test_luminance_weights_sum_to_one():
     assert abs(LUMINANCE.sum() - 1.0) < 1e-12
     assert LUMINANCE @ np.ones(3) == LUMINANCE.sum()
+
+
+def test_mean_of_8_bit_srgb_pixels_equals_the_mean_of_their_linear_values():
+    from radiosity_addon.core.color import srgb_mean_linear
+
+    rng = np.random.default_rng(3)
+    # A byte image as Blender hands it over: float32 values k / 255, skewed toward dark.
+    codes = (255 * rng.random((5000, 3)) ** 3).astype(np.int64)
+    pix = (codes / 255.0).astype(np.float32)
+    np.testing.assert_allclose(srgb_mean_linear(pix), srgb_to_linear(pix).mean(axis=0), atol=1e-7)
+    # A one-color image: its own linear value, not the curve of the mean code.
+    one = np.full((7, 3), np.float32(200 / 255.0))
+    np.testing.assert_allclose(srgb_mean_linear(one), srgb_to_linear(200 / 255.0), atol=1e-7)
+    assert srgb_mean_linear(np.zeros((0, 3))).shape == (3,)

@@ -112,3 +112,82 @@ def test_vertices_a_hair_from_a_sun_shadow_edge_take_their_corners_mean(bpy_clea
     m = (np.abs(P[:, 0] - x0) < 1e-6) & (np.abs(P[:, 1] - 10.0) < 0.35)
     assert m.sum() >= 3
     _check(bpy, objects, "Floor", m, "vertices at a sun shadow's edge")
+
+
+def test_ceiling_vertices_on_the_outline_of_a_panel_hung_under_it(bpy_clean):
+    """A glowing panel 0.5 mm under a ceiling (Cornell's light): the ceiling sees the
+    panel's back from that close, and its light falls off across the panel's outline
+    within a fraction of a millimetre.  One row of ceiling vertices lies 0.18 mm inside
+    the outline, one 0.02 mm outside it; Cycles shades their corners 0.1 mm into their
+    faces (``bake_offset_towards_center``), where the light is +0.8 % and -2.1 % off
+    the vertex's.  Shaded at the vertex (the shared point), Cornell's outline vertices
+    were 14 of 7,007 and 86 % of the 32-quad box's squared error.  Each vertex must bake
+    Cycles' value (two seeds, 4096 samples) within 0.6 % plus twice Cycles' noise."""
+    from conftest import emission
+
+    bpy = bpy_clean
+    ceiling = grid_mesh(bpy, "Ceiling", (0.0, 0.0, 1.0), (0, 1, 0), (1, 0, 0), 10,
+                        diffuse(bpy, "Ceiling", (0.7, 0.7, 0.7)))       # faces down
+    floor = grid_mesh(bpy, "Floor", (0.0, 0.0, 0.0), (1, 0, 0), (0, 1, 0), 4,
+                      diffuse(bpy, "Floor", (0.5, 0.5, 0.5)))
+    x0, x1, y0, y1 = 0.3 - 0.00018, 0.7 + 0.00002, 0.25, 0.75
+    z = 1.0 - 0.0005
+    me = bpy.data.meshes.new("Panel")
+    me.from_pydata([(x0, y0, z), (x0, y1, z), (x1, y1, z), (x1, y0, z)], [], [(0, 1, 2, 3)])
+    me.update()
+    panel = bpy.data.objects.new("Panel", me)
+    bpy.context.scene.collection.objects.link(panel)
+    me.materials.append(emission(bpy, "Glow", (1.0, 1.0, 1.0), 10.0))
+    assert panel.data.polygons[0].normal.z < 0                          # glows down
+    objects = [ceiling, floor]
+    r1 = cycles_bake(bpy, objects, samples=4096, seed=1)
+    r2 = cycles_bake(bpy, objects, samples=4096, seed=2)
+    x = _bake(bpy, objects)["Ceiling"].sum(axis=1)
+    R1, R2 = r1["Ceiling"].sum(axis=1), r2["Ceiling"].sum(axis=1)
+    P = _verts(ceiling)
+    rows = {"0.18 mm inside": np.isclose(P[:, 0], 0.3), "0.02 mm outside": np.isclose(P[:, 0], 0.7)}
+    for label, row in rows.items():
+        m = row & (P[:, 1] > 0.29) & (P[:, 1] < 0.71)
+        assert m.sum() == 5
+        R = 0.5 * (R1[m] + R2[m])
+        err = np.abs(x[m] / R - 1)
+        noise = np.abs(R1[m] - R2[m]) / (2 * R)
+        print(f"\n[corner points] ceiling row {label} the panel's outline: add-on "
+              f"{np.round(x[m], 3).tolist()} Cycles {np.round(R, 3).tolist()}; error mean "
+              f"{err.mean():.4f} worst {err.max():.4f} (Cycles noise {noise.mean():.4f})")
+        assert np.all(err <= 0.006 + 2 * noise), (label, err.round(4).tolist())
+
+
+def test_top_ring_of_a_smooth_low_poly_stand_under_a_lamp(bpy_clean):
+    """A smooth-shaded 8-sided stand, capped, its top 15 cm under a small point lamp
+    (the interior's floor lamp).  Its top ring's side corners see the lamp only past the
+    top edge: from below their face's plane, above their smooth normal (45 degrees up).
+    Cycles starts their shadow rays from the smooth surface the corner normals describe
+    (its shadow-terminator offset, 0.1 mm over the face here), so they see the lamp; from
+    the flat face they saw the underside of the cap, and the ring baked 0.57 of Cycles."""
+    bpy = bpy_clean
+    lx, ly = 4.55, 0.45
+    # A wide floor (441 vertices, most far from the lamp): the ring's points are
+    # among the brightest, whose corners are shaded where Cycles shades them.
+    floor = grid_mesh(bpy, "Floor", (lx - 4.0, ly - 4.0, 0.0), (8, 0, 0), (0, 8, 0), 20,
+                      diffuse(bpy, "Floor", (0.5, 0.5, 0.5)))
+    seg, r, top = 8, 0.012, 1.35
+    th = np.linspace(0, 2 * math.pi, seg, endpoint=False)
+    ring = lambda z: [(lx + r * math.cos(a), ly + r * math.sin(a), z) for a in th]
+    V = ring(0.0) + ring(top)
+    F = [(i, (i + 1) % seg, seg + (i + 1) % seg, seg + i) for i in range(seg)]
+    F += [tuple(range(seg, 2 * seg)), tuple(range(seg - 1, -1, -1))]
+    me = bpy.data.meshes.new("Stand")
+    me.from_pydata(V, [], F)
+    me.update()
+    for p in me.polygons:
+        p.use_smooth = True
+    stand = bpy.data.objects.new("Stand", me)
+    bpy.context.scene.collection.objects.link(stand)
+    me.materials.append(diffuse(bpy, "Stand", (0.6, 0.6, 0.6)))
+    _light(bpy, "POINT", loc=(lx, ly, top + 0.15), energy=25.0, shadow_soft_size=0.004)
+    objects = [floor, stand]
+    P = _verts(stand)
+    m = np.abs(P[:, 2] - top) < 1e-6
+    assert m.sum() == seg
+    _check(bpy, objects, "Stand", m, "top ring of a smooth stand under a lamp")

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..core import AlphaCutout, PatchScene
 from ..core import principled as _principled
-from ..core.color import srgb_to_linear
+from ..core.color import srgb_mean_linear
 from ..core.terms import evaluate, evaluate_scalar
 from ..core.textures import sample_image
 from . import lights as _lights
@@ -306,9 +306,9 @@ class _Sampler:
                 self._pixels[key], self._means[key] = None, None
             else:
                 pix, srgb = got
-                lin = srgb_to_linear(pix) if srgb else pix
                 self._pixels[key] = got
-                self._means[key] = lin.reshape(-1, 3).mean(axis=0)
+                self._means[key] = (srgb_mean_linear(pix.reshape(-1, 3)) if srgb
+                                    else pix.reshape(-1, 3).mean(axis=0))
         return self._pixels[key], self._means[key]
 
     def alpha(self, image):

@@ -25,6 +25,20 @@ def srgb_to_linear(c):
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
+def srgb_mean_linear(pix):
+    """(C,) the mean linear color of 8-bit sRGB pixels ``pix`` (N, C) (every value k / 255,
+    as Blender stores a byte image): from a histogram of the 256 codes per channel, with
+    no power per pixel (Sponza's 25 textures of 1-4 M pixels took 3 s of the export in
+    :func:`srgb_to_linear`; this is 10x faster and the same to 1e-8)."""
+    p = np.asarray(pix)
+    if len(p) == 0:
+        return np.zeros(p.shape[1])
+    lut = srgb_to_linear(np.arange(256) / 255.0)
+    code = (np.clip(p, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    return np.array([np.bincount(code[:, c], minlength=256) @ lut
+                     for c in range(p.shape[1])]) / len(p)
+
+
 def linear_to_srgb(c):
     """Linear values in [0, 1] -> sRGB-encoded (the inverse of :func:`srgb_to_linear`)."""
     c = np.asarray(c, np.float64)

@@ -64,7 +64,7 @@ def coarse_cause(scene):
 
 def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
                       meter=None, adaptive=False, tris=None, geometric=None, offset=None,
-                      neighbours=None):
+                      neighbours=None, lift=None):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
@@ -91,6 +91,9 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     ``offset`` (M,3): the normals the shadow rays' origins are moved along (default
     ``geometric``, else ``normals``): the face's own, so that a shading normal leaning
     into a wall does not start the rays behind it.
+    ``lift`` (M,3): Cycles' shadow-terminator offset of points inside smooth faces
+    (:func:`terminator_lift`), added to a shadow ray's origin by Cycles' share for its
+    direction (:func:`_terminator_share`).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -102,7 +105,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     if not adaptive and np.any(counts != counts[0]):
         raise ValueError("per-point sample counts need adaptive=True")
     rays = _ShadowRays(scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris,
-                       geometric, offset)
+                       geometric, offset, lift)
     ks = list(range(len(rays.chunks)))
     run = (lambda f: [f(0)]) if serial else (lambda f: caster.map(f, ks))
     if adaptive and neighbours is not None and len(neighbours):
@@ -152,7 +155,7 @@ class _ShadowRays:
     run on the caster's threads)."""
 
     def __init__(self, scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris,
-                 geometric=None, offset=None):
+                 geometric=None, offset=None, lift=None):
         self.caster, self.X, self.N, self.sources = caster, X, N, sources
         self.G = None if geometric is None else np.asarray(geometric, np.float64)
         self.counts, self.adaptive, self.meter = counts, adaptive, meter
@@ -162,6 +165,7 @@ class _ShadowRays:
         self.off = (np.asarray(offset, np.float64) if offset is not None
                     else N if self.G is None else self.G)
         self.eps = scene.ray_epsilon(X, self.off, tris)   # (M,): each point's own precision
+        self.lift = None if lift is None else np.asarray(lift, np.float64)
         rng = np.random.default_rng(seed)
         self.chunks = [(0, M)] if serial else _chunks(M, self.S, caster.threads)
         self.starts = [(rng.random(b - a) * R4_STARTS).astype(np.int64)
@@ -175,8 +179,16 @@ class _ShadowRays:
     def _chunk_args(self, k):
         (a, b), ns = self.chunks[k], len(self.sources)
         G = None if self.G is None else self.G[a:b]
+        return a, b, self.starts[k * ns:(k + 1) * ns], G, self._origins(a, b)
+
+    def _origins(self, a, b):
+        """(m,3) float32 the shadow rays' origins of points a..b-1, nudged off the surface;
+        with ``lift``, (m,9): the origins, the lifts and the offset normals, which
+        :meth:`shoot` turns into each ray's origin (the rows stay with their points)."""
         org = (self.X[a:b] + self.eps[a:b, None] * self.off[a:b]).astype(np.float32)
-        return a, b, self.starts[k * ns:(k + 1) * ns], G, org
+        if self.lift is None:
+            return org
+        return np.hstack([org, self.lift[a:b].astype(np.float32), self.off[a:b].astype(np.float32)])
 
     def first_round(self, k):
         """Per source, for the points of chunk ``k``: (sum of contributions (m,3), shadow
@@ -227,7 +239,7 @@ class _ShadowRays:
         X, N, ep = self.X[a:b], self.N[a:b], self.eps[a:b]
         G = None if self.G is None else self.G[a:b]
         # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
-        org = (X + ep[:, None] * self.off[a:b]).astype(np.float32)
+        org = self._origins(a, b)
         out = np.zeros((b - a, 3))
         rays = 0
         for src, start in zip(self.sources, start_k):
@@ -286,6 +298,7 @@ class _ShadowRays:
         else:
             d, dist, contrib = src.sample(Xr, Nr, u)
             live = contrib.max(axis=1) > 0
+        org_all = _lifted(org_all, d, Nr)
         if Gp is not None:                          # from below the face: nothing
             live &= np.einsum("ij,ij->i", d, np.repeat(Gp, n, axis=0)) > 0
         live = np.flatnonzero(live)
@@ -305,6 +318,7 @@ class _ShadowRays:
         (but those from below the face, ``Gp``)."""
         m, n = len(Np), hi - lo
         d = np.matmul(self.rows[start][:, lo:hi, 3:], frames_of(Np)).reshape(-1, 3)
+        org_all = _lifted(org_all, d, np.repeat(Np, n, axis=0))
         blocked = self.caster.occluded(org_all, d, np.full(len(d), 1e30), serial=True)
         if Gp is not None:
             blocked |= np.einsum("ij,ij->i", d, np.repeat(Gp, n, axis=0)) <= 0
@@ -330,6 +344,86 @@ class _ShadowRays:
             dl[fin] = L
         lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * ep, 1e30)
         return self.caster.occluded(orgs, dirs, np.maximum(lim, 0.0), serial=True)
+
+
+#: Cycles' "Shadow Terminator > Geometry Offset" (an object setting, 0.1 by default).
+TERMINATOR_CUTOFF = 0.1
+
+
+def _terminator_share(NL, NgL, cutoff=TERMINATOR_CUTOFF):
+    """(r,) the share of a point's terminator lift that Cycles adds to a shadow ray's
+    origin (``shadow_ray_offset``), from the ray's cosines with the shading normal
+    ``NL`` and the face normal ``NgL``: all of it for light below the face, none well
+    above it (NgL >= cutoff), a ramp between."""
+    NL = np.abs(NL)
+    return np.where(NL < cutoff, np.clip(2.0 - (NgL + NL) / cutoff, 0.0, 1.0),
+                    np.clip(1.0 - NgL / cutoff, 0.0, 1.0))
+
+
+def _lifted(org_all, d, Nr):
+    """The rays' origins (r,3) from :meth:`_ShadowRays._origins`' rows repeated per ray
+    (r,3) or (r,9): with a lift, each origin moved by its direction's share of it."""
+    if org_all.shape[1] == 3:
+        return org_all
+    share = _terminator_share(np.einsum("ij,ij->i", d, Nr), np.einsum("ij,ij->i", d, org_all[:, 6:9]))
+    return np.ascontiguousarray(org_all[:, :3] + share[:, None].astype(np.float32) * org_all[:, 3:6])
+
+
+def terminator_lift(scene, tris, P):
+    """(M,3) Cycles' shadow-terminator offset at points ``P`` (M,3) inside triangles
+    ``tris`` (M,) (``shadow_ray_smooth_surface_offset``, after Hanika 2021): the smooth
+    surface that the corner normals describe (a parabola through them, at least the
+    vertices' tangent planes' envelope) over the flat face, along the interpolated
+    normal; 0 on flat faces, at the vertices, and where that surface lies below the face.
+    Cycles starts the shadow rays of a smooth face from there (by
+    :func:`_terminator_share`): a corner a millimetre down the side of a smooth, low-poly
+    stand's top edge sees a lamp above it past the edge, from the face itself the lamp is
+    behind the top."""
+    tris = np.asarray(tris, np.int64)
+    P = np.asarray(P, np.float64)
+    out = np.zeros((len(tris), 3))
+    cn = getattr(scene, "corner_normal", None)
+    if cn is None or len(tris) == 0:
+        return out
+    V = scene.tri_vertices[tris]
+    Nc = np.asarray(cn[tris], np.float64)
+    Nc = Nc / np.maximum(np.linalg.norm(Nc, axis=2, keepdims=True), 1e-30)
+    fn = scene.normal[tris]
+    # Barycentric weights (u, v, w) of V0, V1, V2.
+    e1, e2, r = V[:, 1] - V[:, 0], V[:, 2] - V[:, 0], P - V[:, 0]
+    d11, d12, d22 = (np.einsum("ij,ij->i", a, b) for a, b in ((e1, e1), (e1, e2), (e2, e2)))
+    r1, r2 = np.einsum("ij,ij->i", r, e1), np.einsum("ij,ij->i", r, e2)
+    den = d11 * d22 - d12 * d12
+    ok = den > 0
+    den = np.where(ok, den, 1.0)
+    v = (d22 * r1 - d12 * r2) / den
+    w = (d11 * r2 - d12 * r1) / den
+    u = 1.0 - v - w
+    n = u[:, None] * Nc[:, 0] + v[:, None] * Nc[:, 1] + w[:, None] * Nc[:, 2]
+    dot = lambda a, b: np.einsum("ij,ij->i", a, b)
+    N0, N1, N2 = Nc[:, 0], Nc[:, 1], Nc[:, 2]
+    V0, V1, V2 = V[:, 0], V[:, 1], V[:, 2]
+    a = dot(N2 - N0, V0 - V2)
+    b = dot(N2 - N1, V1 - V2)
+    c = dot(N1 - N0, V1 - V0)
+    h = a * u * (u - 1) + (a + b + c) * u * v + b * v * (v - 1)
+    up = dot(n, fn) > 0
+    # The local linear envelope of the vertices' tangent planes.
+    h0 = np.maximum(np.maximum(dot(V1 - V0, N0), dot(V2 - V0, N0)), 0.0)
+    h1 = np.maximum(np.maximum(dot(V0 - V1, N1), dot(V2 - V1, N1)), 0.0)
+    h2 = np.maximum(np.maximum(dot(V0 - V2, N2), dot(V1 - V2, N2)), 0.0)
+    env_up = np.minimum(np.minimum(np.maximum(dot(V0 - P, N0) + h0, 0.0),
+                                   np.maximum(dot(V1 - P, N1) + h1, 0.0)),
+                        np.maximum(dot(V2 - P, N2) + h2, 0.0))
+    g0 = np.maximum(np.maximum(dot(V0 - V1, N0), dot(V0 - V2, N0)), 0.0)
+    g1 = np.maximum(np.maximum(dot(V1 - V0, N1), dot(V1 - V2, N1)), 0.0)
+    g2 = np.maximum(np.maximum(dot(V2 - V0, N2), dot(V2 - V1, N2)), 0.0)
+    env_dn = np.minimum(np.minimum(np.maximum(dot(P - V0, N0) + g0, 0.0),
+                                   np.maximum(dot(P - V1, N1) + g1, 0.0)),
+                        np.maximum(dot(P - V2, N2) + g2, 0.0))
+    h = np.where(up, np.maximum(env_up, 0.5 * h), np.minimum(-env_dn, 0.5 * h))
+    out = n * np.where(ok, h, 0.0)[:, None]
+    return out
 
 
 def points_per_patch(area, base, reference):
@@ -420,7 +514,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
                   hit_light=None, moments=False, meter=None, tris=None, near=None, geometric=None,
                   reflected_bubble=None, bright=None, open_backs=None, emitted_below=False,
-                  groups=None):
+                  groups=None, close_reach=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -458,6 +552,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     :func:`ray_groups`): one vertex of a smooth, low-poly column is several points, one
     per face plane around it (light from below a face counts 0 for its corners), with
     the same position and shading normal; each keeps the rays above its own plane.
+    ``close_reach`` (M,), with ``emitters`` and without ``groups``: also return, last,
+    per point the fraction of its rays that meet an emitter nearer than that.
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -469,6 +565,9 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
             g = _Gather(scene, caster, X, N, reflected, emitters, max(int(samples), 1), seed,
                         valid_corners, reflected_back, hit_light, moments, meter, tris, near,
                         geometric, reflected_bubble, bright, open_backs, emitted_below)
+            if close_reach is not None:
+                g.close_reach = np.asarray(close_reach, np.float64)
+                g.close = np.zeros(M)
             at = slice(None)
         else:
             rep, slot_of, slot_g, off = plan
@@ -489,8 +588,12 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
             for o, p in zip(full, parts):
                 o[a * S:b * S] = p
         out = [o[at] for o in full]
+        close = getattr(g, "close", None)
+    else:
+        close = np.zeros(M)
     E_emit, E_refl, back, m2, inv_t = out
-    return (E_emit, E_refl) + ((back,) if back_fraction else ()) + ((m2, inv_t) if moments else ())
+    return ((E_emit, E_refl) + ((back,) if back_fraction else ()) + ((m2, inv_t) if moments else ())
+            + ((close if close is not None else np.zeros(M),) if close_reach is not None else ()))
 
 
 #: Ray groups (:func:`ray_groups`): at most this many points share one set of rays; they
@@ -586,6 +689,7 @@ class _Gather:
                  offset=None):
         self.scene, self.caster, self.X, self.N = scene, caster, X, N
         self.emitted_below = bool(emitted_below)
+        self.close_reach = self.close = None       # (corner_gather's close_reach)
         self.open_ext = (None if open_backs is None
                          else np.r_[False, np.asarray(open_backs, bool)[caster.prim_to_tri]])
         self.bright = None
@@ -751,9 +855,9 @@ class _Gather:
                 je = prim_e.astype(np.int64) + 1
                 nh_e = np.take(self.nrm_ext, je, axis=0, mode="clip")
                 cy_e = -np.einsum("ij,ij->i", d, nh_e)
-                out_e = self._emitted(prim_e, je, d, org, cy_e, cy_e > 0, N, m)
+                out_e = self._emitted(prim_e, je, d, org, cy_e, cy_e > 0, N, m, a=a)
             else:
-                out_e = self._emitted(prim, j, d, org, cos_y_all, front, N, m)
+                out_e = self._emitted(prim, j, d, org, cos_y_all, front, N, m, a=a)
         hit_back = (prim >= 0) & ~front
         if self.open_ext is not None:                     # a back patch is a surface
             hit_back &= ~np.take(self.open_ext, j, mode="clip")
@@ -985,9 +1089,10 @@ class _Gather:
         out[he] = scene.emission[te] * (p_b * p_b / (p_b * p_b + p_l * p_l))[:, None]
         return out
 
-    def _emitted(self, prim, j, d, org, cos_y_all, front, N, m, mask=None):
+    def _emitted(self, prim, j, d, org, cos_y_all, front, N, m, mask=None, a=0):
         """(m,3) the sum of the emitters' radiance the rays see, with the power-heuristic
-        weight of the MIS pair."""
+        weight of the MIS pair (and, with ``close_reach``, the fraction of the rays of the
+        chunk's points, from point ``a`` on, that meet one within reach, into ``close``)."""
         scene, emitters, out_e = self.scene, self.emitters, np.zeros((m * (1 if mask is None else self.S), 3))
         em = np.take(self.emits_ext, j, mode="clip")
         if emitters.side == "front":
@@ -1007,6 +1112,9 @@ class _Gather:
         p_l = emitters.light_pdf(org[he].astype(np.float64), te, dist, cy)
         # (n_b / n_l) p_b against p_l: the counts of the two techniques.
         pe = he // self.samples
+        if self.close is not None and mask is None:
+            hit = dist < self.close_reach[a + pe]
+            self.close[a:a + m] = np.bincount(pe[hit], minlength=m) / self.samples
         p_b = emitters.mis_ratio * np.einsum("ij,ij->i", d[he], N[pe]) / np.pi
         w = p_b * p_b / (p_b * p_b + p_l * p_l)       # Veach's power heuristic
         if mask is not None:                          # ray groups: per slot

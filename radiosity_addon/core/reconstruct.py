@@ -189,6 +189,24 @@ def _cycles_corners(scene, tris):
     return tri + to_c * (step / np.maximum(d, 1e-300))
 
 
+#: Shadow rays from Cycles' corner points start off the smooth surface of their face as
+#: Cycles' do (direct.terminator_lift); False: from the flat face.
+_TERMINATOR = True
+
+
+def _lift(scene, tris, P):
+    """direct.terminator_lift at Cycles' corner points ``P`` of ``tris``, or None."""
+    from .direct import terminator_lift
+
+    return terminator_lift(scene, tris, P) if _TERMINATOR else None
+
+
+def _close_reach(X):
+    """(M,) the distance within which a glowing face changes the direct light at ``X``
+    measurably over Cycles' corner nudge (:func:`_cycles_corners`): _HOT_REACH nudges."""
+    return _HOT_REACH * 1e-4 * np.maximum(np.abs(np.asarray(X)).max(axis=1), 1.0)
+
+
 def _corner_points(scene, tris):
     """(3 len(tris), 3) the nudged corners of ``tris`` (:func:`_nudged_corners`)."""
     return _nudged_corners(scene, tris).reshape(-1, 3)
@@ -376,7 +394,8 @@ class ShadingPoints:
         baked twice or half of Cycles').  One shadow ray toward each light's centre from
         every corner's point and from every shared point.  (Only their direct light is
         taken there: giving them points of their own changed the gather's rays and hats
-        around them, and 420 more corners of Sponza came out over 0.2 brighter.)"""
+        around them, and 420 more corners of Sponza came out over 0.2 brighter.)  The
+        corners' rays start off their faces' smooth surface, as Cycles' (:func:`_lift`)."""
         fn = np.repeat(scene.normal[tris], 3, axis=0)
         ep_c = scene.ray_epsilon(qc, fn, np.repeat(tris, 3))
         oc = qc + 2 * ep_c[:, None] * fn
@@ -384,8 +403,15 @@ class ShadingPoints:
         op = self.X + ep_p[:, None] * self.Ng
         q = np.flatnonzero(~self._stay)          # (the others are at their points already)
         edge = np.zeros(len(qc), bool)
+        lift = _lift(scene, np.repeat(tris, 3)[q], qc[q])
         for where in sharp:
-            vc = self._sees(caster, oc[q], nrm[q], where)
+            o = oc[q]
+            if lift is not None:
+                # From the smooth surface, as Cycles' shadow rays start (terminator_lift).
+                from .direct import _terminator_share
+
+                o = o + _terminator_share(nrm[q] @ where, fn[q] @ where)[:, None] * lift
+            vc = self._sees(caster, o, nrm[q], where)
             pp = np.unique(corner[q])
             vp = np.zeros(len(self.X), bool)
             vp[pp] = self._sees(caster, op[pp], self.N[pp], where)
@@ -1176,6 +1202,12 @@ _BUBBLE_MEAN = 27.0 / 60.0
 #: Gather hits nearer than this times the longest edge of the face they land on take a
 #: local estimate (direct light there + one more bounce: direct.NearHits).
 _NEAR_FACTOR = 1.0
+#: The brightest points' corners, and those of the points whose cosine rays meet a
+#: glowing face within _HOT_REACH times Cycles' corner nudge (1e-4 of the largest
+#: coordinate, at least 1e-4), take their direct light at Cycles' corner points
+#: (:meth:`_Shade._hot_corners`).
+_HOT_REACH = 50.0
+_HOT_CORNERS = True
 
 
 class _Shade:
@@ -1193,6 +1225,7 @@ class _Shade:
         self.lights, self.angle_deg, self.samples, self.seed = lights, angle_deg, samples, seed
         self.passes, self.gather_samples = final_gather, int(gather_samples)
         self.ind_cap = None                  # the indirect light's bound (run, indirect_cap)
+        self.hot = None                      # corners shaded where Cycles shades them (_hot_corners)
         # The points take a few seconds on a million triangles: a step of their own.
         self.meter = Meter(progress)
         self.meter.step("placing shading points", len(tri_ok))
@@ -1241,6 +1274,9 @@ class _Shade:
         E_dir[tri_ok] = sp.to_corners(e)
         field_dir = self._direct_field(E_dir)
         self._edge_direct(E_dir)
+        if self.hot is not None:
+            f, k = np.divmod(self.hot[0], 3)
+            E_dir[tri_ok[f], k] = self.hot[1]
         E_dir = smooth_corner_values(scene, E_dir, self.angle_deg)
         if self.passes and back is None:
             back = self.back_fractions()
@@ -1277,7 +1313,7 @@ class _Shade:
         E_dir[tri, k] = direct_irradiance(
             self.scene, self.caster, sp.edge_X, sp.edge_N, self.lights.nee_sources,
             samples=self.samples, seed=self.seed + seeds.SHADE_EDGE_DIRECT, meter=self.meter,
-            tris=tri, offset=sp.edge_Ng)
+            tris=tri, offset=sp.edge_Ng, lift=_lift(self.scene, tri, sp.edge_X))
 
     def _plan(self):
         """The progress meter's phases and their rays."""
@@ -1302,11 +1338,13 @@ class _Shade:
         # A point's samples: one set per corner it stands for (at most _CORNERS_MAX);
         # the rest of a set only where its shadow rays disagree (a penumbra).
         plan = None if sp.Ng is None else ray_groups(sp.group, sp.N, sp.Ng)
+        lift = self._stay_lift()
         if plan is None:
             e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, self.lights.sources,
                                   samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
                                   seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
-                                  tris=sp.tri, offset=sp.Ng, neighbours=sp.corner.reshape(-1, 3))
+                                  tris=sp.tri, offset=sp.Ng, neighbours=sp.corner.reshape(-1, 3),
+                                  lift=lift)
         else:
             # The points of one vertex and shading normal that the face planes split (the
             # gather's ray groups) see the same direct light (it counts light from below
@@ -1317,7 +1355,8 @@ class _Shade:
             e = direct_irradiance(self.scene, self.caster, sp.X[rep], sp.N[rep], self.lights.sources,
                                   samples=self.samples * n, seed=self.seed + seeds.SHADE_DIRECT,
                                   meter=meter, adaptive=True, tris=sp.tri[rep], offset=off,
-                                  neighbours=gi[sp.corner].reshape(-1, 3))[gi]
+                                  neighbours=gi[sp.corner].reshape(-1, 3),
+                                  lift=None if lift is None else lift[rep])[gi]
         back = None
         if em is not None:
             # The other half of the MIS pair: mis_rays cosine rays, as many per point as
@@ -1325,14 +1364,32 @@ class _Shade:
             # alike: the pair's ratio stays mis_rays / samples.
             meter.step("glowing faces")
             back = np.zeros(len(sp))
-            e += self._emitter_rays(np.arange(len(sp)), self.sets, 1, back)
+            close = np.zeros(len(sp)) if _HOT_CORNERS else None
+            e += self._emitter_rays(np.arange(len(sp)), self.sets, 1, back, close=close)
+            self._close = np.flatnonzero(close > 0) if close is not None else None
         self._brightest_again(e)
         return e, back
 
-    def _emitter_rays(self, pts, sets, factor, back=None, seed_shift=0, emitters=None):
+    def _stay_lift(self):
+        """(P,3) the terminator lift (:func:`_lift`) of the points at Cycles' corner points
+        (the corners cut off from their vertex, ShadingPoints._stay), 0 elsewhere; None
+        when there are none.  Sponza's arch ridge: a corner whose face the sun is 7 degrees
+        below and its smooth normal 65 degrees above; Cycles' shadow ray starts 27 mm above
+        the face and sees the sun (1.41), the face's own point does not (0.09)."""
+        sp = self.sp
+        stay = getattr(sp, "_stay", None)
+        if not _TERMINATOR or stay is None or not stay.any():
+            return None
+        p = np.unique(sp.corner[np.flatnonzero(stay)])
+        lift = np.zeros((len(sp), 3))
+        lift[p] = _lift(self.scene, sp.tri[p], sp.X[p])
+        return lift if np.any(lift) else None
+
+    def _emitter_rays(self, pts, sets, factor, back=None, seed_shift=0, emitters=None, close=None):
         """(len(pts),3) the MIS cosine rays' half of the glowing faces' light at the points
         ``pts`` (``sets`` sample sets each, times ``factor``); ``back`` (all points) gets
-        the fraction of those rays that hit backs."""
+        the fraction of those rays that hit backs, ``close`` (all points) the fraction that
+        meet a glowing face within _HOT_REACH of Cycles' corner nudge (:func:`_close_reach`)."""
         from .direct import corner_gather
 
         sp, em = self.sp, emitters or self.lights.emitters
@@ -1340,16 +1397,19 @@ class _Shade:
         for c in np.unique(sets):
             k = np.flatnonzero(sets == c)
             q = pts[k]
-            ge, _, bq = corner_gather(self.scene, self.caster, sp.X[q], sp.N[q], None, em,
-                                      samples=self.lights.mis_rays * int(c) * factor,
-                                      seed=self.seed + seeds.SHADE_EMITTER_RAYS + int(c) + seed_shift,
-                                      back_fraction=True, meter=self.meter, tris=sp.tri[q],
-                                      open_backs=self.open_backs,
-                                      geometric=None if sp.Ng is None else sp.Ng[q],
-                                      emitted_below=True)
-            out[k] = ge
+            res = corner_gather(self.scene, self.caster, sp.X[q], sp.N[q], None, em,
+                                samples=self.lights.mis_rays * int(c) * factor,
+                                seed=self.seed + seeds.SHADE_EMITTER_RAYS + int(c) + seed_shift,
+                                back_fraction=True, meter=self.meter, tris=sp.tri[q],
+                                open_backs=self.open_backs,
+                                geometric=None if sp.Ng is None else sp.Ng[q],
+                                emitted_below=True,
+                                close_reach=None if close is None else _close_reach(sp.X[q]))
+            out[k] = res[0]
             if back is not None:
-                back[q] = bq
+                back[q] = res[2]
+            if close is not None:
+                close[q] = res[3]
         return out
 
     def _brightest_again(self, e):
@@ -1368,17 +1428,20 @@ class _Shade:
         most = max(64, int(_BRIGHT_SHARE * len(lum)))
         if len(hot) > most:
             hot = hot[np.argsort(-lum[hot], kind="stable")[:most]]
-        if len(hot) == 0:
-            return
         sp, k, em = self.sp, _BRIGHT_EXTRA, self.lights.emitters
-        sets = self.sets[hot]
         sources = self.lights.sources
+        em2 = None
         if em is not None:
             # Next to a glowing face the cosine rays are the better half of the MIS pair
             # (the light samples' share has a long tail there): k times as many again.
             em2 = copy.copy(em)
             em2.mis_ratio = em.mis_ratio * k
             sources = [em2 if s is em else s for s in sources]
+        close = getattr(self, "_close", None)
+        self._hot_corners(hot if close is None else np.union1d(hot, close), sources, em2, k)
+        if len(hot) == 0:
+            return
+        sets = self.sets[hot]
         self.meter.step("brightest points", int(sets.sum()) * k * (
             self.samples * len(sources) + (k * self.lights.mis_rays if em is not None else 0)))
         e2 = np.zeros((len(hot), 3))
@@ -1392,6 +1455,46 @@ class _Shade:
         if em is not None:
             e2 += self._emitter_rays(hot, sets, k * k, seed_shift=seeds.SHADE_BRIGHTEST, emitters=em2)
         e[hot] = e2
+
+    def _hot_corners(self, hot, sources, em, k):
+        """The direct light of the corners of the points ``hot`` at their own points in
+        Cycles' bake (:func:`_cycles_corners`), into ``self.hot`` (corner indices, (n,3)
+        values) for :meth:`run` to write over theirs: next to a light the direct light
+        changes on the scale of that nudge.  Cornell's ceiling vertices on the outline of
+        its light, which hangs 0.5 mm under the ceiling: Cycles' corner points, 0.1 mm
+        into their faces, see 0.8 % more (0.18 mm inside the outline) and 2.1 % less light
+        (0.02 mm outside it) than the vertex; Cycles' bake differs from the add-on's
+        there by the same +0.9 % and -1.9 %, on 14 vertices 80-110 times the box's mean
+        that held 86 % of its squared error at 32 quads a wall.  Their shadow rays start
+        off the smooth surface of their face as Cycles' do (:func:`_lift`: the interior's
+        smooth, low-poly lamp stand under its bulb baked 0.57 of Cycles from the flat
+        face).  Each corner takes as many samples as one of its point's sample sets above
+        (the point's own estimate stays what the gather's hits read)."""
+        from .direct import corner_gather, direct_irradiance
+
+        self.hot = None
+        if not _HOT_CORNERS or len(hot) == 0:
+            return
+        sp, scene = self.sp, self.scene
+        is_hot = np.zeros(len(sp), bool)
+        is_hot[hot] = True
+        cc = np.flatnonzero(is_hot[sp.corner])
+        f, kk = np.divmod(cc, 3)
+        t = self.tri_ok[f]
+        r = np.arange(len(cc))
+        qc = _cycles_corners(scene, t)[r, kk]
+        nrm = shading_normals(scene, t).reshape(-1, 3, 3)[r, kk]
+        fn = scene.normal[t]
+        vals = direct_irradiance(scene, self.caster, qc, nrm, sources, samples=self.samples * k,
+                                 seed=self.seed + seeds.SHADE_HOT_CORNERS, meter=self.meter,
+                                 tris=t, offset=fn, lift=_lift(scene, t, qc))
+        if em is not None:
+            vals += corner_gather(scene, self.caster, qc, nrm, None, em,
+                                  samples=self.lights.mis_rays * k * k,
+                                  seed=self.seed + seeds.SHADE_HOT_CORNERS + 1, meter=self.meter,
+                                  tris=t, open_backs=self.open_backs, geometric=fn,
+                                  emitted_below=True)[0]
+        self.hot = (cc, vals)
 
     def face_centres(self, field_dir, valid):
         """(T,3) the direct light at each face's centre less the mean of its corners': the

@@ -29,6 +29,8 @@ SHADE_FACE_POINTS, SHADE_FACE_LIGHT = 86028157, 86028161
 #: The new estimate of the direct light at the brightest points (light samples, and
 #: added to the emitters' cosine rays' seeds).
 SHADE_BRIGHTEST = 15485867
+#: The brightest points' corners at Cycles' corner points (light samples; + 1: the cosine rays).
+SHADE_HOT_CORNERS = 15485927
 #: Light samples at the face centres (what the gather's hits read between the corners).
 SHADE_CENTRES = 104395301
 #: The final gather; plus the pass (0, 1, ...).
