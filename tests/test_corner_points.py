@@ -191,3 +191,45 @@ def test_top_ring_of_a_smooth_low_poly_stand_under_a_lamp(bpy_clean):
     m = np.abs(P[:, 2] - top) < 1e-6
     assert m.sum() == seg
     _check(bpy, objects, "Stand", m, "top ring of a smooth stand under a lamp")
+
+
+def test_top_edge_of_a_welded_smooth_box_under_a_glowing_panel(bpy_clean):
+    """A welded, smooth-shaded box (one mesh, every face smooth: the normals at its edges
+    lean 45 degrees) under a glowing panel, as the tall block in a Cornell box whose
+    blocks were merged and shaded smooth.  The side face turned away from the panel's
+    centre sees it past the top edge: from below its plane, above its leaning normal.
+    Cycles shades those corners 0.1 mm down the sides, with their shadow rays from the
+    smooth surface; shaded at the vertex they came out 13-60 % bright (the welded
+    16-quad Cornell box was 2.4 %, its tall block 5.7 %; now 1.1 % and 1.5 %)."""
+    bpy = bpy_clean
+    from conftest import emission
+
+    floor = grid_mesh(bpy, "Floor", (-1.0, -1.0, 0.0), (2, 0, 0), (0, 2, 0), 8,
+                      diffuse(bpy, "Floor", (0.5, 0.5, 0.5)))
+    box = _cube(bpy, "Box", (0.0, 0.0, 0.3), (0.3, 0.3, 0.6), cuts=3, color=(0.6, 0.6, 0.6))
+    for p in box.data.polygons:
+        p.use_smooth = True
+    z = 1.0
+    me = bpy.data.meshes.new("Panel")
+    me.from_pydata([(-0.05, -0.2, z), (-0.05, 0.2, z), (0.35, 0.2, z), (0.35, -0.2, z)], [], [(0, 1, 2, 3)])
+    me.update()
+    panel = bpy.data.objects.new("Panel", me)
+    bpy.context.scene.collection.objects.link(panel)
+    me.materials.append(emission(bpy, "Glow", (1.0, 1.0, 1.0), 20.0))
+    assert panel.data.polygons[0].normal.z < 0                          # glows down
+    objects = [floor, box]
+    P = _verts(box)
+    # The top edge on the side turned away from the panel (x = -0.15), and its ends.
+    m = (np.abs(P[:, 2] - 0.6) < 1e-6) & (np.abs(P[:, 0] + 0.15) < 1e-6)
+    assert m.sum() == 5
+    r1 = cycles_bake(bpy, objects, samples=SAMPLES, seed=1)["Box"].sum(axis=1)[m]
+    r2 = cycles_bake(bpy, objects, samples=SAMPLES, seed=2)["Box"].sum(axis=1)[m]
+    x = _bake(bpy, objects)["Box"].sum(axis=1)[m]
+    R = 0.5 * (r1 + r2)
+    err = np.abs(x / R - 1)
+    print(f"\n[corner points] top edge of a welded smooth box, away from the panel: add-on "
+          f"{np.round(x, 3).tolist()} Cycles {np.round(R, 3).tolist()}; error mean {err.mean():.4f} "
+          f"worst {err.max():.4f}")
+    # Each within 10 % of its own Cycles value (shaded at the vertex: 13-60 % off; what is
+    # left, up to 8.5 %, is not understood).
+    assert np.all(err <= 0.10 + np.abs(r1 - r2) / R), err.round(4).tolist()

@@ -1208,6 +1208,11 @@ _NEAR_FACTOR = 1.0
 #: (:meth:`_Shade._hot_corners`).
 _HOT_REACH = 50.0
 _HOT_CORNERS = True
+#: The corners of smooth, low-poly faces that see a light in the terminator's band take
+#: their direct light at Cycles' corner points too (:meth:`_Shade._lean_points`), with
+#: _LEAN_K times a sample set each.
+_LEAN_CORNERS = True
+_LEAN_K = 1
 
 
 class _Shade:
@@ -1438,7 +1443,13 @@ class _Shade:
             em2.mis_ratio = em.mis_ratio * k
             sources = [em2 if s is em else s for s in sources]
         close = getattr(self, "_close", None)
-        self._hot_corners(hot if close is None else np.union1d(hot, close), sources, em2, k)
+        hot_pts = hot if close is None else np.union1d(hot, close)
+        self._hot_corners(hot_pts, k)
+        if _LEAN_CORNERS:
+            # The corners of smooth, low-poly faces (shading normal over _PLANE_SPLIT_DEG
+            # off the face): Cycles' shadow rays from there start off the round surface
+            # (_lift), and see a light past an edge, or not, otherwise than the vertex.
+            self._hot_corners(np.setdiff1d(self._lean_points(), hot_pts), _LEAN_K)
         if len(hot) == 0:
             return
         sets = self.sets[hot]
@@ -1456,7 +1467,7 @@ class _Shade:
             e2 += self._emitter_rays(hot, sets, k * k, seed_shift=seeds.SHADE_BRIGHTEST, emitters=em2)
         e[hot] = e2
 
-    def _hot_corners(self, hot, sources, em, k):
+    def _hot_corners(self, hot, k):
         """The direct light of the corners of the points ``hot`` at their own points in
         Cycles' bake (:func:`_cycles_corners`), into ``self.hot`` (corner indices, (n,3)
         values) for :meth:`run` to write over theirs: next to a light the direct light
@@ -1468,11 +1479,18 @@ class _Shade:
         that held 86 % of its squared error at 32 quads a wall.  Their shadow rays start
         off the smooth surface of their face as Cycles' do (:func:`_lift`: the interior's
         smooth, low-poly lamp stand under its bulb baked 0.57 of Cycles from the flat
-        face).  Each corner takes as many samples as one of its point's sample sets above
-        (the point's own estimate stays what the gather's hits read)."""
+        face).  Each corner takes ``k`` times the samples of one of its point's sample
+        sets (the point's own estimate stays what the gather's hits read).
+
+        A glowing face's light is the MIS pair: on flat faces with the points' ratio of
+        cosine rays to light samples, times ``k`` (the better half beside a big emitter:
+        at Cycles' one-to-one, the 32-quad Cornell box's ceiling over the light came out
+        2.7 % instead of 1.4 %); where the shadow rays start off a smooth surface and the
+        cosine rays from the face, as Cycles' do, the pair's sum depends on its weights,
+        and it takes Cycles' ratio (a welded, smooth-shaded Cornell box: 2.3 % at four
+        cosine rays per light sample)."""
         from .direct import corner_gather, direct_irradiance
 
-        self.hot = None
         if not _HOT_CORNERS or len(hot) == 0:
             return
         sp, scene = self.sp, self.scene
@@ -1485,16 +1503,74 @@ class _Shade:
         qc = _cycles_corners(scene, t)[r, kk]
         nrm = shading_normals(scene, t).reshape(-1, 3, 3)[r, kk]
         fn = scene.normal[t]
-        vals = direct_irradiance(scene, self.caster, qc, nrm, sources, samples=self.samples * k,
-                                 seed=self.seed + seeds.SHADE_HOT_CORNERS, meter=self.meter,
-                                 tris=t, offset=fn, lift=_lift(scene, t, qc))
+        lift = _lift(scene, t, qc)
+        smooth = np.zeros(len(cc), bool) if lift is None else np.abs(lift).max(axis=1) > 0
+        vals = np.zeros((len(cc), 3))
+        em0 = self.lights.emitters
+        for part, ratio in ((~smooth, None), (smooth, 1.0)):
+            q = np.flatnonzero(part)
+            if len(q) == 0:
+                continue
+            sources, em, n_cos = self.lights.sources, None, 0
+            if em0 is not None:
+                em = copy.copy(em0)
+                em.mis_ratio = em0.mis_ratio * k if ratio is None else ratio
+                n_cos = self.lights.mis_rays * k * k if ratio is None else self.samples * k
+                sources = [em if s is em0 else s for s in sources]
+            seed = self.seed + seeds.SHADE_HOT_CORNERS + 2 * int(ratio is not None)
+            vals[q] = direct_irradiance(scene, self.caster, qc[q], nrm[q], sources,
+                                        samples=self.samples * k, seed=seed, meter=self.meter,
+                                        tris=t[q], offset=fn[q],
+                                        lift=None if lift is None else lift[q])
+            if em is not None:
+                vals[q] += corner_gather(scene, self.caster, qc[q], nrm[q], None, em,
+                                         samples=n_cos, seed=seed + 1, meter=self.meter,
+                                         tris=t[q], open_backs=self.open_backs, geometric=fn[q],
+                                         emitted_below=True)[0]
+        self.hot = (cc, vals) if self.hot is None else (np.concatenate([self.hot[0], cc]),
+                                                       np.concatenate([self.hot[1], vals]))
+
+    def _lean_points(self):
+        """(n,) the points with a corner whose shading normal leans over _PLANE_SPLIT_DEG
+        off its face (a smooth, low-poly surface: a welded, smooth-shaded box's edges) and
+        that sees a light in the terminator's band, where Cycles' shadow rays start off
+        the round surface (above the shading normal, below cos 0.1 over the face: a sun's
+        direction, a lamp's centre, an emitters' bounding box's corners and centre; not
+        the sky, which is everywhere).  Sponza: all of its lean corners would have taken
+        175M rays instead of 32M."""
+        from .direct import TERMINATOR_CUTOFF
+        from .lights import SkyLight, SunLight
+
+        sp, scene = self.sp, self.scene
+        nrm = shading_normals(scene, self.tri_ok)
+        fn = np.repeat(scene.normal[self.tri_ok], 3, axis=0)
+        c = np.flatnonzero(np.einsum("ij,ij->i", nrm, fn) < np.cos(np.radians(_PLANE_SPLIT_DEG)))
+        if len(c) == 0:
+            return np.zeros(0, np.int64)
+        X = sp.X[sp.corner[c]]
+        suns, spots = [], []
+        for src in self.lights.sources:
+            if isinstance(src, SunLight):
+                suns.append(-np.asarray(src.direction, np.float64))
+            elif isinstance(src, SkyLight):
+                continue
+            elif hasattr(src, "position"):
+                spots.append(np.asarray(src.position, np.float64))
+            elif hasattr(src, "matrix"):
+                spots.append(np.asarray(src.matrix, np.float64)[:3, 3])
+        em = self.lights.emitters
         if em is not None:
-            vals += corner_gather(scene, self.caster, qc, nrm, None, em,
-                                  samples=self.lights.mis_rays * k * k,
-                                  seed=self.seed + seeds.SHADE_HOT_CORNERS + 1, meter=self.meter,
-                                  tris=t, open_backs=self.open_backs, geometric=fn,
-                                  emitted_below=True)[0]
-        self.hot = (cc, vals)
+            tv = scene.tri_vertices[em.index].reshape(-1, 3)
+            lo, hi = tv.min(axis=0), tv.max(axis=0)
+            spots += [np.where([i & 1, i & 2, i & 4], hi, lo) for i in range(8)]
+            spots.append(0.5 * (lo + hi))
+        band = np.zeros(len(c), bool)
+        for L in [np.broadcast_to(u, X.shape) for u in suns] + [
+                (p - X) / np.maximum(np.linalg.norm(p - X, axis=1, keepdims=True), 1e-30) for p in spots]:
+            NL = np.einsum("ij,ij->i", nrm[c], L)
+            NgL = np.einsum("ij,ij->i", fn[c], L)
+            band |= (NL > 0) & (NgL < TERMINATOR_CUTOFF)
+        return np.unique(sp.corner[c[band]])
 
     def face_centres(self, field_dir, valid):
         """(T,3) the direct light at each face's centre less the mean of its corners': the

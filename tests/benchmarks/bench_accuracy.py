@@ -5,10 +5,10 @@
     make bench-accuracy [SIZES="8 16 32"]
 
 ``--without-outline``: the published box's errors (add-on and Cycles alike) without the
-ceiling's vertices on the outline of the light, which hangs 0.5 mm under it: there
-Cycles' vertex bake is off Lambert's closed form by 1-2 % on vertices 80-110 times the
-box's mean (README, "where they differ"); every row of that box also prints its default
-error without them.
+ceiling's vertices on the outline of the light, which hangs 0.5 mm under it: vertices
+80-110 times the box's mean, where the light changes by 2 % over Cycles' 0.1 mm corner
+nudge (the add-on shades them where Cycles does since 12-24; README, "where they
+differ"); every row of that box also prints its default error without them.
 
 Headline table: the Cornell box as published with both blocks standing on the floor
 (tests/benchmarks/scenes.py ``cornell_blocks_n{N}``: Cornell's geometry as in the demo,
@@ -155,7 +155,7 @@ def addon_default(walls, r1, r2, out=None):
 def light_outline(walls, tol=1.5e-3):
     """(V,) bool over the stacked vertices of ``walls``: the ceiling's vertices on the
     light's outline (within ``tol`` of it, in plan).  The light hangs 0.5 mm under the
-    ceiling; there Cycles' vertex bake is off Lambert's closed form by 1-2 % (README, "where
+    ceiling; there the light changes by 2 % over Cycles' 0.1 mm corner nudge (README, "where
     they differ"), on vertices 80-110 times the box's mean."""
     light = bpy.data.objects.get("Light")
     out = []
@@ -255,7 +255,7 @@ def table(box, sizes, title):
         if edge.any() and _MASK is None:
             m = ~edge
             print(f"{'':>10} (default settings without the {int(edge.sum())} ceiling vertices on the light's outline, "
-                  f"where Cycles is off Lambert's closed form: {nc_rmse(keep['x'][m], r1[m], r2[m]):.2%})", flush=True)
+                  f"80-110x the box's mean: {nc_rmse(keep['x'][m], r1[m], r2[m]):.2%})", flush=True)
         rows.append(dict(box=box, n=n, vertices=len(r1), default_seconds=td, default_err=ed, default_ratio=rd,
                          addon_seconds=ta, addon_err=ea, addon_setting=sa, addon_reached=oka,
                          cycles_seconds=tc, cycles_err=ec, cycles_setting=sc, cycles_reached=okc))
