@@ -54,6 +54,20 @@ def _check(bpy, objects, name, m, label):
     return err
 
 
+def _panel(bpy, x0, x1, y0, y1, z, strength):
+    """A white glowing quad over [x0, x1] x [y0, y1] at height z, glowing down."""
+    from conftest import emission
+
+    me = bpy.data.meshes.new("Panel")
+    me.from_pydata([(x0, y0, z), (x0, y1, z), (x1, y1, z), (x1, y0, z)], [], [(0, 1, 2, 3)])
+    me.update()
+    panel = bpy.data.objects.new("Panel", me)
+    bpy.context.scene.collection.objects.link(panel)
+    me.materials.append(emission(bpy, "Glow", (1.0, 1.0, 1.0), strength))
+    assert panel.data.polygons[0].normal.z < 0                          # glows down
+    return panel
+
+
 def _pyramid(bpy, name, apex, base_center, half, color):
     """A flat-shaded square pyramid (base included), its base facing +y."""
     ax, ay, az = apex
@@ -123,8 +137,6 @@ def test_ceiling_vertices_on_the_outline_of_a_panel_hung_under_it(bpy_clean):
     the vertex's.  Shaded at the vertex (the shared point), Cornell's outline vertices
     were 14 of 7,007 and 86 % of the 32-quad box's squared error.  Each vertex must bake
     Cycles' value (two seeds, 4096 samples) within 0.6 % plus twice Cycles' noise."""
-    from conftest import emission
-
     bpy = bpy_clean
     ceiling = grid_mesh(bpy, "Ceiling", (0.0, 0.0, 1.0), (0, 1, 0), (1, 0, 0), 10,
                         diffuse(bpy, "Ceiling", (0.7, 0.7, 0.7)))       # faces down
@@ -132,13 +144,7 @@ def test_ceiling_vertices_on_the_outline_of_a_panel_hung_under_it(bpy_clean):
                       diffuse(bpy, "Floor", (0.5, 0.5, 0.5)))
     x0, x1, y0, y1 = 0.3 - 0.00018, 0.7 + 0.00002, 0.25, 0.75
     z = 1.0 - 0.0005
-    me = bpy.data.meshes.new("Panel")
-    me.from_pydata([(x0, y0, z), (x0, y1, z), (x1, y1, z), (x1, y0, z)], [], [(0, 1, 2, 3)])
-    me.update()
-    panel = bpy.data.objects.new("Panel", me)
-    bpy.context.scene.collection.objects.link(panel)
-    me.materials.append(emission(bpy, "Glow", (1.0, 1.0, 1.0), 10.0))
-    assert panel.data.polygons[0].normal.z < 0                          # glows down
+    _panel(bpy, x0, x1, y0, y1, z, 10.0)
     objects = [ceiling, floor]
     r1 = cycles_bake(bpy, objects, samples=4096, seed=1)
     r2 = cycles_bake(bpy, objects, samples=4096, seed=2)
@@ -202,21 +208,13 @@ def test_top_edge_of_a_welded_smooth_box_under_a_glowing_panel(bpy_clean):
     smooth surface; shaded at the vertex they came out 13-60 % bright (the welded
     16-quad Cornell box was 2.4 %, its tall block 5.7 %; now 1.1 % and 1.5 %)."""
     bpy = bpy_clean
-    from conftest import emission
-
     floor = grid_mesh(bpy, "Floor", (-1.0, -1.0, 0.0), (2, 0, 0), (0, 2, 0), 8,
                       diffuse(bpy, "Floor", (0.5, 0.5, 0.5)))
     box = _cube(bpy, "Box", (0.0, 0.0, 0.3), (0.3, 0.3, 0.6), cuts=3, color=(0.6, 0.6, 0.6))
     for p in box.data.polygons:
         p.use_smooth = True
     z = 1.0
-    me = bpy.data.meshes.new("Panel")
-    me.from_pydata([(-0.05, -0.2, z), (-0.05, 0.2, z), (0.35, 0.2, z), (0.35, -0.2, z)], [], [(0, 1, 2, 3)])
-    me.update()
-    panel = bpy.data.objects.new("Panel", me)
-    bpy.context.scene.collection.objects.link(panel)
-    me.materials.append(emission(bpy, "Glow", (1.0, 1.0, 1.0), 20.0))
-    assert panel.data.polygons[0].normal.z < 0                          # glows down
+    _panel(bpy, -0.05, 0.35, -0.2, 0.2, z, 20.0)
     objects = [floor, box]
     P = _verts(box)
     # The top edge on the side turned away from the panel (x = -0.15), and its ends.

@@ -369,6 +369,21 @@ def _lifted(org_all, d, Nr):
     return np.ascontiguousarray(org_all[:, :3] + share[:, None].astype(np.float32) * org_all[:, 3:6])
 
 
+def _tangent_envelope(V, Nc, P, side):
+    """(M,) Cycles' linear envelope of the tangent planes of the vertices ``V`` (M,3,3)
+    with normals ``Nc`` at ``P`` (M,3): min over the vertices i of max(side (V_i - P).N_i
+    + max(0, max over the others j of side (V_j - V_i).N_i), 0)."""
+    out = None
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        Ni = Nc[:, i]
+        reach = np.maximum(np.maximum(side * np.einsum("ij,ij->i", V[:, j] - V[:, i], Ni),
+                                      side * np.einsum("ij,ij->i", V[:, k] - V[:, i], Ni)), 0.0)
+        hi = np.maximum(side * np.einsum("ij,ij->i", V[:, i] - P, Ni) + reach, 0.0)
+        out = hi if out is None else np.minimum(out, hi)
+    return out
+
+
 def terminator_lift(scene, tris, P):
     """(M,3) Cycles' shadow-terminator offset at points ``P`` (M,3) inside triangles
     ``tris`` (M,) (``shadow_ray_smooth_surface_offset``, after Hanika 2021): the smooth
@@ -408,19 +423,9 @@ def terminator_lift(scene, tris, P):
     c = dot(N1 - N0, V1 - V0)
     h = a * u * (u - 1) + (a + b + c) * u * v + b * v * (v - 1)
     up = dot(n, fn) > 0
-    # The local linear envelope of the vertices' tangent planes.
-    h0 = np.maximum(np.maximum(dot(V1 - V0, N0), dot(V2 - V0, N0)), 0.0)
-    h1 = np.maximum(np.maximum(dot(V0 - V1, N1), dot(V2 - V1, N1)), 0.0)
-    h2 = np.maximum(np.maximum(dot(V0 - V2, N2), dot(V1 - V2, N2)), 0.0)
-    env_up = np.minimum(np.minimum(np.maximum(dot(V0 - P, N0) + h0, 0.0),
-                                   np.maximum(dot(V1 - P, N1) + h1, 0.0)),
-                        np.maximum(dot(V2 - P, N2) + h2, 0.0))
-    g0 = np.maximum(np.maximum(dot(V0 - V1, N0), dot(V0 - V2, N0)), 0.0)
-    g1 = np.maximum(np.maximum(dot(V1 - V0, N1), dot(V1 - V2, N1)), 0.0)
-    g2 = np.maximum(np.maximum(dot(V2 - V0, N2), dot(V2 - V1, N2)), 0.0)
-    env_dn = np.minimum(np.minimum(np.maximum(dot(P - V0, N0) + g0, 0.0),
-                                   np.maximum(dot(P - V1, N1) + g1, 0.0)),
-                        np.maximum(dot(P - V2, N2) + g2, 0.0))
+    # The local linear envelope of the vertices' tangent planes: above the face where the
+    # interpolated normal faces its side, below it where it is flipped.
+    env_up, env_dn = (_tangent_envelope(V, Nc, P, side) for side in (1.0, -1.0))
     h = np.where(up, np.maximum(env_up, 0.5 * h), np.minimum(-env_dn, 0.5 * h))
     out = n * np.where(ok, h, 0.0)[:, None]
     return out
