@@ -389,7 +389,8 @@ def terminator_lift(scene, tris, P):
     ``tris`` (M,) (``shadow_ray_smooth_surface_offset``, after Hanika 2021): the smooth
     surface that the corner normals describe (a parabola through them, at least the
     vertices' tangent planes' envelope) over the flat face, along the interpolated
-    normal; 0 on flat faces, at the vertices, and where that surface lies below the face.
+    normal; 0 on flat faces and at the vertices (in a concave region too Cycles lifts by
+    the tangent planes' envelope).
     Cycles starts the shadow rays of a smooth face from there (by
     :func:`_terminator_share`): a corner a millimetre down the side of a smooth, low-poly
     stand's top edge sees a lamp above it past the edge, from the face itself the lamp is
