@@ -403,13 +403,13 @@ class ShadingPoints:
         op = self.X + ep_p[:, None] * self.Ng
         q = np.flatnonzero(~self._stay)          # (the others are at their points already)
         edge = np.zeros(len(qc), bool)
+        from .direct import _terminator_share
+
         lift = _lift(scene, np.repeat(tris, 3)[q], qc[q])
         for where in sharp:
             o = oc[q]
             if lift is not None:
                 # From the smooth surface, as Cycles' shadow rays start (terminator_lift).
-                from .direct import _terminator_share
-
                 o = o + _terminator_share(nrm[q] @ where, fn[q] @ where)[:, None] * lift
             vc = self._sees(caster, o, nrm[q], where)
             pp = np.unique(corner[q])
@@ -1362,7 +1362,7 @@ class _Shade:
                                   meter=meter, adaptive=True, tris=sp.tri[rep], offset=off,
                                   neighbours=gi[sp.corner].reshape(-1, 3),
                                   lift=None if lift is None else lift[rep])[gi]
-        back = None
+        back = close = None
         if em is not None:
             # The other half of the MIS pair: mis_rays cosine rays, as many per point as
             # the corners it stands for (at most _CORNERS_MAX), the light samples' count
@@ -1371,8 +1371,8 @@ class _Shade:
             back = np.zeros(len(sp))
             close = np.zeros(len(sp)) if _HOT_CORNERS else None
             e += self._emitter_rays(np.arange(len(sp)), self.sets, 1, back, close=close)
-            self._close = np.flatnonzero(close > 0) if close is not None else None
-        self._brightest_again(e)
+        hot = self._brightest_again(e)
+        self._cycles_corner_direct(hot, None if close is None else np.flatnonzero(close > 0))
         return e, back
 
     def _stay_lift(self):
@@ -1422,7 +1422,8 @@ class _Shade:
         panel hung under it: 80 times the Cornell box's mean) carry most of the vertex
         colors' error for the same relative noise: they take a new estimate of their
         direct light with _BRIGHT_EXTRA times the samples, which replaces the first one
-        (independent of the choice, so unbiased).  ``e`` (P,3) is changed in place."""
+        (independent of the choice, so unbiased).  ``e`` (P,3) is changed in place; returns
+        those points."""
         from .direct import direct_irradiance
 
         lum = e.sum(axis=1)
@@ -1442,16 +1443,8 @@ class _Shade:
             em2 = copy.copy(em)
             em2.mis_ratio = em.mis_ratio * k
             sources = [em2 if s is em else s for s in sources]
-        close = getattr(self, "_close", None)
-        hot_pts = hot if close is None else np.union1d(hot, close)
-        self._hot_corners(hot_pts, k)
-        if _LEAN_CORNERS:
-            # The corners of smooth, low-poly faces (shading normal over _PLANE_SPLIT_DEG
-            # off the face): Cycles' shadow rays from there start off the round surface
-            # (_lift), and see a light past an edge, or not, otherwise than the vertex.
-            self._hot_corners(np.setdiff1d(self._lean_points(), hot_pts), _LEAN_K)
         if len(hot) == 0:
-            return
+            return hot
         sets = self.sets[hot]
         self.meter.step("brightest points", int(sets.sum()) * k * (
             self.samples * len(sources) + (k * self.lights.mis_rays if em is not None else 0)))
@@ -1466,6 +1459,22 @@ class _Shade:
         if em is not None:
             e2 += self._emitter_rays(hot, sets, k * k, seed_shift=seeds.SHADE_BRIGHTEST, emitters=em2)
         e[hot] = e2
+        return hot
+
+    def _cycles_corner_direct(self, hot, close):
+        """The corners shaded where Cycles' vertex bake shades them (into ``self.hot``):
+        those of the brightest points ``hot`` and of the points ``close`` to a glowing
+        face, with _BRIGHT_EXTRA times a sample set each, and those of smooth, low-poly
+        faces in a light's terminator band (:meth:`_lean_points`)."""
+        if not _HOT_CORNERS:
+            return
+        near = hot if close is None else np.union1d(hot, close)
+        self._hot_corners(near, _BRIGHT_EXTRA)
+        if _LEAN_CORNERS:
+            # The corners of smooth, low-poly faces (shading normal over _PLANE_SPLIT_DEG
+            # off the face): Cycles' shadow rays from there start off the round surface
+            # (_lift), and see a light past an edge, or not, otherwise than the vertex.
+            self._hot_corners(np.setdiff1d(self._lean_points(), near), _LEAN_K)
 
     def _hot_corners(self, hot, k):
         """The direct light of the corners of the points ``hot`` at their own points in
