@@ -34,9 +34,19 @@ from .direct import _cosine_directions
 #: A face side is bright when its reflected radiance is this many times the median of the
 #: lit front sides'.
 BRIGHT_FACTOR = 16.0
-#: Rays shot from the bright faces, in all (in proportion to their power, at least
-#: _MIN_RAYS each).
+#: Rays shot from the bright faces, in all (at least _MIN_RAYS each), when all their rays
+#: reach the baked faces; in proportion to power x sqrt(f), f the share of a face's rays
+#: that land on a baked face's front, which _PILOT_RAYS rays (in proportion to power)
+#: tell first.  The ceiling over the Cornell box's light, hung 0.5 mm under it, is bright
+#: and nearly all its rays end on the light's back: it takes few.  (Allocating n ~ p
+#: sqrt(f) minimizes the variance sum p^2 f / n of the shot light for the rays; the total
+#: SHOT_RAYS sum(p sqrt f) / sum(p) keeps it at most what SHOT_RAYS rays with f = 1
+#: give.  A fixed million made the 8-quad box's bake 4x longer, 0.6 -> 2.8 s.)
 SHOT_RAYS = 1 << 20
+_PILOT_RAYS = 1 << 15
+#: ... and at most SHOT_SHARE of the gather's rays (``gather_rays``), if that is over
+#: SHOT_MIN_RAYS.
+SHOT_SHARE, SHOT_MIN_RAYS = 0.125, 1 << 18
 _MIN_RAYS = 16
 #: Light samples for the direct light at the shot rays' origins, in all (an origin is
 #: shared by consecutive rays of a face when there are many sources).
@@ -70,8 +80,11 @@ class BrightFaces:
     """
 
     def __init__(self, scene, caster, sp, tris, refl, refl_back, gather_rays, seed, meter=None,
-                 exclude=None, near_factor=0.0, sources=None, face_light=None):
+                 near_factor=0.0, sources=None, face_light=None, valid=None):
         self.scene, self.caster, self.sp = scene, caster, sp
+        # (T,3) bool, the corners the gather's hits may read (None: all): the shot reads a
+        # face's corners as those hits do (see _radiance).
+        self.valid = None if valid is None else np.asarray(valid, bool)
         self.sources = list(sources or [])
         self.direct_L = None
         p2t = caster.prim_to_tri
@@ -95,24 +108,26 @@ class BrightFaces:
         ref = float(np.median(lit)) if len(lit) else 0.0
         self.near_factor = float(near_factor)
         self.rows = np.zeros(len(L) + 1)
+        self._memo = None
         self.k = np.zeros(len(sp))
         self.entries = np.zeros(0, np.int64)
         if ref <= 0 or not np.isfinite(ref) or len(sp) == 0:
             return
         hot = lum > BRIGHT_FACTOR * ref
-        if exclude is not None:          # rows whose hits the gather reads otherwise
-            hot &= ~np.asarray(exclude, bool)[:len(hot)]
         e = np.flatnonzero(hot)
         if len(e) == 0:
             return
         power = lum[e] * area[e]
-        n = np.maximum(np.ceil(SHOT_RAYS * power / power.sum()), _MIN_RAYS).astype(np.int64)
+        self.where = np.full(scene.n_triangles, -1, np.int64)    # triangle -> index in tris
+        self.where[tris] = np.arange(len(tris))
+        ps = power * np.sqrt(self._landing_share(e, power, seed + seeds.SHADE_BRIGHT_PILOT - seeds.SHADE_BRIGHT))
+        total = SHOT_RAYS * ps.sum() / power.sum()
+        total = min(total, max(SHOT_MIN_RAYS, SHOT_SHARE * float(np.sum(gather_rays))))
+        n = np.maximum(np.ceil(total * ps / ps.sum()), _MIN_RAYS).astype(np.int64)
         self.entries, self.n = e, n
         self.rows[1 + e] = n / area[e]
         # Each point's hat area: a third of each triangle around it (of ``tris``).
         hat = np.bincount(sp.corner, weights=np.repeat(scene.area[tris] / 3.0, 3), minlength=len(sp))
-        self.where = np.full(scene.n_triangles, -1, np.int64)    # triangle -> index in tris
-        self.where[tris] = np.arange(len(tris))
         # Each side's corner luminance: where on the face its rays leave from (see _trace).
         corner_lum = [luminance(np.asarray(refl, np.float64)[p2t])]
         if two_sided:
@@ -135,6 +150,29 @@ class BrightFaces:
         front[p2t[e[e < self.n_prim]]] = True
         back[p2t[e[e >= self.n_prim] - self.n_prim]] = True
         return front, back
+
+    def _landing_share(self, e, power, seed):
+        """(len(e),) the share of each face side's cosine rays (from uniform points on it)
+        that land on a front of the baked faces, from _PILOT_RAYS rays in proportion to
+        ``power`` (at least 4 each); (landed + 1/2) / (rays + 1), so that no side gets 0."""
+        scene, n_prim = self.scene, self.n_prim
+        m = np.maximum(np.ceil(_PILOT_RAYS * power / power.sum()), 4).astype(np.int64)
+        owner = np.repeat(np.arange(len(e)), m)
+        rng = np.random.default_rng(seed)
+        u = rng.random((len(owner), 4))
+        tri = self.caster.prim_to_tri[e % n_prim][owner]
+        nrm = scene.normal[tri] * np.where(e >= n_prim, -1.0, 1.0)[owner][:, None]
+        su = np.sqrt(u[:, 0])
+        bary = np.stack([1 - su, su * (1 - u[:, 1]), su * u[:, 1]], axis=1)
+        P = np.einsum("nk,nkc->nc", bary, scene.tri_vertices[tri])
+        org = P + scene.ray_epsilon(P, nrm, tri)[:, None] * nrm
+        d = _cosine_directions(nrm, u[:, 2], u[:, 3])
+        prim, _, _ = self.caster.intersect_uv(org.astype(np.float32), d.astype(np.float32))
+        hit = np.flatnonzero(prim >= 0)
+        t = self.caster.prim_to_tri[prim[hit]]
+        ok = (np.einsum("ij,ij->i", d[hit], scene.normal[t]) < 0) & (self.where[t] >= 0)
+        landed = np.bincount(owner[hit[ok]], minlength=len(e))
+        return (landed + 0.5) / (m + 1.0)
 
     def _trace(self, seed, meter):
         """Shoot: per ray its entry (bright face side) and the (point, weight) it lands
@@ -261,6 +299,8 @@ class BrightFaces:
         keep = w > 0
         self.ray, self.point, self.far = self.ray[keep], self.point[keep], self.far[keep]
         self.weight = w[keep]
+        # The rays that landed on a point, once each, and each landing's index among them.
+        self.landed, self.ray_at = np.unique(self.ray, return_inverse=True)
         del self.blend, self.cos_ratio, self.dist
         return q
 
@@ -288,13 +328,29 @@ class BrightFaces:
         return (ray, pts[keep], w[keep], c[keep], rep(far), rep(dist))
 
     def _radiance(self, refl, refl_back, bubble):
-        """(R,3) each shot ray's reflected radiance at its origin: the corners' blend (plus
-        the bubble 27 u v w), what a gather ray that lands there reads."""
+        """(U,3) the reflected radiance at the origins of the shot rays that landed
+        (``landed``): the corners' blend (plus the bubble 27 u v w), what a gather ray that
+        lands there reads.  (Most of the rays of a ceiling over a panel hung a hair below
+        it end on the panel's back: they need none.)  The last call's value is kept: a
+        pass asks twice with the same fields (corner_table, irradiance)."""
+        key = (refl, refl_back, bubble)        # held, so that no other array takes their ids
+        if self._memo is not None and all(a is b for a, b in zip(self._memo[0], key)):
+            return self._memo[1]
         p2t, n_prim, e = self.caster.prim_to_tri, self.n_prim, self.entries
-        owner = self.ray_owner_all
+        rays = self.landed
+        owner = self.ray_owner_all[rays]
         tri = p2t[e % n_prim][owner]
         back = (e >= n_prim)[owner]
-        b = self.bary.astype(np.float64)
+        b = self.bary[rays].astype(np.float64)
+        if self.valid is not None:
+            # A face with a buried corner (the ceiling over a panel hung a hair below it,
+            # a floor cell under a block's edge): the blend of its readable corners only,
+            # renormalized, as the gather's hits read it (direct._Gather._readable_weights;
+            # all buried: all corners).
+            wv = b * self.valid[tri]
+            sw = wv.sum(axis=1)
+            ok = (sw > 1e-6) & ~back
+            b[ok] = wv[ok] / sw[ok, None]
         L = np.zeros((len(owner), 3))
         f = np.flatnonzero(~back)
         L[f] = np.einsum("nk,nkc->nc", b[f], np.asarray(refl, np.float64)[tri[f]])
@@ -306,8 +362,9 @@ class BrightFaces:
             rb = np.asarray(refl_back, np.float64)[tri[g]]
             L[g] = np.einsum("nk,nkc->nc", b[g], rb) if rb.ndim == 3 else rb
         if self.direct_L is not None:
-            L += self.direct_L
-        return L * self.origin_w[:, None]
+            L += self.direct_L[rays]
+        self._memo = (key, L)
+        return L
 
     def irradiance(self, refl, refl_back, merged=True, bubble=None):
         """(P,3) the shot part of the points' irradiance from the bright faces, with their
@@ -318,25 +375,25 @@ class BrightFaces:
             return np.zeros((P, 3))
         p2t, n_prim, e = self.caster.prim_to_tri, self.n_prim, self.entries
         tri = p2t[e % n_prim]
-        # Power per ray: pi L A / n (L at its origin), split over the corners it lands
-        # on by the blend weights.
+        # Power per ray: pi L A / n (L at its origin, times the origin's weight), split
+        # over the corners it lands on by the blend weights.
         L = self._radiance(refl, refl_back, bubble)
-        per_ray = L * (np.pi * self.scene.area[tri] / self.n)[self.ray_owner_all][:, None]
+        lw = self.landed
+        per_ray = L * (self.origin_w[lw] * (np.pi * self.scene.area[tri] / self.n)[self.ray_owner_all[lw]])[:, None]
         owner = self.ray_owner_all[self.ray]
         s = self.rows[1 + e][owner]
         # Merging's weight; 0 for a ray that lands near its face (the gather's near hit).
         ws = np.where(self.far, s * self.k[self.point] / (1.0 + s * self.k[self.point]), 0.0) if merged else 1.0
-        E = bincount_rows(self.point, per_ray[self.ray] * (self.weight * ws)[:, None], P)
+        E = bincount_rows(self.point, per_ray[self.ray_at] * (self.weight * ws)[:, None], P)
         E /= np.maximum(self.hat, 1e-300)[:, None]
-        # No surface receives more than pi times the brightest face's radiance from the
-        # bright faces (all of its hemisphere filled with it): a point with a tiny hat (a
-        # corner on a 4e-5 m^2 triangle) that one shot ray lands on must not read more.
-        # (On Sponza this bound did not bind while the solve's tiny-patch spikes made the
-        # shot radiance itself up to 1,700; reconstruct.indirect_cap removed those.)
+        # No surface receives more than pi times the brightest radiance the shot rays
+        # that reach it carry (all of its hemisphere filled with it): a point with a tiny
+        # hat (a corner on a 4e-5 m^2 triangle) that one shot ray lands on must not read
+        # more.  (On Sponza this bound did not bind while the solve's tiny-patch spikes
+        # made the shot radiance itself up to 1,700; reconstruct.indirect_cap removed
+        # those.)
         if len(L):
-            ow = self.origin_w[:, None]
-            top = np.where(ow > 0, L / np.where(ow > 0, ow, 1.0), 0.0).max(axis=0)
-            np.minimum(E, np.pi * top[None, :], out=E)
+            np.minimum(E, np.pi * L.max(axis=0)[None, :], out=E)
         return E
 
     def corner_table(self, refl, refl_back, tris, bubble=None):

@@ -1735,9 +1735,8 @@ class _Shade:
                 bright = BrightFaces(scene, self.caster, sp, tri_ok, refl, refl_back,
                                      self.gather_samples * self.sets,
                                      self.seed + seeds.SHADE_BRIGHT, meter,
-                                     exclude=self._not_shot(valid, refl_back is not None),
                                      near_factor=_NEAR_FACTOR if near is not None else 0.0,
-                                     sources=nee, face_light=self._face_light(patch_ind))
+                                     sources=nee, face_light=self._face_light(patch_ind), valid=valid)
                 # The gather's hits on them take the light at the hit as well: the two
                 # halves of the MIS pair must read the same light (the gather's corner
                 # blend of a 2 x 2 panel 3 cm over a lamp read 17 % of it short).
@@ -1831,12 +1830,25 @@ class _Shade:
     def _pilot(self, gr, m2, field_dir):
         """(sigma, limit) per point for the last pass (filtered_gather's ``pilot``): the
         per-ray standard deviation of the luminance the rays read, and the error each point
-        may have: _GATHER_TARGET x the mean over the points of reflectance x (direct +
-        indirect irradiance), over the point's own reflectance."""
+        may have: _GATHER_TARGET x the mean color (reflectance x (direct + indirect
+        irradiance), over the points and the three channels), over the point's effective
+        reflectance.
+
+        The error that per-vertex RMSE measures is the colors', over their three channels:
+        with the rays' noise in proportion to what they read, channel by channel, a point's
+        color error is its luminance error x sqrt(mean_c (rho_c E_c)^2) / lum(E), E its
+        indirect light.  For grey surfaces that is rho; a red wall's luminance (0.2 of its
+        red) hid three times its red channel's error, and it was the Cornell box's noisiest
+        object (4.6 % per vertex at 64 gather rays, the box 2.3 %)."""
         sigma = np.sqrt(np.maximum(m2 - luminance(gr) ** 2, 0.0))
-        rho, direct = self._point_light(field_dir)
-        level = float(np.mean(rho * luminance(direct + gr)))
-        limit = _GATHER_TARGET * level / np.maximum(rho, 1e-3)
+        sp = self.sp
+        rho3 = self.scene.reflectance[sp.tri]
+        direct = group_mean(sp.corner, field_dir[self.tri_ok].reshape(-1, 3), len(sp))
+        level = float(np.mean(rho3 * (direct + gr)))
+        lum = luminance(gr)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rho = np.where(lum > 0, np.sqrt(np.mean((rho3 * gr) ** 2, axis=1)) / lum, luminance(rho3))
+        limit = _GATHER_TARGET * level / np.maximum(np.nan_to_num(rho), 1e-3)
         return sigma, limit
 
     def _indirect_bubble(self, patch_ind, field_ind, valid):
@@ -1855,17 +1867,6 @@ class _Shade:
         if valid is not None:
             out[~valid.all(axis=1)] = 0.0
         return out
-
-    def _not_shot(self, valid, two_sided):
-        """(rows,) bool per face side (fronts, then backs): those not to shoot from, whose
-        gather hits read a blend of only some corners (one is buried).  (Faces too large
-        for their light are shot: the shot takes the direct light at its origins, as the
-        gather's hits on them do.)"""
-        p2t = self.caster.prim_to_tri
-        front = np.zeros(len(p2t), bool) if valid is None else ~valid[p2t].all(axis=1)
-        if not two_sided:
-            return front
-        return np.concatenate([front, np.zeros(len(p2t), bool)])
 
     def _face_light(self, patch_ind):
         """(n_prim, 3) each front's reflected radiance from its patch-level light (the

@@ -43,6 +43,8 @@ GATHER_NOISY = 2000003
 SHADE_BRIGHT = 179424691
 #: Light samples at those rays' origins (the direct light the bright faces reflect).
 SHADE_BRIGHT_DIRECT = 179424697
+#: The few rays that tell which share of each bright face's rays reach the baked faces.
+SHADE_BRIGHT_PILOT = 179424719
 #: Light samples at the corners of the back sides (two-sided scenes).
 SHADE_BACK_DIRECT = 179424673
 #: Next-event estimation at gather hits: the seed + HIT_LIGHT_CHUNK * chunk + 1.
