@@ -80,7 +80,7 @@ class BrightFaces:
     """
 
     def __init__(self, scene, caster, sp, tris, refl, refl_back, gather_rays, seed, meter=None,
-                 near_factor=0.0, sources=None, face_light=None, valid=None):
+                 exclude=None, near_factor=0.0, sources=None, face_light=None, valid=None):
         self.scene, self.caster, self.sp = scene, caster, sp
         # (T,3) bool, the corners the gather's hits may read (None: all): the shot reads a
         # face's corners as those hits do (see _radiance).
@@ -114,6 +114,8 @@ class BrightFaces:
         if ref <= 0 or not np.isfinite(ref) or len(sp) == 0:
             return
         hot = lum > BRIGHT_FACTOR * ref
+        if exclude is not None:          # rows whose hits the gather reads otherwise
+            hot &= ~np.asarray(exclude, bool)[:len(hot)]
         e = np.flatnonzero(hot)
         if len(e) == 0:
             return
@@ -343,10 +345,9 @@ class BrightFaces:
         back = (e >= n_prim)[owner]
         b = self.bary[rays].astype(np.float64)
         if self.valid is not None:
-            # A face with a buried corner (the ceiling over a panel hung a hair below it,
-            # a floor cell under a block's edge): the blend of its readable corners only,
-            # renormalized, as the gather's hits read it (direct._Gather._readable_weights;
-            # all buried: all corners).
+            # A shot face with a buried corner (the ceiling over a panel hung a hair
+            # below it): the blend of its readable corners only, renormalized, as the
+            # gather's hits read it (direct._Gather._readable_weights; all buried: all).
             wv = b * self.valid[tri]
             sw = wv.sum(axis=1)
             ok = (sw > 1e-6) & ~back

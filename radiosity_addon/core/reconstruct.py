@@ -1231,6 +1231,7 @@ class _Shade:
         self.passes, self.gather_samples = final_gather, int(gather_samples)
         self.ind_cap = None                  # the indirect light's bound (run, indirect_cap)
         self.hot = None                      # corners shaded where Cycles shades them (_hot_corners)
+        self.close = None                    # (P,) share of the MIS rays meeting a light close by
         # The points take a few seconds on a million triangles: a step of their own.
         self.meter = Meter(progress)
         self.meter.step("placing shading points", len(tri_ok))
@@ -1373,6 +1374,7 @@ class _Shade:
             e += self._emitter_rays(np.arange(len(sp)), self.sets, 1, back, close=close)
         hot = self._brightest_again(e)
         self._cycles_corner_direct(hot, None if close is None else np.flatnonzero(close > 0))
+        self.close = close
         return e, back
 
     def _stay_lift(self):
@@ -1735,6 +1737,7 @@ class _Shade:
                 bright = BrightFaces(scene, self.caster, sp, tri_ok, refl, refl_back,
                                      self.gather_samples * self.sets,
                                      self.seed + seeds.SHADE_BRIGHT, meter,
+                                     exclude=self._not_shot(valid, refl_back is not None),
                                      near_factor=_NEAR_FACTOR if near is not None else 0.0,
                                      sources=nee, face_light=self._face_light(patch_ind), valid=valid)
                 # The gather's hits on them take the light at the hit as well: the two
@@ -1867,6 +1870,35 @@ class _Shade:
         if valid is not None:
             out[~valid.all(axis=1)] = 0.0
         return out
+
+    def _not_shot(self, valid, two_sided):
+        """(rows,) bool per face side (fronts, then backs): those not to shoot from, whose
+        gather hits read a blend of only some corners (one is buried inside a solid).
+        (Faces too large for their light are shot: the shot takes the direct light at its
+        origins, as the gather's hits on them do.)
+
+        A corner buried under a light -- most of its MIS cosine rays meet a glowing face
+        within _HOT_REACH nudges (``self.close``): the ceiling over a panel hung 0.5 mm
+        under it -- is not inside a solid: its face is shot, the shot reading the readable
+        corners as the hits do.  Through the gap, gather rays rarely found it, and lit it
+        30 % bright in blotches (the 32-quad Cornell box's noise 1.3 % per vertex, 0.9 %
+        shot).  Faces buried in solids stay unshot: shot rays from their buried part left
+        through the solids' open sides (on Sponza, vertices that Cycles bakes 0.001-0.05
+        baked 0.1-0.7)."""
+        p2t = self.caster.prim_to_tri
+        T = self.scene.n_triangles
+        if valid is None:
+            front = np.zeros(len(p2t), bool)
+        else:
+            solid = ~valid
+            if self.close is not None:
+                under = np.zeros((T, 3), bool)
+                under[self.tri_ok] = self.sp.to_corners(self.close >= 0.5)
+                solid &= ~under
+            front = solid[p2t].any(axis=1)
+        if not two_sided:
+            return front
+        return np.concatenate([front, np.zeros(len(p2t), bool)])
 
     def _face_light(self, patch_ind):
         """(n_prim, 3) each front's reflected radiance from its patch-level light (the
