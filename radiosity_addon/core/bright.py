@@ -34,19 +34,21 @@ from .direct import _cosine_directions
 #: A face side is bright when its reflected radiance is this many times the median of the
 #: lit front sides'.
 BRIGHT_FACTOR = 16.0
-#: Rays shot from the bright faces, in all (at least _MIN_RAYS each), when all their rays
-#: reach the baked faces; in proportion to power x sqrt(f), f the share of a face's rays
-#: that land on a baked face's front, which _PILOT_RAYS rays (in proportion to power)
-#: tell first.  The ceiling over the Cornell box's light, hung 0.5 mm under it, is bright
-#: and nearly all its rays end on the light's back: it takes few.  (Allocating n ~ p
-#: sqrt(f) minimizes the variance sum p^2 f / n of the shot light for the rays; the total
-#: SHOT_RAYS sum(p sqrt f) / sum(p) keeps it at most what SHOT_RAYS rays with f = 1
-#: give.  A fixed million made the 8-quad box's bake 4x longer, 0.6 -> 2.8 s.)
+#: Rays shot from the bright faces, in all (at least _MIN_RAYS each): SHOT_RAYS, or
+#: SHOT_SHARE of the gather's rays (the points' ``gather_rays``) if that is less, but at
+#: least SHOT_MIN_RAYS (a coarse floor's few vertices under a bright panel cast few gather
+#: rays, and it is there that the shot counts most).  A fixed million made the 8-quad
+#: Cornell box's bake 4x longer (0.6 -> 2.8 s) once the ceiling over its light was shot.
+#: Shared in proportion to power x sqrt(f), f the share of a face's rays that land on a
+#: baked face's front, which _PILOT_RAYS rays (in proportion to power) tell first: the
+#: ceiling over the Cornell box's light, hung 0.5 mm under it, is bright and nearly all
+#: its rays end on the light's back.  (n ~ p sqrt(f) minimizes the shot light's variance,
+#: sum p^2 f / n, for the rays.  Cutting the total to SHOT_RAYS sum(p sqrt f) / sum(p)
+#: as well made Sponza's gather take more weight from the shot's MIS pair, and its
+#: fireflies with it: 8.95 % per vertex against 8.71 %.)
 SHOT_RAYS = 1 << 20
-_PILOT_RAYS = 1 << 15
-#: ... and at most SHOT_SHARE of the gather's rays (``gather_rays``), if that is over
-#: SHOT_MIN_RAYS.
 SHOT_SHARE, SHOT_MIN_RAYS = 0.125, 1 << 18
+_PILOT_RAYS = 1 << 15
 _MIN_RAYS = 16
 #: Light samples for the direct light at the shot rays' origins, in all (an origin is
 #: shared by consecutive rays of a face when there are many sources).
@@ -123,8 +125,7 @@ class BrightFaces:
         self.where = np.full(scene.n_triangles, -1, np.int64)    # triangle -> index in tris
         self.where[tris] = np.arange(len(tris))
         ps = power * np.sqrt(self._landing_share(e, power, seed + seeds.SHADE_BRIGHT_PILOT - seeds.SHADE_BRIGHT))
-        total = SHOT_RAYS * ps.sum() / power.sum()
-        total = min(total, max(SHOT_MIN_RAYS, SHOT_SHARE * float(np.sum(gather_rays))))
+        total = min(SHOT_RAYS, max(SHOT_MIN_RAYS, SHOT_SHARE * float(np.sum(gather_rays))))
         n = np.maximum(np.ceil(total * ps / ps.sum()), _MIN_RAYS).astype(np.int64)
         self.entries, self.n = e, n
         self.rows[1 + e] = n / area[e]
