@@ -452,3 +452,89 @@ def test_a_tiny_patch_s_noisy_solve_value_does_not_light_its_surroundings():
           f"{ratio:.4f} of the unmoved solve's, with 4/5 of the power on a 1 mm^2 chip")
     assert out[lit].max() < 1.5 * ref[lit].max(), (out[lit].max(), ref[lit].max())
     assert abs(ratio - 1) < 0.03, ratio
+
+
+def _room_with_hung_panel_and_block(n=12):
+    """A closed 1 m room (inward faces), a glowing panel hung 0.5 mm under its ceiling
+    (two-sided emission, as Cycles' mesh lights), a closed block standing on its floor:
+    the ceiling's corners over the panel see its glowing back at 0.5 mm, the floor's
+    corners under the block the block's inside."""
+    room = scenes._box_faces([0, 0, 0], [1.0, 1.0, 1.0], n, inward=True)
+    panel = scenes.grid([0.35, 0.35, 1.0 - 5e-4], [0, 0.3, 0], [0.3, 0, 0], 2, 2)   # facing down
+    block = scenes._box_faces([0.23, 0.27, 0.0], [0.61, 0.69, 0.4], 2, inward=False)
+    v, t, part = scenes.merge(room + [panel] + block)
+    T = len(t)
+    em = np.zeros((T, 3))
+    em[part == 6] = 20.0
+    rho = np.full((T, 3), 0.7)
+    rho[part == 6] = 0.0
+    return PatchScene(v, t, rho, em, material_index=part, two_sided_emission=True), part
+
+
+def test_faces_buried_under_a_light_are_shot_and_faces_buried_in_a_solid_are_not(monkeypatch):
+    """The bright faces (core.bright) are shot as well as gathered; a face with a corner
+    the gather's hits may not read (buried) was never shot.  The ceiling's faces over a
+    panel hung 0.5 mm under it are buried only under the panel's glowing back: very
+    bright, and found by few gather rays through the gap (on the 32-quad Cornell box,
+    blotches of floor and wall vertices 30 % bright; its noise 1.28 -> 0.85 % per vertex
+    shot).  They are shot now; the floor cells under the block's edge, buried in a solid,
+    are not (shot rays from their buried part leaked out of open solids on Sponza).
+    """
+    from radiosity_addon.core import bright
+
+    sc, part = _room_with_hung_panel_and_block()
+    seen = {}
+    init = bright.BrightFaces.__init__
+
+    def spy(self, *a, **kw):
+        init(self, *a, **kw)
+        seen.update(exclude=np.asarray(kw["exclude"]), entries=self.entries.copy())
+
+    monkeypatch.setattr(bright.BrightFaces, "__init__", spy)
+    sol = solve(sc, tolerance=0.01, seed=0)
+    corner_radiance(sc, sol, samples=16, seed=0, final_gather=2, gather_samples=64)
+    with RayCaster(sc) as caster:
+        p2t = caster.prim_to_tri
+    C = sc.tri_vertices.mean(axis=1)
+    tri_of = p2t[:len(p2t)]
+    ceiling = part[tri_of] == 1
+    over = ceiling & (np.abs(C[tri_of, 0] - 0.5) < 0.14) & (np.abs(C[tri_of, 1] - 0.5) < 0.14)
+    floor = part[tri_of] == 0
+    under_edge = floor & (C[tri_of, 0] > 0.2) & (C[tri_of, 0] < 0.64) & (C[tri_of, 1] > 0.24) & (C[tri_of, 1] < 0.72)
+    ex = seen["exclude"][:len(p2t)]
+    assert over.any() and under_edge.any()
+    assert not ex[over].any()                      # under the light: shot like any face
+    # the floor cells with a corner under the block: not shot
+    assert ex[under_edge].sum() >= 0.5 * under_edge.sum()
+    # the ceiling's faces right over the panel are bright and shot
+    shot = np.zeros(len(p2t), bool)
+    e = seen["entries"]
+    shot[e[e < len(p2t)]] = True
+    assert shot[over].any()
+
+
+def test_bright_faces_share_their_rays_by_how_many_reach_the_baked_faces():
+    """Two bright panels of the same power over a floor, one covered 1 mm below by a
+    plate that faces away from it: the covered one's rays end on the plate's back, and it
+    takes far fewer rays per m^2 than the open one (rays by power x sqrt(landing share),
+    a pilot of a few rays telling the share; by power alone they were equal)."""
+    from radiosity_addon.core.bright import BrightFaces
+
+    floor = scenes.grid([-1, -1, 0], [2, 0, 0], [0, 2, 0], 4, 4)
+    open_p = scenes.grid([-0.8, -0.2, 1.0], [0, 0.4, 0], [0.4, 0, 0], 1, 1)     # facing down
+    covered = scenes.grid([0.4, -0.2, 1.0], [0, 0.4, 0], [0.4, 0, 0], 1, 1)
+    plate = scenes.grid([0.35, -0.25, 0.999], [0, 0.5, 0], [0.5, 0, 0], 1, 1)  # faces down too
+    v, t, part = scenes.merge([floor, open_p, covered, plate])
+    T = len(t)
+    sc = PatchScene(v, t, np.full((T, 3), 0.5), np.zeros((T, 3)))
+    refl = np.full((T, 3, 3), 0.1)
+    refl[(part == 1) | (part == 2)] = 100.0
+    refl[part == 3] = 0.0
+    tris = np.flatnonzero(part == 0)
+    sp = ShadingPoints(sc, tris)
+    with RayCaster(sc) as caster:
+        bf = BrightFaces(sc, caster, sp, tris, refl, None, np.full(len(sp), 64.0), seed=3)
+        tri = caster.prim_to_tri[bf.entries]
+    assert set(part[tri]) == {1, 2}
+    per_area = bf.n / sc.area[tri]
+    assert per_area[part[tri] == 2].max() < 0.3 * per_area[part[tri] == 1].min()
