@@ -834,8 +834,13 @@ TRANSPARENT_CORNERS = "alpha cut-out, transparent at a corner"
 
 
 def _transparent_corner_vertices(sc):
-    """{object: [vertex index]}: the vertices with a corner whose alpha is below 0.5
-    (read as the add-on reads the cut-out: its export's alpha at the corner)."""
+    """{object: [vertex index]}: the vertices with a face corner whose alpha is below 0.5
+    where Cycles' vertex bake evaluates that corner: in the first triangle that holds it
+    (the export's ``corner_weight``), nudged toward that triangle's centroid by 1e-4 of the
+    corner's largest coordinate (``reconstruct._cycles_corners``).  Cycles bakes alpha x
+    light there; a mask's step that falls between the vertex and that point (Sponza's
+    ornaments: texels of alpha 0.36-0.71 around a vertex) makes it 0 where the vertex's
+    own texel is opaque (read at the vertex, the class missed those)."""
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     if root not in sys.path:
         sys.path.insert(0, root)
@@ -848,15 +853,25 @@ def _transparent_corner_vertices(sc):
     tested = np.flatnonzero(scene.alpha.tested)
     if not len(tested):
         return out
+    tri = scene.tri_vertices[tested]
+    to_c = tri.mean(axis=1, keepdims=True) - tri
+    d = np.linalg.norm(to_c, axis=2)
+    step = np.minimum(d, 1e-4 * np.maximum(np.abs(tri).max(axis=2), 1.0))
+    s3 = (step / np.maximum(d, 1e-300)).ravel() / 3.0                # (3 n,) s / 3 per corner
+    k = np.tile([0, 1, 2], len(tested))
+    u = np.where(k == 1, 1.0 - 2.0 * s3, s3)                         # vertex 1's weight
+    v = np.where(k == 2, 1.0 - 2.0 * s3, s3)                         # vertex 2's weight
     t3 = np.repeat(tested, 3)
-    a = scene.alpha.lookup(t3, np.tile([0.0, 1.0, 0.0], len(tested)), np.tile([0.0, 0.0, 1.0], len(tested)))
+    a = scene.alpha.lookup(t3, u, v)
+    first = (np.ones(len(t3), bool) if scene.corner_weight is None
+             else np.asarray(scene.corner_weight)[tested].ravel() > 0)
     loops = emap.tri_loops[tested].ravel()
     obj = emap.tri_object[t3]
     for k in np.unique(obj):
         ob = bpy.data.objects[emap.objects[k].name]
         vi = np.empty(len(ob.data.loops), np.int64)
         ob.data.loops.foreach_get("vertex_index", vi)
-        m = (obj == k) & (a < 0.5)
+        m = (obj == k) & (a < 0.5) & first
         if m.any():
             out[ob.name] = sorted(set(int(v) for v in vi[loops[m]]))
     return out
