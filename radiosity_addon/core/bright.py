@@ -124,8 +124,10 @@ class BrightFaces:
         power = lum[e] * area[e]
         self.where = np.full(scene.n_triangles, -1, np.int64)    # triangle -> index in tris
         self.where[tris] = np.arange(len(tris))
-        ps = power * np.sqrt(self._landing_share(e, power, seed + seeds.SHADE_BRIGHT_PILOT - seeds.SHADE_BRIGHT))
-        total = min(SHOT_RAYS, max(SHOT_MIN_RAYS, SHOT_SHARE * float(np.sum(gather_rays))))
+        f = self._landing_share(e, power, seed + seeds.SHADE_BRIGHT_PILOT - seeds.SHADE_BRIGHT)
+        ps = power * np.sqrt(f)
+        reach = float((power * f).sum() / power.sum())        # the shot power that lands
+        total = min(SHOT_RAYS, max(SHOT_MIN_RAYS * reach, SHOT_SHARE * float(np.sum(gather_rays))))
         n = np.maximum(np.ceil(total * ps / ps.sum()), _MIN_RAYS).astype(np.int64)
         self.entries, self.n = e, n
         self.rows[1 + e] = n / area[e]
