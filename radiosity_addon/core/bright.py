@@ -36,9 +36,13 @@ from .direct import _cosine_directions
 BRIGHT_FACTOR = 16.0
 #: Rays shot from the bright faces, in all (at least _MIN_RAYS each): SHOT_RAYS, or
 #: SHOT_SHARE of the gather's rays (the points' ``gather_rays``) if that is less, but at
-#: least SHOT_MIN_RAYS (a coarse floor's few vertices under a bright panel cast few gather
-#: rays, and it is there that the shot counts most).  A fixed million made the 8-quad
-#: Cornell box's bake 4x longer (0.6 -> 2.8 s) once the ceiling over its light was shot.
+#: least SHOT_MIN_RAYS times the share of the shot power that lands (a coarse floor's few
+#: vertices under a bright panel cast few gather rays, and it is there that the shot
+#: counts most; the ceiling over the Cornell box's light sends 14 % of its rays into the
+#: room).  A fixed million made the 8-quad box's bake 4x longer (0.6 -> 2.8 s) once the
+#: ceiling over its light was shot; an eighth of the gather's rays left the interior's
+#: lamp shade noisier (its room 5.4 % per vertex against Cycles, the lamp stand 23 %;
+#: half of them: 4.8 %, 17.6 %, as with a million).
 #: Shared in proportion to power x sqrt(f), f the share of a face's rays that land on a
 #: baked face's front, which _PILOT_RAYS rays (in proportion to power) tell first: the
 #: ceiling over the Cornell box's light, hung 0.5 mm under it, is bright and nearly all
@@ -47,7 +51,7 @@ BRIGHT_FACTOR = 16.0
 #: as well made Sponza's gather take more weight from the shot's MIS pair, and its
 #: fireflies with it: 8.95 % per vertex against 8.71 %.)
 SHOT_RAYS = 1 << 20
-SHOT_SHARE, SHOT_MIN_RAYS = 0.125, 1 << 18
+SHOT_SHARE, SHOT_MIN_RAYS = 0.5, 1 << 18
 _PILOT_RAYS = 1 << 15
 _MIN_RAYS = 16
 #: Light samples for the direct light at the shot rays' origins, in all (an origin is
