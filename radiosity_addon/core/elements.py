@@ -152,12 +152,16 @@ def _element_scene(scene, V, el_tris, parent, el_bary):
         cn = np.einsum("ekj,ejc->ekc", el_bary, scene.corner_normal[parent])
         ln = np.linalg.norm(cn, axis=2, keepdims=True)
         cn = np.where(ln > 1e-12, cn / np.maximum(ln, 1e-12), scene.normal[parent][:, None, :])
-    return PatchScene(V, el_tris, scene.reflectance[parent], scene.emission[parent],
-                      material_index=scene.material_index[parent], receives=scene.receives[parent],
-                      lights=scene.lights, sky=scene.sky,
-                      two_sided_emission=scene.two_sided_emission, two_sided=scene.two_sided,
-                      display_reflectance=rho_d, corner_normal=cn,
-                      alpha=_alpha(scene, parent, el_bary))
+    el = PatchScene(V, el_tris, scene.reflectance[parent], scene.emission[parent],
+                    material_index=scene.material_index[parent], receives=scene.receives[parent],
+                    lights=scene.lights, sky=scene.sky,
+                    two_sided_emission=scene.two_sided_emission, two_sided=scene.two_sided,
+                    display_reflectance=rho_d, corner_normal=cn,
+                    alpha=_alpha(scene, parent, el_bary))
+    # The mesh the renderer shades: Cycles' corner points and its shadow rays' offset off
+    # the smooth surface are the parents' (reconstruct._cycles_corners, _lift).
+    el.parent_scene, el.parent, el.parent_bary = scene, parent, el_bary
+    return el
 
 
 def _alpha(scene, parent, el_bary):

@@ -186,7 +186,29 @@ def _cycles_corners(scene, tris):
     to_c = tri.mean(axis=1, keepdims=True) - tri
     d = np.linalg.norm(to_c, axis=2, keepdims=True)
     step = np.minimum(d, 1e-4 * np.maximum(np.abs(tri).max(axis=2, keepdims=True), 1.0))
-    return tri + to_c * (step / np.maximum(d, 1e-300))
+    out = tri + to_c * (step / np.maximum(d, 1e-300))
+    par = _parents(scene, tris)
+    if par is not None:
+        # An element corner on a corner of its parent face is that corner: Cycles nudges
+        # it toward the parent's centroid (the coarse Cornell box's tall block, one quad a
+        # side: toward its small element's centroid, a side face's corner on the block's
+        # top edge saw the light past the edge; Cycles' point, 0.1 mm down the face,
+        # does not).
+        ps, pt, b = par
+        on = b.max(axis=2) > 1.0 - 1e-9
+        e, j = np.nonzero(on)
+        out[e, j] = _cycles_corners(ps, pt[e])[np.arange(len(e)), b[e, j].argmax(axis=1)]
+    return out
+
+
+def _parents(scene, tris):
+    """(parent scene, parent triangles (n,), barycentrics (n,3,3) of the corners of
+    ``tris`` in them) when ``scene`` is an element scene (core.elements), else None."""
+    ps = getattr(scene, "parent_scene", None)
+    if ps is None:
+        return None
+    tris = np.asarray(tris, np.int64)
+    return ps, scene.parent[tris], scene.parent_bary[tris]
 
 
 #: Shadow rays from Cycles' corner points start off the smooth surface of their face as
@@ -195,10 +217,16 @@ _TERMINATOR = True
 
 
 def _lift(scene, tris, P):
-    """direct.terminator_lift at Cycles' corner points ``P`` of ``tris``, or None."""
+    """direct.terminator_lift at Cycles' corner points ``P`` of ``tris`` (of their parent
+    faces on an element scene), or None."""
     from .direct import terminator_lift
 
-    return terminator_lift(scene, tris, P) if _TERMINATOR else None
+    if not _TERMINATOR:
+        return None
+    par = _parents(scene, tris)
+    if par is not None:                 # the smooth surface of the parent face
+        return terminator_lift(par[0], par[1], P)
+    return terminator_lift(scene, tris, P)
 
 
 def _close_reach(X):
