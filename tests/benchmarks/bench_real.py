@@ -58,8 +58,13 @@ CACHE = os.path.expanduser(os.environ.get("BENCH_CACHE", "~/.cache/radiosity-ben
 SCENES = {"a": "cornell_blocks_n16", "b": "interior", "c": "statue", "d": "cornell_coarse",
           "aw": "cornell_blocks_n16_welded"}
 #: Cycles samples per reference bake (each of the two seeds), chosen so that one bake
-#: takes one to two minutes on 2 cores; BENCH_REAL_SAMPLES overrides them all.
-SAMPLES = {"cornell_blocks_n16": 2048, "cornell_blocks_n16_welded": 2048, "interior": 4096,
+#: takes one to two minutes on 2 cores (the interior: seven); BENCH_REAL_SAMPLES overrides
+#: them all.  The interior takes 16384: at 4096 the first samples of both seeds carried
+#: the same rare bright paths onto the lamp stand's side that faces the near wall (a
+#: vertex 0.186 and 0.177 at 4096 samples, 0.107 at 16384, the later 12,288 samples
+#: averaging 0.081), and the noise-corrected measure assumes the two references' errors
+#: independent.
+SAMPLES = {"cornell_blocks_n16": 2048, "cornell_blocks_n16_welded": 2048, "interior": 16384,
            "statue": 1024, "cornell_coarse": 8192, "cornell_blocks_n16_welded_flat": 2048,
            "cornell_coarse_smooth": 8192, "sponza": 128,
            "sponza_normalmaps": 128}
