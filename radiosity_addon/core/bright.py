@@ -29,7 +29,7 @@ import numpy as np
 from .bins import bincount_rows
 from .color import luminance
 from . import seeds
-from .direct import _cosine_directions
+from .direct import _cosine_directions, readable_blend
 
 #: A face side is bright when its reflected radiance is this many times the median of the
 #: lit front sides'.
@@ -355,10 +355,8 @@ class BrightFaces:
             # A shot face with a buried corner (the ceiling over a panel hung a hair
             # below it): the blend of its readable corners only, renormalized, as the
             # gather's hits read it (direct._Gather._readable_weights; all buried: all).
-            wv = b * self.valid[tri]
-            sw = wv.sum(axis=1)
-            ok = (sw > 1e-6) & ~back
-            b[ok] = wv[ok] / sw[ok, None]
+            f = np.flatnonzero(~back)
+            b[f] = readable_blend(b[f], self.valid[tri[f]])
         L = np.zeros((len(owner), 3))
         f = np.flatnonzero(~back)
         L[f] = np.einsum("nk,nkc->nc", b[f], np.asarray(refl, np.float64)[tri[f]])

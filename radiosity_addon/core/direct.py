@@ -516,6 +516,19 @@ def _cosine_directions(normals, u1, u2):
     return np.einsum("nk,nkc->nc", local, frames_of(normals).astype(np.float64))
 
 
+def readable_blend(w, valid):
+    """(n,3) barycentric weights ``w`` over a triangle's readable corners only (``valid``
+    (n,3), bool or 0/1), renormalized; rows with no readable corner keep ``w``.  What a hit
+    on a face with a buried corner reads (``_Gather``), and the bright faces' shot
+    (core.bright)."""
+    wv = w * valid
+    sw = wv.sum(axis=1)
+    ok = sw > 1e-6
+    out = np.array(w, copy=True)
+    out[ok] = wv[ok] / sw[ok, None]
+    return out
+
+
 def corner_gather(scene, caster, points, normals, reflected=None, emitters=None, samples=256,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
                   hit_light=None, moments=False, meter=None, tris=None, near=None, geometric=None,
@@ -990,11 +1003,7 @@ class _Gather:
         q = np.flatnonzero(np.take(self.partial_ext, jh, mode="clip"))
         if len(q) == 0:
             return
-        wq = np.take(self.valid_ext, jh[q], axis=0) * np.stack([w0[q], bu[q], bv[q]], axis=1)
-        sw = wq.sum(axis=1)
-        ok = sw > 1e-6
-        wq = wq[ok] / sw[ok, None]
-        q = q[ok]
+        wq = readable_blend(np.stack([w0[q], bu[q], bv[q]], axis=1), np.take(self.valid_ext, jh[q], axis=0))
         w0[q], bu[q], bv[q] = wq[:, 0], wq[:, 1], wq[:, 2]
 
     def _light_at_hits(self, k, prim, hu, hv, hq, jq, w0, bu, bv):

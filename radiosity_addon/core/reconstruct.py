@@ -183,10 +183,8 @@ def _cycles_corners(scene, tris):
     The shared points stay at the small nudge: the mean of these corners lies off a
     curved surface (under a convex one, by 25 um for 3 degrees between faces)."""
     tri = scene.tri_vertices[tris]
-    to_c = tri.mean(axis=1, keepdims=True) - tri
-    d = np.linalg.norm(to_c, axis=2, keepdims=True)
-    step = np.minimum(d, 1e-4 * np.maximum(np.abs(tri).max(axis=2, keepdims=True), 1.0))
-    out = tri + to_c * (step / np.maximum(d, 1e-300))
+    to_c, s = _cycles_nudge(tri)
+    out = tri + to_c * s[:, :, None]
     par = _parents(scene, tris)
     if par is not None:
         # An element corner on a corner of its parent face is that corner: Cycles nudges
@@ -199,6 +197,24 @@ def _cycles_corners(scene, tris):
         e, j = np.nonzero(on)
         out[e, j] = _cycles_corners(ps, pt[e])[np.arange(len(e)), b[e, j].argmax(axis=1)]
     return out
+
+
+def _cycles_nudge(tri):
+    """((n,3,3), (n,3)): each corner's way to its triangle's centroid (``tri`` (n,3,3)) and
+    the share s of it that Cycles' ``bake_offset_towards_center`` moves the corner: 1e-4
+    of the corner's largest coordinate (at least 1e-4), at most all of it."""
+    to_c = tri.mean(axis=1, keepdims=True) - tri
+    d = np.linalg.norm(to_c, axis=2, keepdims=True)
+    step = np.minimum(d, 1e-4 * np.maximum(np.abs(tri).max(axis=2, keepdims=True), 1.0))
+    return to_c, (step / np.maximum(d, 1e-300))[:, :, 0]
+
+
+def _cycles_corner_weights(scene, tris):
+    """(len(tris), 3, 3) the barycentric weights of Cycles' corner points in their own
+    triangles (row j: corner j's, (1 - s) at the corner and s / 3 at all three; the
+    points of :func:`_cycles_corners` on a scene that is not an element scene)."""
+    s = _cycles_nudge(scene.tri_vertices[tris])[1]
+    return (1.0 - s)[:, :, None] * np.eye(3)[None] + (s / 3.0)[:, :, None]
 
 
 def _parents(scene, tris):
@@ -1259,7 +1275,6 @@ class _Shade:
         self.passes, self.gather_samples = final_gather, int(gather_samples)
         self.ind_cap = None                  # the indirect light's bound (run, indirect_cap)
         self.hot = None                      # corners shaded where Cycles shades them (_hot_corners)
-        self.close = None                    # (P,) share of the MIS rays meeting a light close by
         # The points take a few seconds on a million triangles: a step of their own.
         self.meter = Meter(progress)
         self.meter.step("placing shading points", len(tri_ok))
@@ -1298,7 +1313,7 @@ class _Shade:
         from .progress import Meter
 
         scene, sp, tri_ok, T = self.scene, self.sp, self.tri_ok, self.scene.n_triangles
-        e, back = self.direct_light()
+        e, back, close = self.direct_light()
         top = e.max(axis=0) if len(e) else np.zeros(3)
         if self.sol.irradiance_direct is not None and len(self.sol.irradiance_direct):
             top = np.maximum(top, self.sol.irradiance_direct[self.scene.valid].max(axis=0, initial=0.0))
@@ -1318,7 +1333,8 @@ class _Shade:
         backs = self.back_sides()
         front_flags = self.hit_light_faces(field_dir, valid)
         bubble = self.face_centres(field_dir, valid) if self.passes else None
-        E_ind = self.final_gather(field_dir, E_ind, valid, front_flags, *backs, bubble=bubble)
+        E_ind = self.final_gather(field_dir, E_ind, valid, front_flags, *backs, bubble=bubble,
+                                  close=close)
         if valid is not None:
             # Corners buried inside a closed object that no light reaches (the floor under
             # a block) get none, as in Cycles, whose rays from there all meet the object's
@@ -1363,8 +1379,9 @@ class _Shade:
         return plan
 
     def direct_light(self):
-        """(P,3) direct irradiance at the points, and (P,) the fraction of the emitters'
-        cosine rays that hit backs (None without emitters)."""
+        """(P,3) direct irradiance at the points, (P,) the fraction of the emitters'
+        cosine rays that hit backs and (P,) the fraction that meet a glowing face within
+        _HOT_REACH nudges (both None without emitters)."""
         from .direct import ray_groups, direct_irradiance
 
         sp, meter, em = self.sp, self.meter, self.lights.emitters
@@ -1402,8 +1419,7 @@ class _Shade:
             e += self._emitter_rays(np.arange(len(sp)), self.sets, 1, back, close=close)
         hot = self._brightest_again(e)
         self._cycles_corner_direct(hot, None if close is None else np.flatnonzero(close > 0))
-        self.close = close
-        return e, back
+        return e, back, close
 
     def _stay_lift(self):
         """(P,3) the terminator lift (:func:`_lift`) of the points at Cycles' corner points
@@ -1736,9 +1752,10 @@ class _Shade:
         return _hit_light_faces(field_dir[cand], group_mean(owner, ec, len(cand)))
 
     def final_gather(self, field_dir, field_ind, valid, front_flags, refl_back, back_ind,
-                     back_flags, bubble=None):
+                     back_flags, bubble=None, close=None):
         """(T,3,3) the smoothed indirect irradiance after the gather passes (``field_ind``
-        itself, the solve's, without)."""
+        itself, the solve's, without).  ``close``: :meth:`direct_light`'s, for
+        :meth:`_not_shot`."""
         from .direct import HitLight, NearHits, corner_gather
 
         scene, sp, tri_ok, meter = self.scene, self.sp, self.tri_ok, self.meter
@@ -1765,7 +1782,7 @@ class _Shade:
                 bright = BrightFaces(scene, self.caster, sp, tri_ok, refl, refl_back,
                                      self.gather_samples * self.sets,
                                      self.seed + seeds.SHADE_BRIGHT, meter,
-                                     exclude=self._not_shot(valid, refl_back is not None),
+                                     exclude=self._not_shot(valid, refl_back is not None, close),
                                      near_factor=_NEAR_FACTOR if near is not None else 0.0,
                                      sources=nee, face_light=self._face_light(patch_ind), valid=valid)
                 # The gather's hits on them take the light at the hit as well: the two
@@ -1872,9 +1889,8 @@ class _Shade:
         red) hid three times its red channel's error, and it was the Cornell box's noisiest
         object (4.6 % per vertex at 64 gather rays, the box 2.3 %)."""
         sigma = np.sqrt(np.maximum(m2 - luminance(gr) ** 2, 0.0))
-        sp = self.sp
-        rho3 = self.scene.reflectance[sp.tri]
-        direct = group_mean(sp.corner, field_dir[self.tri_ok].reshape(-1, 3), len(sp))
+        _, direct = self._point_light(field_dir)
+        rho3 = self.scene.reflectance[self.sp.tri]
         level = float(np.mean(rho3 * (direct + gr)))
         lum = luminance(gr)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -1899,14 +1915,14 @@ class _Shade:
             out[~valid.all(axis=1)] = 0.0
         return out
 
-    def _not_shot(self, valid, two_sided):
+    def _not_shot(self, valid, two_sided, close=None):
         """(rows,) bool per face side (fronts, then backs): those not to shoot from, whose
         gather hits read a blend of only some corners (one is buried inside a solid).
         (Faces too large for their light are shot: the shot takes the direct light at its
         origins, as the gather's hits on them do.)
 
         A corner buried under a light -- most of its MIS cosine rays meet a glowing face
-        within _HOT_REACH nudges (``self.close``): the ceiling over a panel hung 0.5 mm
+        within _HOT_REACH nudges (``close``, (P,) per point): the ceiling over a panel hung 0.5 mm
         under it -- is not inside a solid: its face is shot, the shot reading the readable
         corners as the hits do.  Through the gap, gather rays rarely found it, and lit it
         30 % bright in blotches (the 32-quad Cornell box's noise 1.3 % per vertex, 0.9 %
@@ -1914,14 +1930,13 @@ class _Shade:
         through the solids' open sides (on Sponza, vertices that Cycles bakes 0.001-0.05
         baked 0.1-0.7)."""
         p2t = self.caster.prim_to_tri
-        T = self.scene.n_triangles
         if valid is None:
             front = np.zeros(len(p2t), bool)
         else:
             solid = ~valid
-            if self.close is not None:
-                under = np.zeros((T, 3), bool)
-                under[self.tri_ok] = self.sp.to_corners(self.close >= 0.5)
+            if close is not None:
+                under = np.zeros((self.scene.n_triangles, 3), bool)
+                under[self.tri_ok] = self.sp.to_corners(close >= 0.5)
                 solid &= ~under
             front = solid[p2t].any(axis=1)
         if not two_sided:

@@ -845,6 +845,7 @@ def _transparent_corner_vertices(sc):
     if root not in sys.path:
         sys.path.insert(0, root)
     from radiosity_addon.blender.export import export_scene
+    from radiosity_addon.core.reconstruct import _cycles_corner_weights
 
     scene, emap = export_scene(bpy.context.evaluated_depsgraph_get(), view_layer=bpy.context.view_layer)
     out = {}
@@ -853,14 +854,8 @@ def _transparent_corner_vertices(sc):
     tested = np.flatnonzero(scene.alpha.tested)
     if not len(tested):
         return out
-    tri = scene.tri_vertices[tested]
-    to_c = tri.mean(axis=1, keepdims=True) - tri
-    d = np.linalg.norm(to_c, axis=2)
-    step = np.minimum(d, 1e-4 * np.maximum(np.abs(tri).max(axis=2), 1.0))
-    s3 = (step / np.maximum(d, 1e-300)).ravel() / 3.0                # (3 n,) s / 3 per corner
-    k = np.tile([0, 1, 2], len(tested))
-    u = np.where(k == 1, 1.0 - 2.0 * s3, s3)                         # vertex 1's weight
-    v = np.where(k == 2, 1.0 - 2.0 * s3, s3)                         # vertex 2's weight
+    w = _cycles_corner_weights(scene, tested).reshape(-1, 3)       # (3 n, 3) per corner
+    u, v = w[:, 1], w[:, 2]                                          # vertices 1 and 2's weights
     t3 = np.repeat(tested, 3)
     a = scene.alpha.lookup(t3, u, v)
     first = (np.ones(len(t3), bool) if scene.corner_weight is None
