@@ -115,6 +115,7 @@ class BrightFaces:
         self.near_factor = float(near_factor)
         self.rows = np.zeros(len(L) + 1)
         self._memo = None
+        self._origins = None
         self.k = np.zeros(len(sp))
         self.entries = np.zeros(0, np.int64)
         if ref <= 0 or not np.isfinite(ref) or len(sp) == 0:
@@ -145,6 +146,9 @@ class BrightFaces:
         self.corner_lum = np.vstack(corner_lum)            # (rows - 1, 3)
         self._trace(seed, meter)
         q = self._shrink(hat)
+        if self._origins is not None:
+            self._direct_at_origins(*self._origins, seed, meter)
+        self._origins = None
         self.hat = hat / q ** 2                       # the shrunk hat's area
         self.k = self.hat / np.maximum(np.asarray(gather_rays, np.float64), 1.0)
 
@@ -197,14 +201,15 @@ class BrightFaces:
         start = np.cumsum(n) - n
         local = np.arange(R) - start[owner]
         first = start[owner] + (local // g) * g           # each ray's group's first ray
-        orig = np.flatnonzero(local % g == 0)              # one origin per group
         if meter is not None:
-            meter.step("bright faces", R + len(orig) * len(sources))
+            meter.step("bright faces", R)
         rng = np.random.default_rng(seed)
         u = rng.random((R, 4))
-        tri = self.caster.prim_to_tri[e % n_prim][owner]
-        side = np.where(e >= n_prim, -1.0, 1.0)[owner]
-        tv = scene.tri_vertices[tri]
+        # Per face side, repeated over its rays (a face's rays are consecutive).
+        tri_e = self.caster.prim_to_tri[e % n_prim]
+        nrm_e = scene.normal[tri_e] * np.where(e >= n_prim, -1.0, 1.0)[:, None]
+        tv_e = scene.tri_vertices[tri_e]
+        tri = np.repeat(tri_e, n)
         su = np.sqrt(u[:, 0])
         bary = np.stack([1 - su, su * (1 - u[:, 1]), su * u[:, 1]], axis=1)
         self.origin_w = np.ones(R)
@@ -213,18 +218,21 @@ class BrightFaces:
         bary = bary[first]
         if sources:
             self.origin_w = self.origin_w[first]
-        P = np.einsum("nk,nkc->nc", bary, tv)
-        nrm = scene.normal[tri] * side[:, None]
-        if sources:
-            self._direct_at_origins(P, nrm, bary, tri, orig, first, seed, meter)
+        P = bary[:, :1] * np.repeat(tv_e[:, 0], n, axis=0)
+        P += bary[:, 1:2] * np.repeat(tv_e[:, 1], n, axis=0)
+        P += bary[:, 2:] * np.repeat(tv_e[:, 2], n, axis=0)
+        nrm = np.repeat(nrm_e, n, axis=0)
+        # The direct light at the origins: after the shot, at the origins of the rays
+        # that landed only (_direct_at_origins).
+        self._origins = (P, nrm, bary, tri, first) if sources else None
         d = _cosine_directions(nrm, u[:, 2], u[:, 3])
         org = P + scene.ray_epsilon(P, nrm, tri)[:, None] * nrm
         # A ray that lands nearer than its face's size (x the gather's near factor) is a
         # near hit for the gather, which reads the light at such hits itself (NearHits):
         # the shot ray then counts 0, the gather's hit all.
-        edge = np.max(np.stack([np.linalg.norm(tv[:, (i + 1) % 3] - tv[:, i], axis=1)
+        edge = np.max(np.stack([np.linalg.norm(tv_e[:, (i + 1) % 3] - tv_e[:, i], axis=1)
                                 for i in range(3)], axis=1), axis=1)
-        near = self.near_factor * edge
+        near = np.repeat(self.near_factor * edge, n)
         bounds = list(range(0, R, _CHUNK)) + [R]
         chunks = list(zip(bounds[:-1], bounds[1:]))
 
@@ -270,16 +278,23 @@ class BrightFaces:
         self.origin_w = 1.0 / (0.5 + 0.5 * lin_pdf)
         return bary
 
-    def _direct_at_origins(self, P, nrm, bary, tri, orig, first, seed, meter):
-        """``direct_L`` (R,3): the reflected radiance of the direct light at each shot
-        ray's origin, from light samples there (one per source and origin).  The corners'
-        blend misses a lamp's hot spot between them -- a 2 x 2 panel 3 cm over a point
-        lamp read the floor below it 21 % dark -- where the light at the origins does
-        not: the face's shot power is then the light it really reflects."""
+    def _direct_at_origins(self, P, nrm, bary, tri, first, seed, meter):
+        """``direct_L`` (U,3): the reflected radiance of the direct light at the origin
+        of each shot ray that landed (``landed``), from light samples there (one per
+        source and origin).  The corners' blend misses a lamp's hot spot between them --
+        a 2 x 2 panel 3 cm over a point lamp read the floor below it 21 % dark -- where
+        the light at the origins does not: the face's shot power is then the light it
+        really reflects.  Only the landed rays' origins take samples: most rays of the
+        ceiling over the Cornell box's light end on the light's back (the 16-quad box's
+        shot took 0.29 of its 1.27 s, half of it there)."""
         from .direct import direct_irradiance
         from .reconstruct import shading_normals
 
         scene = self.scene
+        grp = first[self.landed]                          # each landed ray's origin ray
+        orig = np.unique(grp)
+        if meter is not None:
+            meter.expect_more(len(orig) * len(self.sources))
         to = tri[orig]
         sn = shading_normals(scene, to).reshape(-1, 3, 3)
         Ns = np.einsum("nk,nkc->nc", bary[orig], sn) * np.sign(
@@ -289,8 +304,7 @@ class BrightFaces:
         E = direct_irradiance(scene, self.caster, P[orig], Ns, self.sources, samples=1,
                               seed=seed + seeds.SHADE_BRIGHT_DIRECT - seeds.SHADE_BRIGHT,
                               meter=meter, tris=to, geometric=nrm[orig], offset=nrm[orig])
-        grp = np.searchsorted(orig, first)
-        self.direct_L = (E * (scene.reflectance[to] / np.pi))[grp]
+        self.direct_L = (E * (scene.reflectance[to] / np.pi))[np.searchsorted(orig, grp)]
 
     def _shrink(self, hat):
         """(P,) each point's kernel shrink q (see KERNEL_SHRINK), and ``weight``: each
@@ -368,7 +382,7 @@ class BrightFaces:
             rb = np.asarray(refl_back, np.float64)[tri[g]]
             L[g] = np.einsum("nk,nkc->nc", b[g], rb) if rb.ndim == 3 else rb
         if self.direct_L is not None:
-            L += self.direct_L[rays]
+            L += self.direct_L                    # (aligned with ``landed``)
         self._memo = (key, L)
         return L
 

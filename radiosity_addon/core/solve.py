@@ -414,6 +414,11 @@ def matrix_solve(F, rho, E, area, method="gauss-seidel", *, tolerance=1e-3, omeg
     return B, it, history, cancelled
 
 
+#: Light samples per source and patch side for the patches' direct light (over
+#: ``per_patch`` points; the solve's ``light_samples`` option).
+PATCH_LIGHT_SAMPLES = 64
+
+
 def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0, meter=None,
                   points_out=None):
     """(len(tris),3) direct irradiance of lights and sky averaged over each patch (its
@@ -421,7 +426,7 @@ def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0, meter=
     ``points_out`` (dict): receives the points much brighter than usual ("points",
     "owner", their light "e") and the number of points per patch ("n_points")."""
     per_patch = 4
-    samples = max(1, int(options.get("light_samples", 64)) // per_patch)
+    samples = max(1, int(options.get("light_samples", PATCH_LIGHT_SAMPLES)) // per_patch)
     counts = points_per_patch(scene.area[tris], per_patch, scene.area[scene.valid])
     pts, owner = patch_points(scene, tris, counts, seed=seeds[0])
     e = direct_irradiance(scene, caster, pts, side * scene.normal[tris][owner], sources,
