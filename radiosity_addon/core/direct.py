@@ -331,18 +331,21 @@ class _ShadowRays:
         """(r,) bool: the shadow rays from ``orgs`` toward the samples (direction ``dirs``
         and distance ``dl`` from the surface points ``Xr``; inf: a distant light) that
         something blocks."""
-        fin = np.flatnonzero(np.isfinite(dl))
-        if len(fin):
+        finite = np.isfinite(dl)
+        fin = slice(None) if finite.all() else np.flatnonzero(finite)
+        if finite.any():
             # Aim from the nudged origin itself, and stop short of the sample point
             # along that ray.  (Aiming from the surface point and stopping 2 eps short
             # crossed an emitter's plane first when it is seen at a grazing angle --
             # its own triangle then blocked the sample: a lit ceiling beside a glowing
             # panel came out dark.)
-            v = Xr[fin] + dirs[fin] * dl[fin, None] - orgs[fin]
-            L = np.maximum(np.linalg.norm(v, axis=1), 1e-30)
-            dirs[fin] = v / L[:, None]
+            v = Xr[fin] + dirs[fin] * dl[fin, None]
+            v -= orgs[fin]
+            L = np.maximum(np.sqrt(np.einsum("ij,ij->i", v, v)), 1e-30)
+            v /= L[:, None]
+            dirs[fin] = v
             dl[fin] = L
-        lim = np.where(np.isfinite(dl), dl * (1 - 1e-5) - 2 * ep, 1e30)
+        lim = np.where(finite, dl * (1 - 1e-5) - 2 * ep, 1e30)
         return self.caster.occluded(orgs, dirs, np.maximum(lim, 0.0), serial=True)
 
 

@@ -414,6 +414,11 @@ class EmitterLight:
         # circumradius R): only points that near compute the solid angle.
         # (One row per emitter triangle, in the order of ``index``: no scene-sized arrays.)
         tv = scene.tri_vertices[self.index]
+        # Per emitter triangle (rows of ``index``), what each sample reads: small tables.
+        self._tv = np.ascontiguousarray(tv)
+        self._normal = scene.normal[self.index]
+        self._emission = scene.emission[self.index]
+        self._pdf_area = self.pdf_area[self.index]
         self._centre = tv.mean(axis=1)
         R = np.linalg.norm(tv - self._centre[:, None], axis=2).max(axis=1) if len(tv) else np.zeros(0)
         self._reach2 = (R + np.sqrt(scene.area[self.index] / _OMEGA_NEAR)) ** 2
@@ -422,23 +427,26 @@ class EmitterLight:
         return len(self.index) > 0
 
     def sample(self, X, N, u):
-        sc = self.scene
         k = np.minimum(np.searchsorted(self.cdf, u[:, 2], side="right"), len(self.index) - 1)
-        t = self.index[k]
         su = np.sqrt(u[:, 0])
-        tri = sc.tri_vertices[t]
-        Y = ((1 - su)[:, None] * tri[:, 0] + (su * (1 - u[:, 1]))[:, None] * tri[:, 1]
-             + (su * u[:, 1])[:, None] * tri[:, 2])
-        d = Y - X
-        dist = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
+        tri = self._tv[k]
+        Y = (1 - su)[:, None] * tri[:, 0]
+        Y += (su * (1 - u[:, 1]))[:, None] * tri[:, 1]
+        Y += (su * u[:, 1])[:, None] * tri[:, 2]
+        d = np.subtract(Y, X, out=Y)
+        dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-12)
         d /= dist[:, None]
         cos_x = np.maximum(np.einsum("ij,ij->i", d, N), 0.0)
-        cos_y = -np.einsum("ij,ij->i", d, sc.normal[t])          # > 0: the front is seen
-        cos_y = {"front": np.maximum(cos_y, 0.0), "back": np.maximum(-cos_y, 0.0),
-                 "both": np.abs(cos_y)}[self.side]
+        cos_y = np.einsum("ij,ij->i", d, self._normal[k])         # < 0: the front is seen
+        if self.side == "front":
+            cos_y = np.maximum(-cos_y, 0.0)
+        elif self.side == "back":
+            cos_y = np.maximum(cos_y, 0.0)
+        else:
+            cos_y = np.abs(cos_y)
         # Solid-angle density of this sample: p_l = pdf_area * d^2 / cos_y.
         with np.errstate(divide="ignore", invalid="ignore"):
-            p_l = self.pdf_area[t] * dist ** 2 / cos_y
+            p_l = self._pdf_area[k] * dist ** 2 / cos_y
             if self.mis:
                 # Power heuristic (Veach): w = (n_l p_l)^2 / ((n_l p_l)^2 + (n_b p_b)^2),
                 # p_b = cos_x / pi; it leaves almost all of a small light to the light
@@ -454,8 +462,8 @@ class EmitterLight:
                 # sampled by solid angle instead, whose values are bounded: _near_samples.
                 g = np.minimum(np.where(cos_y > 0, cos_x / p_l, 0.0), _G_MAX)
         if self.near_solid_angle or self.mis:
-            self._near_samples(X, N, u, k, t, tri, d, dist, g)
-        return d, dist, sc.emission[t] * g[:, None]
+            self._near_samples(X, N, u, k, tri, d, dist, g)
+        return d, dist, self._emission[k] * g[:, None]
 
     def light_pdf(self, X, t, dist, cos_y):
         """(n,) the solid-angle density with which :meth:`sample` (with ``mis``) picks the
@@ -468,32 +476,34 @@ class EmitterLight:
             p[near] = self.pdf_area[t[near]] * self.scene.area[t[near]] / omega
         return p
 
-    def _near(self, X, t):
+    def _near(self, X, t, k=None):
         """(indices, solid angles) of the pairs (X[i], t[i]) whose triangle the point sees
-        under more than _OMEGA_NEAR sr (and less than a half space)."""
-        k = np.searchsorted(self.index, t)                    # ``index`` is sorted
+        under more than _OMEGA_NEAR sr (and less than a half space); ``k``: the
+        triangles' rows of ``index``, when known (``t`` is then not read)."""
+        if k is None:
+            k = np.searchsorted(self.index, t)                # ``index`` is sorted
         off = X - self._centre[k]
         cand = np.flatnonzero(np.einsum("ij,ij->i", off, off) < self._reach2[k])
         if len(cand) == 0:
             return cand, np.zeros(0)
-        tri = self.scene.tri_vertices[t[cand]]
+        tri = self._tv[k[cand]]
         A, B, C = (_normalized(tri[:, i] - X[cand]) for i in range(3))
         omega = _solid_angle(A, B, C)
         ok = (omega > _OMEGA_NEAR) & (omega < 2 * np.pi * (1 - 1e-9))
         return cand[ok], omega[ok]
 
-    def _near_samples(self, X, N, u, k, t, tri, d, dist, g):
+    def _near_samples(self, X, N, u, k, tri, d, dist, g):
         """Replace in place the area samples of triangles seen under more than
         _OMEGA_NEAR sr by samples uniform in the triangle's solid angle: direction P,
         distance to the triangle's plane, value cos_x / p_l with p_l = (the triangle's
         choice probability) / Omega -- with ``mis`` the power heuristic's
         cos_x p_l / (p_l^2 + p_b^2) instead, with the density :meth:`light_pdf` gives the
         cosine rays' hits."""
-        near, _ = self._near(X, t)
+        near, _ = self._near(X, None, k)
         if len(near) == 0:
             return
         A, B, C = (_normalized(tri[near, i] - X[near]) for i in range(3))
-        n_t = self.scene.normal[t[near]]
+        n_t = self._normal[k[near]]
         # The side of the triangle the point is on, and whether that side glows.
         h = np.einsum("ij,ij->i", X[near] - tri[near, 0], n_t)
         seen = {"front": h > 0, "back": h < 0, "both": h != 0}[self.side]
