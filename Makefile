@@ -29,7 +29,7 @@ REQUIREMENTS ?= $(if $(filter 3.13,$(PYTHON_VERSION)),requirements-bpy53.txt,req
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 
-.PHONY: venv which-python test test-compat bench bench-furnace bench-formfactors bench-accuracy bench-refine bench-real bench-scale bench-split bench-scenes clean fuzz
+.PHONY: venv which-python test test-compat bench bench-furnace bench-formfactors bench-accuracy bench-refine bench-gloss bench-real bench-scale bench-split bench-scenes clean fuzz
 
 NO_PYTHON = no Python 3.11 or 3.13 found$(if $(PYTHON), ($(PYTHON) $(if $(PYTHON_VERSION),is \
   Python $(PYTHON_VERSION),does not run))): install \
@@ -85,6 +85,12 @@ bench-accuracy: venv
 
 bench-refine: venv
 	$(PY) tests/benchmarks/bench_refine.py
+
+# What a Principled BSDF passes on (its base under the specular layer + the layer's own
+# gloss), measured in Cycles' closed furnace against core.principled's tables; GLOSS_FULL=1
+# for the whole roughness x F0 grid the tables came from (about 5 minutes).
+bench-gloss: venv
+	$(PY) tests/benchmarks/bench_gloss.py $(if $(GLOSS_FULL),--full)
 
 # Bake randomly generated bad and odd scenes with the CLI (degenerate faces, huge / tiny /
 # infinite scales, NaN, n-gons, instances, far objects): each must bake finite colors or

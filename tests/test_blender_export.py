@@ -9,6 +9,14 @@ pytest.importorskip("bpy")
 pytestmark = pytest.mark.blender
 
 
+
+def passed_on(base):
+    """What a Principled BSDF of ``base`` at its defaults (roughness 0.5, F0 0.04) passes
+    on: its base under the specular layer plus the layer's white gloss."""
+    from radiosity_addon.core import principled as P
+    k, g = P.transport_layer(0.5, 0.04)
+    return np.asarray(base, np.float64) * k + g
+
 def _export(bpy, **kw):
     from radiosity_addon.blender.export import export_scene
 
@@ -33,7 +41,7 @@ def test_cornell_counts_areas_materials(bpy_clean):
         assert o.write and o.corners == 9 * 4
     s, _ = _slice(emap, "Floor")
     np.testing.assert_allclose(scene.normal[s], np.tile([0, 0, 1.0], (18, 1)), atol=1e-6)
-    np.testing.assert_allclose(scene.reflectance[s], 0.75)                    # Principled
+    np.testing.assert_allclose(scene.reflectance[s], passed_on(0.75))          # Principled
     np.testing.assert_allclose(scene.emission[s], 0.0)
     s, _ = _slice(emap, "Left")
     np.testing.assert_allclose(scene.reflectance[s], np.tile([0.75, 0.05, 0.05], (18, 1)))  # Diffuse
@@ -79,7 +87,7 @@ def test_principled_emission_mix_add_and_viewport_fallback(bpy_clean):
     grid_mesh(bpy, "D", (6, 0, 0), (1, 0, 0), (0, 1, 0), 1, None)       # no material
     scene, emap = _export(bpy)
     s, _ = _slice(emap, "A")
-    np.testing.assert_allclose(scene.reflectance[s], [[0.2, 0.4, 0.6]] * 2, rtol=1e-6)
+    np.testing.assert_allclose(scene.reflectance[s], passed_on([[0.2, 0.4, 0.6]] * 2), rtol=1e-6)
     np.testing.assert_allclose(scene.emission[s], [[3.0, 1.5, 0.0]] * 2, rtol=1e-6)
     s, _ = _slice(emap, "B")
     np.testing.assert_allclose(scene.reflectance[s], [[0.6, 0.1, 0.0]] * 2, rtol=1e-6)
@@ -151,7 +159,7 @@ def test_image_texture_average_without_uv(bpy_clean):
     _textured_plane(bpy, with_uv=False)
     scene, _ = _export(bpy)
     mean = srgb_to_linear(np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0.5]])).mean(0)
-    np.testing.assert_allclose(scene.reflectance, np.tile(mean, (8, 1)), atol=2e-3)
+    np.testing.assert_allclose(scene.reflectance, passed_on(np.tile(mean, (8, 1))), atol=2e-3)
 
 
 def test_color_attribute_tints_reflectance(bpy_clean):
@@ -175,7 +183,7 @@ def test_color_attribute_tints_reflectance(bpy_clean):
     face_cols = np.array([[1, 0, 0, 1], [0, 1, 0, 1], [0, 0, 1, 1], [1, 1, 0, 1]], np.float32)
     attr.data.foreach_set("color", np.repeat(face_cols, 4, axis=0).ravel())
     scene, emap = _export(bpy)
-    expect = 0.5 * face_cols[emap.tri_polygon, :3]
+    expect = passed_on(0.5 * face_cols[emap.tri_polygon, :3])
     np.testing.assert_allclose(scene.reflectance, expect, atol=1e-6)
     # The bake target is never read back as albedo through an unnamed Color Attribute node.
     ca.layer_name = ""

@@ -30,14 +30,30 @@ def test_specular_keep_table_nodes_and_edges():
 
 
 def test_factors_of_the_default_a_metal_and_glass():
-    t, plain = P.factors(DEFAULTS)
-    assert t == 1.0 and plain == pytest.approx(P.KEEP[6, 2])  # roughness 0.5, F0 0.04
-    t, d = P.factors([1.0] + DEFAULTS[1:])                     # metal: passed on, not shown
-    assert (t, d) == (1.0, 0.0)
-    t, d = P.factors([0.0, 1.0] + DEFAULTS[2:])                # glass: neither
-    assert (t, d) == (0.0, 0.0)
-    _, coated = P.factors(DEFAULTS[:5] + [1.0] + DEFAULTS[6:])    # a coat keeps less
+    t, plain, g = P.factors(DEFAULTS)
+    assert plain == pytest.approx(P.KEEP[6, 2])                # roughness 0.5, F0 0.04
+    # Passed on: the base under the layer, plus the layer's own (white) reflection.
+    assert (t, g) == (pytest.approx(P.GLOSS_KEEP[6, 2]), pytest.approx(P.GLOSS[6, 2]))
+    assert P.factors(DEFAULTS[:4] + [0.0] + DEFAULTS[5:]) == (1.0, 1.0, 0.0)   # no layer
+    t, d, g = P.factors([1.0] + DEFAULTS[1:])                  # metal: passed on, not shown
+    assert (t, d, g) == (1.0, 0.0, 0.0)
+    t, d, g = P.factors([0.0, 1.0] + DEFAULTS[2:])             # glass: nothing
+    assert (t, d, g) == (0.0, 0.0, 0.0)
+    tc, coated, gc = P.factors(DEFAULTS[:5] + [1.0] + DEFAULTS[6:])    # a coat keeps less
     assert coated == pytest.approx(plain * P.specular_keep(0.03, 0.04))
+    ck, cg = P.transport_layer(0.03, 0.04)
+    assert tc == pytest.approx(P.GLOSS_KEEP[6, 2] * ck)
+    assert gc == pytest.approx(P.GLOSS[6, 2] * ck + cg)
+
+
+def test_a_dark_principled_passes_on_its_gloss_as_cycles_measures_it():
+    """Cycles' closed furnace (walls emit 1, reflect; R = 1 - 1 / L) measured
+    0.1876 for base 0.15 and 0.5160 for base 0.5 at the defaults (roughness 0.5, F0 0.04),
+    0.1709 / 0.5141 at roughness 1 (tests/benchmarks/bench_gloss.py prints them)."""
+    for base, rough, cycles in ((0.15, 0.5, 0.1876), (0.5, 0.5, 0.5160), (0.15, 1.0, 0.1709),
+                                (0.5, 1.0, 0.5141)):
+        t, _, g = P.factors([0.0, 0.0, rough, 1.5, 0.5, 0.0, 0.03, 1.5])
+        assert abs(base * t + g - cycles) < 0.004, (base, rough, base * t + g)
 
 
 def test_array_factors_equal_the_float_ones():
@@ -51,3 +67,4 @@ def test_array_factors_equal_the_float_ones():
     ref = np.array([P.factors([v[k] for v in vals]) for k in range(n)])
     np.testing.assert_allclose(P.factor_array("transport", vals), ref[:, 0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(P.factor_array("display", vals), ref[:, 1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(P.factor_array("gloss", vals), ref[:, 2], rtol=0, atol=1e-12)

@@ -417,3 +417,70 @@ def test_alpha_cutout_in_a_closed_box_matches_cycles_bounced_light(bpy_clean):
     ratio = x.mean() / (0.5 * (r1 + r2)).mean()
     print(f"\n[alpha in a box] noise-corrected relative error {err:.4f}, add-on/Cycles {ratio:.4f}")
     assert err < 0.04 and abs(ratio - 1) < 0.02, (err, ratio)
+
+
+def gloss_room(bpy, base, roughness):
+    """A 4 x 4 x 3 m room (inward faces, 12 x 12 quads a side) with a window a sun
+    shines through onto the floor, a 1 m block standing in the light's way, under a blue
+    world; every surface a Principled BSDF of grey ``base`` at the default specular
+    layer (IOR 1.5, Specular IOR Level 0.5) -- most of the room lit only by bounced light."""
+    import bmesh
+
+    mat = new_material(bpy, "Plaster")
+    p = mat.node_tree.nodes["Principled BSDF"]
+    p.inputs["Base Color"].default_value = (base, base, base, 1.0)
+    p.inputs["Roughness"].default_value = roughness
+    bm = bmesh.new()
+    bmesh.ops.create_cube(bm, size=1.0)
+    bmesh.ops.scale(bm, vec=(4, 4, 3), verts=bm.verts)
+    bmesh.ops.translate(bm, vec=(0, 0, 1.5), verts=bm.verts)
+    bmesh.ops.reverse_faces(bm, faces=bm.faces)
+    bmesh.ops.subdivide_edges(bm, edges=bm.edges, cuts=11, use_grid_fill=True)
+    window = [f for f in bm.faces if abs(f.calc_center_median().x - 2) < 1e-6
+              and abs(f.calc_center_median().y) < 1.0 and 0.9 < f.calc_center_median().z < 2.3]
+    bmesh.ops.delete(bm, geom=window, context="FACES")
+    me = bpy.data.meshes.new("Room")
+    bm.to_mesh(me)
+    bm.free()
+    room = bpy.data.objects.new("Room", me)
+    bpy.context.scene.collection.objects.link(room)
+    bm = bmesh.new()
+    bmesh.ops.create_cube(bm, size=1.0)
+    bmesh.ops.translate(bm, vec=(-0.5, 0.3, 0.5), verts=bm.verts)
+    bmesh.ops.subdivide_edges(bm, edges=bm.edges, cuts=7, use_grid_fill=True)
+    bmesh.ops.delete(bm, geom=[f for f in bm.faces if f.normal.z < -0.9], context="FACES")   # stands on the floor
+    me = bpy.data.meshes.new("Block")
+    bm.to_mesh(me)
+    bm.free()
+    block = bpy.data.objects.new("Block", me)
+    bpy.context.scene.collection.objects.link(block)
+    for ob in (room, block):
+        ob.data.materials.append(mat)
+    sun = add_light(bpy, "SUN", (0, 0, 5), energy=5.0, angle=0.01)
+    sun.rotation_euler = (0.0, np.radians(60), 0.0)          # through the window, 30 deg up
+    world = bpy.data.worlds.new("Sky")
+    bpy.context.scene.world = world
+    if world.node_tree is None:
+        world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.3, 0.35, 0.45, 1.0)
+    bpy.context.view_layer.update()
+    return [room, block]
+
+
+def test_dark_principled_room_passes_on_its_gloss_like_cycles(bpy_clean):
+    """A Principled BSDF passes on its specular layer's reflection as well as its base
+    color (Cycles' path tracer carries both; core.principled.GLOSS): in a sunlit room
+    of base 0.3, the walls lit only by bounced light got 0.92 of Cycles' light when the
+    add-on passed on the base color alone (error 4.4 %)."""
+    bpy = bpy_clean
+    objects = gloss_room(bpy, 0.3, 0.8)
+    r1, r2 = cycles_pair(bpy, objects, 512, **LIGHT_PASS)
+    x, _ = addon(bpy, objects, content="LIGHT")
+    r = 0.5 * (r1 + r2)
+    err = corrected_error(x, r1, r2)
+    bounced = r.mean(axis=1) < 0.3 * r.mean()               # no direct sun, little sky
+    ratio = x[bounced].mean() / r[bounced].mean()
+    print(f"\n[gloss room] noise-corrected relative error {err:.4f}, add-on/Cycles {x.mean() / r.mean():.4f}, "
+          f"bounced-light vertices ({bounced.sum()}) {ratio:.4f}")
+    assert bounced.sum() > 300
+    assert abs(ratio - 1) < 0.04 and err < 0.035, (ratio, err)

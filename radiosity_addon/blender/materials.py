@@ -269,23 +269,28 @@ def _principled_terms(node, base, unread):
     inputs; then a ("PRINCIPLED", which, expressions) source read per corner and face."""
     exprs = _principled_inputs(node, unread)
     if all(_is_const(e) for e in exprs):
-        t, d = _principled_math.factors([e[1] for e in exprs])
-        return _scale(base, t), _scale(base, d)
+        t, d, g = _principled_math.factors([e[1] for e in exprs])
+        gloss = [(np.full(3, g), ())] if g > 0 else []
+        return _scale(base, t) + gloss, _scale(base, d)
     exprs = tuple(exprs)
-    return tuple(_product(base, [(np.ones(3), (("PRINCIPLED", which, exprs),))])
-                 for which in ("transport", "display"))
+    transport, display = (_product(base, [(np.ones(3), (("PRINCIPLED", which, exprs),))])
+                          for which in ("transport", "display"))
+    # The specular layer's own reflection, white, passed on besides the base color's.
+    return transport + [(np.ones(3), (("PRINCIPLED", "gloss", exprs),))], display
 
 
 def _principled(node):
-    """(transport, display) factors on a Principled BSDF's base color.
+    """(transport, display, gloss) of a Principled BSDF: factors on its base color and
+    the white gloss it passes on besides.
 
     Display: what metallic, transmission, the specular layer seen from the normal and
     the coat leave of the diffuse base -- what Cycles' bake shows (pinned by a test
-    against Cycles).  Transport, the light passed on to the rest of the scene: the base
-    color itself (times 1 - transmission), standing in for the diffuse lobe plus the
-    gloss; a metal passes its base color on as gloss.  Measured on a closed Cornell box
-    and an open room with Principled materials, this is 3.4 and 2.6 % from Cycles (the
-    base color for both: 3.5 and 4.6 %; the display factor for both: 8.5 and 4.8 %).
+    against Cycles).  Transport, the light passed on to the rest of the scene: what the
+    diffuse base keeps under the specular layer times the base color, plus the layer's
+    own reflection (core.principled.GLOSS, measured in Cycles); a metal passes its base
+    color on as gloss.  (Until 12-24 the base color itself: a sunlit room of base 0.15
+    baked its walls 10 % dark, 2.2x the bounced light in Cycles with the layer as
+    without.)
     """
     return _principled_math.factors([_scalar(node, names, default)
                                      for _, names, default in _PRINCIPLED_INPUTS])
