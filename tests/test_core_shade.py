@@ -538,3 +538,32 @@ def test_bright_faces_share_their_rays_by_how_many_reach_the_baked_faces():
     assert set(part[tri]) == {1, 2}
     per_area = bf.n / sc.area[tri]
     assert per_area[part[tri] == 2].max() < 0.3 * per_area[part[tri] == 1].min()
+
+
+def test_shot_light_at_a_point_is_bounded_by_the_rays_that_reach_it():
+    """No point receives more than pi times the radiance of the shot rays that land on
+    it: a fine floor under a dim panel (radiance 1), in a scene whose other bright panel is
+    100 times as bright, read spikes up to 100 pi (one ray on a tiny hat) while the
+    bound was the brightest face of the scene."""
+    from radiosity_addon.core.bright import BrightFaces
+
+    fa = scenes.grid([-3, -0.5, 0], [1, 0, 0], [0, 1, 0], 4, 4)
+    pa = scenes.grid([-2.7, -0.2, 0.5], [0, 0.4, 0], [0.4, 0, 0], 1, 1)        # radiance 100
+    fb = scenes.grid([0, 0, 0], [0.2, 0, 0], [0, 0.2, 0], 40, 40)
+    pb = scenes.grid([0.05, 0.05, 0.01], [0, 0.1, 0], [0.1, 0, 0], 1, 1)       # radiance 1
+    wall = scenes.grid([-1, -1, -0.1], [0, 2, 0], [0, 0, 2], 1, 1)             # between them
+    v, t, part = scenes.merge([fa, pa, fb, pb, wall])
+    T = len(t)
+    sc = PatchScene(v, t, np.full((T, 3), 0.5), np.zeros((T, 3)))
+    refl = np.full((T, 3, 3), 0.01)
+    refl[part == 1] = 100.0
+    refl[part == 3] = 1.0
+    tris = np.flatnonzero((part == 0) | (part == 2))
+    sp = ShadingPoints(sc, tris)
+    near_b = sp.X[:, 0] > -0.5
+    with RayCaster(sc) as caster:
+        bf = BrightFaces(sc, caster, sp, tris, refl, None, np.full(len(sp), 16.0), seed=0)
+        E = bf.irradiance(refl, None, merged=False)
+    assert set(part[caster.prim_to_tri[bf.entries]]) == {1, 3}
+    assert E[near_b].max() <= np.pi * (1.0 + 1e-6)
+    assert E[~near_b].max() > np.pi * 1.0          # (the bright room's floor is not held to it)

@@ -409,11 +409,16 @@ class BrightFaces:
         # No surface receives more than pi times the brightest radiance the shot rays
         # that reach it carry (all of its hemisphere filled with it): a point with a tiny
         # hat (a corner on a 4e-5 m^2 triangle) that one shot ray lands on must not read
-        # more.  (On Sponza this bound did not bind while the solve's tiny-patch spikes
-        # made the shot radiance itself up to 1,700; reconstruct.indirect_cap removed
-        # those.)
+        # more.  Per point, over the rays that landed on it: the bound over all the shot
+        # rays (the brightest face of the scene) let a corner at the bottom of one of
+        # Sponza's arch valleys read 18 where its face's shot light is 0.39 x pi -- one
+        # ray on a 1e-3 m^2 shrunk hat -- and the near hits beside it read that.
         if len(L):
-            np.minimum(E, np.pi * L.max(axis=0)[None, :], out=E)
+            top = np.zeros((P, 3))
+            Lr = L[self.ray_at]
+            for c in range(3):
+                np.maximum.at(top[:, c], self.point, Lr[:, c])
+            np.minimum(E, np.pi * top, out=E)
         return E
 
     def corner_table(self, refl, refl_back, tris, bubble=None):
