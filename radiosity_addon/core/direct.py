@@ -300,7 +300,7 @@ class _ShadowRays:
             live = contrib.max(axis=1) > 0
         org_all = _lifted(org_all, d, Nr)
         if Gp is not None:                          # from below the face: nothing
-            live &= np.einsum("ij,ij->i", d, np.repeat(Gp, n, axis=0)) > 0
+            live &= np.matmul(d.reshape(m, n, 3), np.asarray(Gp, np.float64)[:, :, None]).ravel() > 0
         live = np.flatnonzero(live)
         cast = np.bincount(live // n, minlength=m)
         out = np.zeros((m, 3))
@@ -321,7 +321,7 @@ class _ShadowRays:
         org_all = _lifted(org_all, d, np.repeat(Np, n, axis=0))
         blocked = self.caster.occluded(org_all, d, np.full(len(d), 1e30), serial=True)
         if Gp is not None:
-            blocked |= np.einsum("ij,ij->i", d, np.repeat(Gp, n, axis=0)) <= 0
+            blocked |= np.matmul(d.reshape(m, n, 3), np.asarray(Gp, np.float64)[:, :, None]).ravel() <= 0
         vis = n - blocked.reshape(m, n).sum(axis=1)   # a point's samples are consecutive
         out = np.zeros((m, 3))
         out += vis[:, None] * (np.pi * src.radiance)[None, :]
@@ -846,10 +846,10 @@ class _Gather:
         prim, hu, hv = self.caster.intersect_uv(org, d)
         prim_e = prim
         mask = None                                       # (rays, S): rays above each slot's face
-        if self.S > 1:
-            mask = np.einsum("mrc,msc->mrs", d.reshape(m, samples, 3), self.G[a:b]).reshape(-1, self.S) > 0
+        if self.S > 1:                                    # (a batched matmul: 10x an einsum)
+            mask = np.matmul(d.reshape(m, samples, 3), self.G[a:b].transpose(0, 2, 1)).reshape(-1, self.S) > 0
         elif self.G is not None:                          # rays below the face: nothing
-            prim = np.where(np.einsum("ij,ij->i", d, np.repeat(self.G[a:b], samples, axis=0)) > 0,
+            prim = np.where(np.matmul(d.reshape(m, samples, 3), self.G[a:b][:, :, None]).ravel() > 0,
                             prim, -1)
         # Embree's numbering + 1: row 0 is a miss, with normal 0 (so it is no front hit).
         j = prim.astype(np.int64)
