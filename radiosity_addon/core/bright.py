@@ -226,7 +226,9 @@ class BrightFaces:
         # that landed only (_direct_at_origins).
         self._origins = (P, nrm, bary, tri, first) if sources else None
         d = _cosine_directions(nrm, u[:, 2], u[:, 3])
-        org = P + scene.ray_epsilon(P, nrm, tri)[:, None] * nrm
+        # Each face's ray offset at its largest vertex (a point's own is at most that).
+        eps_e = np.max([scene.ray_epsilon(tv_e[:, i], nrm_e, tri_e) for i in range(3)], axis=0)
+        org = P + np.repeat(eps_e, n)[:, None] * nrm
         # A ray that lands nearer than its face's size (x the gather's near factor) is a
         # near hit for the gather, which reads the light at such hits itself (NearHits):
         # the shot ray then counts 0, the gather's hit all.
@@ -261,7 +263,7 @@ class BrightFaces:
         several times across it, and the shot power, the light at each origin, varies as
         much from ray to ray; more origins go where it is bright.  (The defensive half
         keeps the weights bounded where the corners miss a hot spot.)"""
-        cl = np.maximum(self.corner_lum[self.entries][owner], 0.0)     # (R,3)
+        cl = np.repeat(np.maximum(self.corner_lum[self.entries], 0.0), self.n, axis=0)   # (R,3)
         tot = cl.sum(axis=1)
         R = len(owner)
         lin = (rng.random(R) < 0.5) & (tot > 0)
@@ -274,7 +276,7 @@ class BrightFaces:
             bary = bary.copy()
             bary[k] = g / g.sum(axis=1, keepdims=True)
         with np.errstate(divide="ignore", invalid="ignore"):
-            lin_pdf = np.where(tot > 0, 3.0 * np.einsum("nk,nk->n", bary, cl) / np.maximum(tot, 1e-300), 1.0)
+            lin_pdf = np.where(tot > 0, 3.0 * (bary * cl).sum(axis=1) / np.maximum(tot, 1e-300), 1.0)
         self.origin_w = 1.0 / (0.5 + 0.5 * lin_pdf)
         return bary
 
@@ -343,7 +345,7 @@ class BrightFaces:
         bu, bv = hu[h].astype(np.float64), hv[h].astype(np.float64)
         w = np.stack([1 - bu - bv, bu, bv], axis=1)
         pts = sp.corner.reshape(-1, 3)[f]                  # (h, 3)
-        cos_s = -np.einsum("hc,hkc->hk", d[h], sp.N[pts])
+        cos_s = -np.matmul(sp.N[pts], d[h][:, :, None])[..., 0]
         c = np.maximum(cos_s, 0.0) / cos_f[:, None]
         keep = (w > 0) & (c > 0)
         ray = np.repeat(np.arange(len(org))[h], 3)[keep.ravel()]
