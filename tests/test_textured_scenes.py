@@ -94,6 +94,17 @@ def add_light(bpy, kind, loc, **props):
     return ob
 
 
+def sky_world(bpy, color):
+    """A World of one ``color`` (the sky), and the view layer updated."""
+    world = bpy.data.worlds.new("Sky")
+    bpy.context.scene.world = world
+    if world.node_tree is None:
+        world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (*color, 1.0)
+    bpy.context.view_layer.update()
+    return world
+
+
 def textured_room(bpy, n=12):
     """A stripe-textured floor, a white wall and a glowing panel (its light only goes
     into a light-only bake as light arriving), under an area light."""
@@ -333,12 +344,7 @@ def leaf_scene(bpy, pattern, n=24):
     planar_uv(leaf, lo=-0.6, size=1.2)
     sun = add_light(bpy, "SUN", (0, 0, 3), energy=3.0)
     sun.rotation_euler = (0.25, 0.15, 0.0)
-    world = bpy.data.worlds.new("Sky")
-    bpy.context.scene.world = world
-    if world.node_tree is None:
-        world.use_nodes = True
-    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.1, 0.12, 0.15, 1.0)
-    bpy.context.view_layer.update()
+    sky_world(bpy, (0.1, 0.12, 0.15))
     return floor, leaf
 
 
@@ -458,12 +464,7 @@ def gloss_room(bpy, base, roughness):
         ob.data.materials.append(mat)
     sun = add_light(bpy, "SUN", (0, 0, 5), energy=5.0, angle=0.01)
     sun.rotation_euler = (0.0, np.radians(60), 0.0)          # through the window, 30 deg up
-    world = bpy.data.worlds.new("Sky")
-    bpy.context.scene.world = world
-    if world.node_tree is None:
-        world.use_nodes = True
-    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.3, 0.35, 0.45, 1.0)
-    bpy.context.view_layer.update()
+    sky_world(bpy, (0.3, 0.35, 0.45))
     return [room, block]
 
 
