@@ -414,3 +414,42 @@ def test_texture_corners_follow_a_mirrored_object(bpy_clean):
     for p, c in zip(scene.vertices[scene.triangles].reshape(-1, 3), scene.display_reflectance.reshape(-1, 3)):
         q = (round(-p[0], 6) + 0.0, round(p[1], 6), round(p[2], 6))
         np.testing.assert_allclose(c, plain[q], atol=1e-9)
+
+
+def test_textured_roughness_sets_the_gloss_passed_on(bpy_clean):
+    """A texture into Roughness (glTF's metallic-roughness map through Separate Color)
+    sets what the material passes on per face: base x GLOSS_KEEP + GLOSS at that
+    roughness, read through the textured ("PRINCIPLED", "gloss") source."""
+    from radiosity_addon.core import principled as P
+
+    bpy = bpy_clean
+    img = bpy.data.images.new("MR", 2, 2, float_buffer=True)
+    img.colorspace_settings.name = "Non-Color"              # (before the pixels: it regenerates them)
+    rough = np.array([0.1, 0.9, 0.1, 0.9])                    # per texel: left 0.1, right 0.9
+    px = np.zeros((4, 4), np.float32)
+    px[:, 1], px[:, 3] = rough, 1.0
+    img.pixels.foreach_set(px.ravel())
+    mat = new_material(bpy, "MetalRough")
+    nt = mat.node_tree
+    p = nt.nodes["Principled BSDF"]
+    p.inputs["Base Color"].default_value = (0.02, 0.02, 0.02, 1.0)   # dark: the gloss is most of it
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    tex.interpolation = "Closest"
+    sep = nt.nodes.new("ShaderNodeSeparateColor")
+    nt.links.new(tex.outputs["Color"], sep.inputs[0])
+    nt.links.new(sep.outputs["Green"], p.inputs["Roughness"])
+    ob = grid_mesh(bpy, "Plane", (0, 0, 0), (1, 0, 0), (0, 1, 0), 4, mat)
+    me = ob.data
+    uv = me.uv_layers.new(name="UVMap")
+    lv = np.empty(len(me.loops), np.int64)
+    me.loops.foreach_get("vertex_index", lv)
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    uv.uv.foreach_set("vector", co.reshape(-1, 3)[lv, :2].astype(np.float32).ravel())
+    scene, _ = _export(bpy)
+    left, right = scene.centroid[:, 0] < 0.25, scene.centroid[:, 0] > 0.75   # faces within one texel
+    for sel, r in ((left, 0.1), (right, 0.9)):
+        k, g = P.transport_layer(r, 0.04)
+        np.testing.assert_allclose(scene.reflectance[sel], 0.02 * k + g, atol=1e-3)
+    assert scene.reflectance[left].mean() > scene.reflectance[right].mean() + 0.01   # smoother: more gloss
