@@ -46,6 +46,15 @@ def test_factors_of_the_default_a_metal_and_glass():
     assert gc == pytest.approx(P.GLOSS[6, 2] * ck + cg)
 
 
+def test_a_white_principled_passes_on_at_most_what_it_receives():
+    import itertools
+    for m, tr, r, ior, lv, c, cr, ci in itertools.product(
+            [0, 0.5, 1], [0, 1], [0, 0.35, 0.7, 1], [1.0, 1.5, 3.0, 10.0], [0, 0.5, 1, 5],
+            [0, 1], [0, 0.7], [1.5, 10.0]):
+        t, d, g = P.factors([m, tr, r, ior, lv, c, cr, ci])
+        assert 0 <= d <= 1 and 0 <= g and t + g <= 1 + 1e-12, (m, tr, r, ior, lv, c, cr, ci, t, g)
+
+
 def test_a_dark_principled_passes_on_its_gloss_as_cycles_measures_it():
     """Cycles' closed furnace (walls emit 1, reflect; R = 1 - 1 / L) measured
     0.1876 for base 0.15 and 0.5160 for base 0.5 at the defaults (roughness 0.5, F0 0.04),

@@ -103,13 +103,17 @@ def _bilinear_array(table, roughness, f0):
 
 
 def transport_layer(roughness, f0):
-    """(keep, gloss) of a specular layer for the light passed on (GLOSS_KEEP, GLOSS)."""
-    return _bilinear(GLOSS_KEEP, roughness, f0), _bilinear(GLOSS, roughness, f0)
+    """(keep, gloss) of a specular layer for the light passed on (GLOSS_KEEP, GLOSS);
+    keep + gloss at most 1 (a white base passes on no more than it receives: the
+    furnace's noise near F0 0.64 measured up to 1.037)."""
+    g = _bilinear(GLOSS, roughness, f0)
+    return min(_bilinear(GLOSS_KEEP, roughness, f0), 1.0 - g), g
 
 
 def transport_layer_array(roughness, f0):
     """:func:`transport_layer` for arrays."""
-    return _bilinear_array(GLOSS_KEEP, roughness, f0), _bilinear_array(GLOSS, roughness, f0)
+    g = _bilinear_array(GLOSS, roughness, f0)
+    return np.minimum(_bilinear_array(GLOSS_KEEP, roughness, f0), 1.0 - g), g
 
 
 def specular_keep(roughness, f0):
