@@ -78,6 +78,18 @@ def principled(bpy, name, color, emission=None, strength=0.0):
     return mat
 
 
+def planar_uv(ob, lo=-1.0, size=2.0, axes=(0, 1)):
+    """A UV map "UVMap" on ``ob``: its local ``axes`` coordinates mapped from [lo, lo + size] to [0, 1]."""
+    me = ob.data
+    uv = me.uv_layers.new(name="UVMap")
+    lv = np.empty(len(me.loops), np.int64)
+    me.loops.foreach_get("vertex_index", lv)
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3)[lv][:, list(axes)]
+    uv.uv.foreach_set("vector", ((co - lo) / size).astype(np.float32).ravel())
+
+
 def diffuse(bpy, name, color):
     mat = new_material(bpy, name)
     nt = mat.node_tree

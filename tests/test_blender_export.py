@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from conftest import cornell_box, diffuse, emission, grid_mesh, new_material, principled
+from conftest import cornell_box, diffuse, emission, grid_mesh, new_material, planar_uv, principled
 
 pytest.importorskip("bpy")
 pytestmark = pytest.mark.blender
@@ -439,14 +439,7 @@ def test_textured_roughness_sets_the_gloss_passed_on(bpy_clean):
     sep = nt.nodes.new("ShaderNodeSeparateColor")
     nt.links.new(tex.outputs["Color"], sep.inputs[0])
     nt.links.new(sep.outputs["Green"], p.inputs["Roughness"])
-    ob = grid_mesh(bpy, "Plane", (0, 0, 0), (1, 0, 0), (0, 1, 0), 4, mat)
-    me = ob.data
-    uv = me.uv_layers.new(name="UVMap")
-    lv = np.empty(len(me.loops), np.int64)
-    me.loops.foreach_get("vertex_index", lv)
-    co = np.empty(len(me.vertices) * 3, np.float32)
-    me.vertices.foreach_get("co", co)
-    uv.uv.foreach_set("vector", co.reshape(-1, 3)[lv, :2].astype(np.float32).ravel())
+    planar_uv(grid_mesh(bpy, "Plane", (0, 0, 0), (1, 0, 0), (0, 1, 0), 4, mat), lo=0.0, size=1.0)
     scene, _ = _export(bpy)
     left, right = scene.centroid[:, 0] < 0.25, scene.centroid[:, 0] > 0.75   # faces within one texel
     for sel, r in ((left, 0.1), (right, 0.9)):

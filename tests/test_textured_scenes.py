@@ -9,7 +9,7 @@ reference's noise.
 import numpy as np
 import pytest
 
-from conftest import color_array, diffuse, grid_mesh, new_material
+from conftest import color_array, diffuse, grid_mesh, new_material, planar_uv
 
 pytest.importorskip("bpy")
 pytestmark = pytest.mark.blender
@@ -41,17 +41,6 @@ def addon(bpy, objects, **kw):
     report = bake(bpy.context.scene, settings=st)
     return np.concatenate([color_array(o.data, st.attribute_name)[:, :3] for o in objects]
                           ).astype(np.float64), report
-
-
-def planar_uv(ob, lo=-1.0, size=2.0, axes=(0, 1)):
-    me = ob.data
-    uv = me.uv_layers.new(name="UVMap")
-    lv = np.empty(len(me.loops), np.int64)
-    me.loops.foreach_get("vertex_index", lv)
-    co = np.empty(len(me.vertices) * 3, np.float32)
-    me.vertices.foreach_get("co", co)
-    co = co.reshape(-1, 3)[lv][:, list(axes)]
-    uv.uv.foreach_set("vector", ((co - lo) / size).astype(np.float32).ravel())
 
 
 def image(bpy, name, rgba):

@@ -175,16 +175,6 @@ def _color_node(node, out) -> list:
     raise _NotUnderstood
 
 
-def _scalar(node, names, default):
-    """An input's own value (a texture linked to it is not evaluated: its unlinked value
-    stands in); ``default`` when the node has no such input."""
-    for name in names:
-        sock = node.inputs.get(name)
-        if sock is not None:
-            return float(sock.default_value)
-    return default
-
-
 # A scalar expression, read per corner / per face like a color term (core/terms.py
 # evaluates both):
 #   ("CONST", v) | ("CHAN", terms, channel 0..2 or "LUM") | ("ALPHA", image source)
@@ -265,8 +255,16 @@ def _principled_inputs(node, unread):
 
 def _principled_terms(node, base, unread):
     """(transport terms, display terms) of a Principled BSDF with base color terms
-    ``base``: constant factors (:func:`_principled`) unless a texture drives one of its
-    inputs; then a ("PRINCIPLED", which, expressions) source read per corner and face."""
+    ``base``: constant factors (core.principled.factors) unless a texture drives one of
+    its inputs; then a ("PRINCIPLED", which, expressions) source read per corner and face.
+
+    Display: what metallic, transmission, the specular layer seen from the normal and
+    the coat leave of the diffuse base -- what Cycles' bake shows (pinned by a test
+    against Cycles).  Transport, the light passed on to the rest of the scene: what the
+    diffuse base keeps under the specular layer times the base color, plus the layer's
+    own reflection, white (core.principled.GLOSS, measured in Cycles); a metal passes its
+    base color on as gloss.  (Until 12-24 the base color itself: a sunlit room of base
+    0.15 baked its walls 10 % dark.)"""
     exprs = _principled_inputs(node, unread)
     if all(_is_const(e) for e in exprs):
         t, d, g = _principled_math.factors([e[1] for e in exprs])
@@ -277,23 +275,6 @@ def _principled_terms(node, base, unread):
                           for which in ("transport", "display"))
     # The specular layer's own reflection, white, passed on besides the base color's.
     return transport + [(np.ones(3), (("PRINCIPLED", "gloss", exprs),))], display
-
-
-def _principled(node):
-    """(transport, display, gloss) of a Principled BSDF: factors on its base color and
-    the white gloss it passes on besides.
-
-    Display: what metallic, transmission, the specular layer seen from the normal and
-    the coat leave of the diffuse base -- what Cycles' bake shows (pinned by a test
-    against Cycles).  Transport, the light passed on to the rest of the scene: what the
-    diffuse base keeps under the specular layer times the base color, plus the layer's
-    own reflection (core.principled.GLOSS, measured in Cycles); a metal passes its base
-    color on as gloss.  (Until 12-24 the base color itself: a sunlit room of base 0.15
-    baked its walls 10 % dark, 2.2x the bounced light in Cycles with the layer as
-    without.)
-    """
-    return _principled_math.factors([_scalar(node, names, default)
-                                     for _, names, default in _PRINCIPLED_INPUTS])
 
 
 def _shader(socket, unread=None):

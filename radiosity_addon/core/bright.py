@@ -73,6 +73,12 @@ KERNEL_SHRINK, KERNEL_REACH, KERNEL_MAX_SHRINK = 2.0, 0.07, 16.0
 _CHUNK = 1 << 16
 
 
+def _uniform_bary(u):
+    """(R,3) uniform barycentric points on a triangle from u[:, 0], u[:, 1]."""
+    su = np.sqrt(u[:, 0])
+    return np.stack([1 - su, su * (1 - u[:, 1]), su * u[:, 1]], axis=1)
+
+
 class BrightFaces:
     """The bright face sides of a gather pass (chosen once, from the first pass's
     reflected radiance) and the rays shot from them, traced once.
@@ -115,7 +121,6 @@ class BrightFaces:
         self.near_factor = float(near_factor)
         self.rows = np.zeros(len(L) + 1)
         self._memo = None
-        self._origins = None
         self.k = np.zeros(len(sp))
         self.entries = np.zeros(0, np.int64)
         if ref <= 0 or not np.isfinite(ref) or len(sp) == 0:
@@ -144,11 +149,10 @@ class BrightFaces:
             rb = np.asarray(refl_back, np.float64)[p2t]
             corner_lum.append(luminance(rb) if rb.ndim == 3 else np.repeat(luminance(rb)[:, None], 3, axis=1))
         self.corner_lum = np.vstack(corner_lum)            # (rows - 1, 3)
-        self._trace(seed, meter)
+        origins = self._trace(seed, meter)
         q = self._shrink(hat)
-        if self._origins is not None:
-            self._direct_at_origins(*self._origins, seed, meter)
-        self._origins = None
+        if origins is not None:
+            self._direct_at_origins(*origins, seed, meter)
         self.hat = hat / q ** 2                       # the shrunk hat's area
         self.k = self.hat / np.maximum(np.asarray(gather_rays, np.float64), 1.0)
 
@@ -168,18 +172,11 @@ class BrightFaces:
         """(len(e),) the share of each face side's cosine rays (from uniform points on it)
         that land on a front of the baked faces, from _PILOT_RAYS rays in proportion to
         ``power`` (at least 4 each); (landed + 1/2) / (rays + 1), so that no side gets 0."""
-        scene, n_prim = self.scene, self.n_prim
+        scene = self.scene
         m = np.maximum(np.ceil(_PILOT_RAYS * power / power.sum()), 4).astype(np.int64)
         owner = np.repeat(np.arange(len(e)), m)
-        rng = np.random.default_rng(seed)
-        u = rng.random((len(owner), 4))
-        tri = self.caster.prim_to_tri[e % n_prim][owner]
-        nrm = scene.normal[tri] * np.where(e >= n_prim, -1.0, 1.0)[owner][:, None]
-        su = np.sqrt(u[:, 0])
-        bary = np.stack([1 - su, su * (1 - u[:, 1]), su * u[:, 1]], axis=1)
-        P = np.einsum("nk,nkc->nc", bary, scene.tri_vertices[tri])
-        org = P + scene.ray_epsilon(P, nrm, tri)[:, None] * nrm
-        d = _cosine_directions(nrm, u[:, 2], u[:, 3])
+        u = np.random.default_rng(seed).random((len(owner), 4))
+        _, _, d, org, _ = self._starts(e, m, _uniform_bary(u), u[:, 2], u[:, 3])
         prim, _, _ = self.caster.intersect_uv(org.astype(np.float32), d.astype(np.float32))
         hit = np.flatnonzero(prim >= 0)
         t = self.caster.prim_to_tri[prim[hit]]
@@ -187,11 +184,30 @@ class BrightFaces:
         landed = np.bincount(owner[hit[ok]], minlength=len(e))
         return (landed + 0.5) / (m + 1.0)
 
+    def _starts(self, e, n, bary, u1, u2):
+        """Rays from the face sides ``e``, ``n`` (len(e),) each, consecutive: at the points
+        of barycentric ``bary`` (R,3), cosine-weighted by (u1, u2) about the side's normal:
+        (P, nrm, d, org, (len(e),3,3) the sides' vertices).  Each face's ray offset is
+        taken at its largest vertex (a point's own is at most that), per face, not per ray."""
+        scene, n_prim = self.scene, self.n_prim
+        tri_e = self.caster.prim_to_tri[e % n_prim]
+        nrm_e = scene.normal[tri_e] * np.where(e >= n_prim, -1.0, 1.0)[:, None]
+        tv_e = scene.tri_vertices[tri_e]
+        P = bary[:, :1] * np.repeat(tv_e[:, 0], n, axis=0)
+        P += bary[:, 1:2] * np.repeat(tv_e[:, 1], n, axis=0)
+        P += bary[:, 2:] * np.repeat(tv_e[:, 2], n, axis=0)
+        nrm = np.repeat(nrm_e, n, axis=0)
+        d = _cosine_directions(nrm, u1, u2)
+        eps_e = np.max([scene.ray_epsilon(tv_e[:, i], nrm_e, tri_e) for i in range(3)], axis=0)
+        org = P + np.repeat(eps_e, n)[:, None] * nrm
+        return P, nrm, d, org, tv_e
+
     def _trace(self, seed, meter):
         """Shoot: per ray its entry (bright face side) and the (point, weight) it lands
-        on, weight = blend weight x the shading normal's cosine over the face's."""
-        scene, caster, e, n = self.scene, self.caster, self.entries, self.n
-        n_prim = self.n_prim
+        on, weight = blend weight x the shading normal's cosine over the face's.  Returns
+        what :meth:`_direct_at_origins` takes after the landings are known (None without
+        sources)."""
+        caster, e, n = self.caster, self.entries, self.n
         owner = np.repeat(np.arange(len(e)), n)
         R = len(owner)
         sources = self.sources
@@ -205,30 +221,14 @@ class BrightFaces:
             meter.step("bright faces", R)
         rng = np.random.default_rng(seed)
         u = rng.random((R, 4))
-        # Per face side, repeated over its rays (a face's rays are consecutive).
-        tri_e = self.caster.prim_to_tri[e % n_prim]
-        nrm_e = scene.normal[tri_e] * np.where(e >= n_prim, -1.0, 1.0)[:, None]
-        tv_e = scene.tri_vertices[tri_e]
-        tri = np.repeat(tri_e, n)
-        su = np.sqrt(u[:, 0])
-        bary = np.stack([1 - su, su * (1 - u[:, 1]), su * u[:, 1]], axis=1)
+        bary = _uniform_bary(u)
         self.origin_w = np.ones(R)
         if sources:
             bary = self._origins_by_light(bary, owner, rng)
         bary = bary[first]
         if sources:
             self.origin_w = self.origin_w[first]
-        P = bary[:, :1] * np.repeat(tv_e[:, 0], n, axis=0)
-        P += bary[:, 1:2] * np.repeat(tv_e[:, 1], n, axis=0)
-        P += bary[:, 2:] * np.repeat(tv_e[:, 2], n, axis=0)
-        nrm = np.repeat(nrm_e, n, axis=0)
-        # The direct light at the origins: after the shot, at the origins of the rays
-        # that landed only (_direct_at_origins).
-        self._origins = (P, nrm, bary, tri, first) if sources else None
-        d = _cosine_directions(nrm, u[:, 2], u[:, 3])
-        # Each face's ray offset at its largest vertex (a point's own is at most that).
-        eps_e = np.max([scene.ray_epsilon(tv_e[:, i], nrm_e, tri_e) for i in range(3)], axis=0)
-        org = P + np.repeat(eps_e, n)[:, None] * nrm
+        P, nrm, d, org, tv_e = self._starts(e, n, bary, u[:, 2], u[:, 3])
         # A ray that lands nearer than its face's size (x the gather's near factor) is a
         # near hit for the gather, which reads the light at such hits itself (NearHits):
         # the shot ray then counts 0, the gather's hit all.
@@ -255,6 +255,9 @@ class BrightFaces:
         self.cos_ratio = np.concatenate([p[3] for p in parts])  # shading over face cosine
         self.far = np.concatenate([p[4] for p in parts])
         self.dist = np.concatenate([p[5] for p in parts])       # the ray's length
+        # The direct light at the origins: after the shot, at the landed rays' origins.
+        tri = np.repeat(caster.prim_to_tri[e % self.n_prim], n)
+        return (P, nrm, bary, tri, first) if sources else None
 
     def _origins_by_light(self, bary, owner, rng):
         """(R,3) barycentric origins drawn half uniformly, half in proportion to the blend
@@ -367,14 +370,13 @@ class BrightFaces:
         tri = p2t[e % n_prim][owner]
         back = (e >= n_prim)[owner]
         b = self.bary[rays].astype(np.float64)
+        f = np.flatnonzero(~back)
         if self.valid is not None:
             # A shot face with a buried corner (the ceiling over a panel hung a hair
             # below it): the blend of its readable corners only, renormalized, as the
             # gather's hits read it (direct._Gather._readable_weights; all buried: all).
-            f = np.flatnonzero(~back)
             b[f] = readable_blend(b[f], self.valid[tri[f]])
         L = np.zeros((len(owner), 3))
-        f = np.flatnonzero(~back)
         L[f] = np.einsum("nk,nkc->nc", b[f], np.asarray(refl, np.float64)[tri[f]])
         if bubble is not None:
             L[f] += (27.0 * b[f].prod(axis=1))[:, None] * np.asarray(bubble, np.float64)[tri[f]]

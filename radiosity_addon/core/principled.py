@@ -85,14 +85,11 @@ GLOSS_KEEP = np.array([
 
 def _bilinear(table, roughness, f0):
     """Bilinear lookup of ``table`` on the KEEP grid (floats)."""
-    r = float(np.clip(roughness, 0.0, 1.0))
-    f = float(np.clip(f0, 0.0, 1.0))
-    by_f0 = np.array([np.interp(f, KEEP_F0, row) for row in table])
-    return float(np.interp(r, KEEP_ROUGHNESS, by_f0))
+    return float(_bilinear_array(table, np.array([roughness], np.float64), np.array([f0], np.float64))[0])
 
 
 def _bilinear_array(table, roughness, f0):
-    """:func:`_bilinear` for arrays."""
+    """Bilinear lookup of ``table`` on the KEEP grid, (n,) arrays."""
     r = np.clip(np.asarray(roughness, np.float64), 0.0, 1.0)
     f = np.clip(np.asarray(f0, np.float64), 0.0, 1.0)
     by_f0 = np.stack([np.interp(f, KEEP_F0, row) for row in table])          # (R, n)
