@@ -17,7 +17,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import color_array, diffuse, emission, grid_mesh, new_material, principled
+from conftest import color_array, diffuse, emission, grid_mesh, new_material, planar_uv, principled
 
 pytest.importorskip("bpy")
 pytestmark = pytest.mark.blender
@@ -347,12 +347,7 @@ def test_image_textured_floor_matches_cycles(bpy_clean):
     nt.links.new(bsdf.outputs["BSDF"], nt.nodes["Material Output"].inputs["Surface"])
     floor = grid_mesh(bpy, "Floor", (-1, -1, 0), (2, 0, 0), (0, 2, 0), 16, mat)
     me = floor.data
-    uv = me.uv_layers.new(name="UVMap")
-    lv = np.empty(len(me.loops), np.int64)
-    me.loops.foreach_get("vertex_index", lv)
-    co = np.empty(len(me.vertices) * 3, np.float32)
-    me.vertices.foreach_get("co", co)
-    uv.uv.foreach_set("vector", ((co.reshape(-1, 3)[lv, :2] + 1) / 2).astype(np.float32).ravel())
+    planar_uv(floor)
     wall = grid_mesh(bpy, "Wall", (-1, 1, 0), (2, 0, 0), (0, 0, 1.5), 16, diffuse(bpy, "W", (0.85,) * 3))
     add_light(bpy, "AREA", loc=(0, -0.3, 1.2), energy=60.0, shape="SQUARE", size=0.5)
     _, _, x, r = compare(bpy, [floor, wall], samples=512)
