@@ -508,6 +508,29 @@ def test_welded_smooth_shaded_box_matches_cycles(bpy_clean):
     assert err < 0.04 and abs(ratio - 1) < 0.03, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
 
 
+def test_welded_smooth_shaded_box_under_a_sky_matches_cycles(bpy_clean):
+    """The same box under a uniform sky alone.  Cycles does not sample a uniform World
+    as a light: only the diffuse BSDF's own rays find it, and those below the corner's
+    face are rejected -- the top face's corner sees the sky above the top only, though
+    its shading normal leans 55 degrees off it.  The three points of one vertex (one per
+    face plane) shared one estimate of the sky from an origin above all three planes, as
+    for a lamp: the box came out 23 % off, 1.21 x Cycles; measured now 1.2 %, 0.998."""
+    bpy = bpy_clean
+    floor_plane(bpy)
+    bpy.ops.mesh.primitive_cube_add(size=0.5, location=(0.1, 0.0, 0.3))       # 5 cm up
+    cube = bpy.context.object
+    bpy.ops.object.shade_smooth()
+    cube.data.materials.append(diffuse(bpy, "Grey", (0.6, 0.6, 0.6)))
+    bpy.ops.object.select_all(action="DESELECT")
+    world = bpy.data.worlds.new("Sky")
+    bpy.context.scene.world = world
+    if world.node_tree is None:
+        world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.5, 0.6, 0.8, 1.0)
+    err, ratio, x, r = compare(bpy, [cube], samples=1024)
+    assert err < 0.03 and abs(ratio - 1) < 0.02, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+
+
 def cornell_diffuse(bpy, n=8, strength=15.0):
     """A closed 2 x 2 x 2 Cornell-like box with Diffuse BSDFs; the light is a 0.5 x 0.5
     emissive panel set into the ceiling (so its back, which Cycles also lights with, faces

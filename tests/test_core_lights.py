@@ -582,3 +582,29 @@ def test_mis_pair_beside_a_glowing_panel_matches_the_closed_form():
     print("MIS pair", runs.mean(axis=0), "+-", runs.std(axis=0), "closed form", want)
     np.testing.assert_allclose(runs.mean(axis=0), want, rtol=0.03)
     assert runs.std(axis=0)[0] < 0.01 * want[0]
+
+
+def test_sky_counts_nothing_below_the_face_for_a_leaning_shading_normal():
+    """A uniform sky over a point whose shading normal leans 45 degrees off its face: as
+    in Cycles (a uniform World is found only by the BSDF's rays, which are rejected below
+    the face), the point sees the sky above its face only, the view factor of a tilted
+    plane, (1 + cos 45) / 2 of pi L.  Without ``sky_face`` all of the shading normal's
+    hemisphere counts (pi L); a lamp below the face still counts either way."""
+    from radiosity_addon.core.direct import direct_irradiance
+    from radiosity_addon.core.lights import SkyLight
+    from radiosity_addon.core.raycast import RayCaster
+
+    L = np.array([0.5, 0.6, 0.8])
+    far = scene_with()                        # the plane lies 5 m below, outside N's hemisphere
+    X = np.array([[0.0, 0.0, 5.0]])
+    c45 = np.cos(np.radians(45.0))
+    N = np.array([[c45, 0.0, c45]])
+    G = np.array([[0.0, 0.0, 1.0]])
+    lamp = PointLight([3.0, 0.0, 4.5], [100.0, 100.0, 100.0])   # below the face, above N
+    with RayCaster(far) as c:
+        E = direct_irradiance(far, c, X, N, [SkyLight(L)], samples=4096, seed=1, offset=G, sky_face=G)
+        E_all = direct_irradiance(far, c, X, N, [SkyLight(L)], samples=4096, seed=1, offset=G)
+        E_lamp = direct_irradiance(far, c, X, N, [lamp], samples=16, seed=1, offset=G, sky_face=G)
+    np.testing.assert_allclose(E[0], np.pi * L * (1 + c45) / 2, rtol=0.01)
+    np.testing.assert_allclose(E_all[0], np.pi * L, rtol=0.01)
+    assert E_lamp[0, 0] > 0

@@ -64,7 +64,7 @@ def coarse_cause(scene):
 
 def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=0, serial=False,
                       meter=None, adaptive=False, tris=None, geometric=None, offset=None,
-                      neighbours=None, lift=None):
+                      neighbours=None, lift=None, sky_face=None):
     """(M,3) direct irradiance at ``points`` facing ``normals`` from ``sources``.
 
     Each point takes ``samples`` stratified samples of every source (consecutive points of
@@ -94,6 +94,12 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     ``lift`` (M,3): Cycles' shadow-terminator offset of points inside smooth faces
     (:func:`terminator_lift`), added to a shadow ray's origin by Cycles' share for its
     direction (:func:`_terminator_share`).
+    ``sky_face`` (M,3): the face normals below which the *sky* counts 0 (default
+    ``geometric``).  Cycles does not sample a uniform World as a light ("Background MIS
+    has been disabled", scene/light.cpp, when the World's shader does not vary over
+    directions): only its diffuse BSDF's own rays find it, and bsdf_diffuse_sample
+    rejects those below the face (dot(Ng, wo) <= 0).  A lamp's light from below the face
+    it counts (its light samples' BSDF evaluation does not test the face).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -105,7 +111,7 @@ def direct_irradiance(scene, caster, points, normals, sources, samples=64, seed=
     if not adaptive and np.any(counts != counts[0]):
         raise ValueError("per-point sample counts need adaptive=True")
     rays = _ShadowRays(scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris,
-                       geometric, offset, lift)
+                       geometric, offset, lift, sky_face)
     ks = list(range(len(rays.chunks)))
     run = (lambda f: [f(0)]) if serial else (lambda f: caster.map(f, ks))
     if adaptive and neighbours is not None and len(neighbours):
@@ -155,9 +161,10 @@ class _ShadowRays:
     run on the caster's threads)."""
 
     def __init__(self, scene, caster, X, N, sources, counts, seed, serial, adaptive, meter, tris,
-                 geometric=None, offset=None, lift=None):
+                 geometric=None, offset=None, lift=None, sky_face=None):
         self.caster, self.X, self.N, self.sources = caster, X, N, sources
         self.G = None if geometric is None else np.asarray(geometric, np.float64)
+        self.sky_G = self.G if sky_face is None else np.asarray(sky_face, np.float64)
         self.counts, self.adaptive, self.meter = counts, adaptive, meter
         M = len(X)
         self.S = int(counts.max())
@@ -175,6 +182,12 @@ class _ShadowRays:
         # The adaptive first round's count per point (at least 8, a quarter of them).
         self.first = np.maximum(np.minimum(8, counts), counts // 4)
         self.more = None                              # per source: (M,) points taking the rest
+
+    def _faces(self, src, a, b):
+        """The face normals of points a..b-1 whose light from below counts 0 for ``src``
+        (None: all counts)."""
+        G = self.sky_G if isinstance(src, SkyLight) else self.G
+        return None if G is None else G[a:b]
 
     def _chunk_args(self, k):
         (a, b), ns = self.chunks[k], len(self.sources)
@@ -197,6 +210,7 @@ class _ShadowRays:
         X, N, ep, first = self.X[a:b], self.N[a:b], self.eps[a:b], self.first[a:b]
         out, rays = [], 0
         for src, start in zip(self.sources, start_k):
+            G = self._faces(src, a, b)
             m = b - a
             tot, reached, cast = np.zeros((m, 3)), np.zeros(m), np.zeros(m)
             for f in np.unique(first):
@@ -217,6 +231,7 @@ class _ShadowRays:
         n_pt, first = self.counts[a:b], self.first[a:b]
         out, rays = [], 0
         for j, (src, start) in enumerate(zip(self.sources, start_k)):
+            G = self._faces(src, a, b)
             more = np.flatnonzero(self.more[j][a:b])
             tot, used = np.zeros((b - a, 3)), first.astype(np.float64)
             for nq in np.unique(n_pt[more]):
@@ -237,12 +252,12 @@ class _ShadowRays:
         (a, b), ns = self.chunks[k], len(self.sources)
         start_k = self.starts[k * ns:(k + 1) * ns]
         X, N, ep = self.X[a:b], self.N[a:b], self.eps[a:b]
-        G = None if self.G is None else self.G[a:b]
         # Shadow-ray origins in float32 (what Embree takes), nudged off the surface.
         org = self._origins(a, b)
         out = np.zeros((b - a, 3))
         rays = 0
         for src, start in zip(self.sources, start_k):
+            G = self._faces(src, a, b)
             if self.adaptive:
                 e, cast = self._adaptive(src, X, N, start, org, ep, self.counts[a:b], G)
             else:
@@ -315,10 +330,12 @@ class _ShadowRays:
 
     def _shoot_sky(self, src, Np, start, lo, hi, org_all, Gp=None):
         """The sky: cosine-weighted directions in the point's frame; every sample counts
-        (but those from below the face, ``Gp``)."""
+        (but those from below the face, ``Gp``).  From the point itself, without the
+        terminator lift: in Cycles a uniform sky is found by the BSDF's rays, which start
+        on the face (the lift is the shadow rays')."""
         m, n = len(Np), hi - lo
         d = np.matmul(self.rows[start][:, lo:hi, 3:], frames_of(Np)).reshape(-1, 3)
-        org_all = _lifted(org_all, d, np.repeat(Np, n, axis=0))
+        org_all = np.ascontiguousarray(org_all[:, :3])
         blocked = self.caster.occluded(org_all, d, np.full(len(d), 1e30), serial=True)
         if Gp is not None:
             blocked |= np.matmul(d.reshape(m, n, 3), np.asarray(Gp, np.float64)[:, :, None]).ravel() <= 0

@@ -14,6 +14,7 @@ from . import seeds
 from .bins import bincount_rows
 from .bright import BrightFaces
 from .color import luminance
+from .lights import SkyLight
 
 __all__ = ["group_mean", "corner_values", "smooth_corner_values", "vertex_values", "corner_radiance",
            "vertex_radiance", "corners_to_vertices"]
@@ -1390,24 +1391,37 @@ class _Shade:
         # the rest of a set only where its shadow rays disagree (a penumbra).
         plan = None if sp.Ng is None else ray_groups(sp.group, sp.N, sp.Ng)
         lift = self._stay_lift()
+        sources = self.lights.sources
         if plan is None:
-            e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, self.lights.sources,
+            e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, sources,
                                   samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
                                   seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
                                   tris=sp.tri, offset=sp.Ng, neighbours=sp.corner.reshape(-1, 3),
-                                  lift=lift)
+                                  lift=lift, sky_face=sp.Ng)
         else:
             # The points of one vertex and shading normal that the face planes split (the
-            # gather's ray groups) see the same direct light (it counts light from below
-            # their faces, see direct_irradiance): one estimate, with the samples of all
-            # their corners, from an origin above all their faces.
+            # gather's ray groups) see the same light of the lamps, sun and glowing faces
+            # (it counts from below their faces, see direct_irradiance): one estimate, with
+            # the samples of all their corners, from an origin above all their faces.  Not
+            # the sky's, which counts 0 below each one's own face: on a convex edge (a
+            # corbel's underside) the shared estimate saw 3x Cycles' sky.
             rep, (gi, _), _, off = plan
             n = np.minimum(np.bincount(gi, weights=sp.count).astype(np.int64), _CORNERS_MAX)
-            e = direct_irradiance(self.scene, self.caster, sp.X[rep], sp.N[rep], self.lights.sources,
-                                  samples=self.samples * n, seed=self.seed + seeds.SHADE_DIRECT,
-                                  meter=meter, adaptive=True, tris=sp.tri[rep], offset=off,
-                                  neighbours=gi[sp.corner].reshape(-1, 3),
-                                  lift=None if lift is None else lift[rep])[gi]
+            rest = [s for s in sources if not isinstance(s, SkyLight)]
+            sky = [s for s in sources if isinstance(s, SkyLight)]
+            e = np.zeros((len(sp), 3))
+            if rest:
+                e += direct_irradiance(self.scene, self.caster, sp.X[rep], sp.N[rep], rest,
+                                       samples=self.samples * n, seed=self.seed + seeds.SHADE_DIRECT,
+                                       meter=meter, adaptive=True, tris=sp.tri[rep], offset=off,
+                                       neighbours=gi[sp.corner].reshape(-1, 3),
+                                       lift=None if lift is None else lift[rep])[gi]
+            if sky:
+                e += direct_irradiance(self.scene, self.caster, sp.X, sp.N, sky,
+                                       samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
+                                       seed=self.seed + seeds.SHADE_DIRECT_SKY, meter=meter,
+                                       adaptive=True, tris=sp.tri, offset=sp.Ng, sky_face=sp.Ng,
+                                       neighbours=sp.corner.reshape(-1, 3))
         back = close = None
         if em is not None:
             # The other half of the MIS pair: mis_rays cosine rays, as many per point as
@@ -1501,7 +1515,8 @@ class _Shade:
             e2[i] = direct_irradiance(self.scene, self.caster, sp.X[q], sp.N[q], sources,
                                       samples=self.samples * int(c) * k,
                                       seed=self.seed + seeds.SHADE_BRIGHTEST + int(c), meter=self.meter,
-                                      tris=sp.tri[q], offset=None if sp.Ng is None else sp.Ng[q])
+                                      tris=sp.tri[q], offset=None if sp.Ng is None else sp.Ng[q],
+                                      sky_face=None if sp.Ng is None else sp.Ng[q])
         if em is not None:
             e2 += self._emitter_rays(hot, sets, k * k, seed_shift=seeds.SHADE_BRIGHTEST, emitters=em2)
         e[hot] = e2
@@ -1575,7 +1590,7 @@ class _Shade:
             seed = self.seed + seeds.SHADE_HOT_CORNERS + 2 * int(ratio is not None)
             vals[q] = direct_irradiance(scene, self.caster, qc[q], nrm[q], sources,
                                         samples=self.samples * k, seed=seed, meter=self.meter,
-                                        tris=t[q], offset=fn[q],
+                                        tris=t[q], offset=fn[q], sky_face=fn[q],
                                         lift=None if lift is None else lift[q])
             if em is not None:
                 vals[q] += corner_gather(scene, self.caster, qc[q], nrm[q], None, em,

@@ -17,6 +17,8 @@ VISIBLE_POINTS, VISIBLE_RAYS = 15737, 15739
 # --- The shade stage (corner colors) -----------------------------------------------------
 #: Light samples at the shading points.
 SHADE_DIRECT = 15485863
+#: The sky's samples at the points of smooth vertices that the face planes split (each its own).
+SHADE_DIRECT_SKY = 15485879
 #: Light samples at the corners on a sharp shadow's edge, at their own points.
 SHADE_EDGE_DIRECT = 15485917
 #: The emitters' cosine rays (the other half of the MIS pair); plus the corners a point
