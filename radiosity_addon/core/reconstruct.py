@@ -289,6 +289,9 @@ def sharp_lights(sources, limit=8):
 #: A corner whose face leans more than this off its shading normal is shaded with light
 #: from above its face only (Cycles' rule), on a point of its face's plane.
 _PLANE_SPLIT_DEG = 10.0
+#: Points of one corner each sit at that corner's point in Cycles' bake
+#: (ShadingPoints._alone_at_cycles).
+_ALONE_AT_CYCLES = True
 
 
 class ShadingPoints:
@@ -348,6 +351,7 @@ class ShadingPoints:
                 corner, X = self._group(key, pts)
             self._stay = np.zeros(len(pts), bool)
             self._stay[cut] = True
+            pts, X = self._alone_at_cycles(corner, key0, key, pts, qc, X)
         tick(0.2)
         self._finish(scene, tris, corner, X, nrm, fn, w)
         tick(0.2)
@@ -356,6 +360,7 @@ class ShadingPoints:
             if len(own):
                 key = self._apart(key, own)
                 corner, X = self._group(key, pts)
+                pts, X = self._alone_at_cycles(corner, key0, key, pts, qc, X)
                 self._finish(scene, tris, corner, X, nrm, fn, w)
         # Corners on a sharp shadow's edge take the direct light at their own points in
         # Cycles' bake (``edge``, ``edge_X``, ``edge_N``, ``edge_Ng``: corner indices, those
@@ -408,6 +413,32 @@ class ShadingPoints:
         key = key.copy()
         key[own] = -1 - own
         return key
+
+    def _alone_at_cycles(self, corner, key0, key, pts, qc, X):
+        """(pts, X) with the points of one corner each, and no other point of their
+        vertex and shading normal to share rays with (``key0``; ``key`` < 0: parted
+        corners, which share none), moved to that corner's point in Cycles' bake (``qc``)
+        and marked to stay there: Cycles' vertex value is the mean of its corners' values
+        there, and a lone corner's small nudge is no mean of several.  (The points of a
+        ray group take their rays from one of them, which must sit where all sit.)
+        (Sponza's roof ridges: a corner's point on the vertex, lifted to its leaning
+        shading normal's plane, lay 7 um under the other slope's face, which overlaps the
+        ridge: the corner got no sun and no sky, the vertex 0.75 of Cycles' bake.)"""
+        if not _ALONE_AT_CYCLES:
+            return pts, X
+        joined = key >= 0
+        _, k0 = np.unique(np.where(joined, key0, -1), return_inverse=True)
+        k0 = k0.ravel()
+        alone = np.flatnonzero((np.bincount(corner)[corner] == 1) & joined
+                               & (np.bincount(k0, weights=joined)[k0] == 1) & ~self._stay)
+        if len(alone) == 0:
+            return pts, X
+        pts = pts.copy()
+        pts[alone] = qc[alone]
+        self._stay[alone] = True
+        X = X.copy()
+        X[corner[alone]] = qc[alone]
+        return pts, X
 
     @staticmethod
     def _blocked_corners(scene, tris, caster, pts, nrm, corner, X, flat):
