@@ -567,3 +567,31 @@ def test_shot_light_at_a_point_is_bounded_by_the_rays_that_reach_it():
     assert set(part[caster.prim_to_tri[bf.entries]]) == {1, 3}
     assert E[near_b].max() <= np.pi * (1.0 + 1e-6)
     assert E[~near_b].max() > np.pi * 1.0          # (the bright room's floor is not held to it)
+
+
+def test_a_lone_corner_is_shaded_at_its_point_in_cycles_bake():
+    """A corner that is its vertex's only corner is shaded where Cycles' vertex bake shades
+    it, 1e-4 of its coordinates toward its triangle's centroid (1.4 mm here), not on the
+    vertex: a sliver of another surface 30 um over the vertex, 0.3 mm across, shadows the
+    vertex but not that point (Sponza's roof ridges, whose slopes overlap: such corners got
+    no sun and no sky)."""
+    from radiosity_addon.core.reconstruct import _cycles_corners
+
+    V0 = np.array([10.0, 10.0, 0.0])
+    floor = np.array([V0, V0 + [-4.0, 0.5, 0.0], V0 + [0.5, -4.0, 0.0]])
+    h, r = 3e-5, 3e-4                                    # the sliver: 30 um up, 0.3 mm around
+    cover = np.array([V0 + [-r, -r, h], V0 + [2 * r, -r, h], V0 + [-r, 2 * r, h]])
+    V = np.vstack([floor, cover])
+    T = np.array([[0, 1, 2], [3, 4, 5]])                 # both face up
+    lamp = PointLight(V0 + [-1.0, -1.0, 2.0], [400.0, 400.0, 400.0])
+    sc = PatchScene(V, T, np.array([[0.5] * 3, [0.0] * 3]), np.zeros((2, 3)), lights=[lamp])
+    with RayCaster(sc) as caster:
+        sp = ShadingPoints(sc, np.array([0]), 30.0, caster)
+        sol = solve(sc, tolerance=1e-3, seed=0)
+        L = corner_radiance(sc, sol, samples=16, caster=caster, final_gather=False)
+    qc = _cycles_corners(sc, np.array([0]))[0]
+    np.testing.assert_allclose(sp.X[sp.corner[:3]], qc, atol=1e-9)
+    # The lamp's closed form at that point: E = P / (4 pi) cos / d^2, radiance rho E / pi.
+    d = lamp.position - qc[0]
+    E = 400.0 / (4 * np.pi) * d[2] / np.linalg.norm(d) ** 3
+    assert abs(L[0, 0, 0] / (0.5 * E / np.pi) - 1) < 0.01, (L[0, 0], 0.5 * E / np.pi)
