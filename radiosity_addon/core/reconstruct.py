@@ -1395,7 +1395,7 @@ class _Shade:
         E_dir[tri, k] = direct_irradiance(
             self.scene, self.caster, sp.edge_X, sp.edge_N, self.lights.nee_sources,
             samples=self.samples, seed=self.seed + seeds.SHADE_EDGE_DIRECT, meter=self.meter,
-            tris=tri, offset=sp.edge_Ng, lift=_lift(self.scene, tri, sp.edge_X))
+            tris=tri, offset=sp.edge_Ng, sky_face=sp.edge_Ng, lift=_lift(self.scene, tri, sp.edge_X))
 
     def _plan(self):
         """The progress meter's phases and their rays."""
