@@ -491,18 +491,24 @@ def test_world_over_open_plane_with_occluder_matches_cycles(bpy_clean):
     assert abs(x[n:].mean() / r[n:].mean() - 1) < 0.015
 
 
-def test_welded_smooth_shaded_box_matches_cycles(bpy_clean):
-    """A welded, smooth-shaded box (every vertex shared by three faces, one vertex normal):
-    Cycles shades each corner with that normal, so must the bake.  Measured: 0.5 % (94 %
-    with the faces' own normals; 13.3 % before the shading points took Cycles' rules:
-    light from below a corner's own face counts 0, rays leave along the face normal)."""
-    bpy = bpy_clean
+def _welded_smooth_cube_over_a_floor(bpy):
+    """A welded, smooth-shaded grey cube 5 cm over the floor plane; the cube."""
     floor_plane(bpy)
     bpy.ops.mesh.primitive_cube_add(size=0.5, location=(0.1, 0.0, 0.3))       # 5 cm up
     cube = bpy.context.object
     bpy.ops.object.shade_smooth()
     cube.data.materials.append(diffuse(bpy, "Grey", (0.6, 0.6, 0.6)))
     bpy.ops.object.select_all(action="DESELECT")
+    return cube
+
+
+def test_welded_smooth_shaded_box_matches_cycles(bpy_clean):
+    """A welded, smooth-shaded box (every vertex shared by three faces, one vertex normal):
+    Cycles shades each corner with that normal, so must the bake.  Measured: 0.5 % (94 %
+    with the faces' own normals; 13.3 % before the shading points took Cycles' rules:
+    light from below a corner's own face counts 0, rays leave along the face normal)."""
+    bpy = bpy_clean
+    cube = _welded_smooth_cube_over_a_floor(bpy)
     add_light(bpy, "POINT", loc=(0.6, -0.5, 1.1), energy=150.0, shadow_soft_size=0.1)
     err, ratio, x, r = compare(bpy, [cube], samples=1024)
     assert err < 0.04 and abs(ratio - 1) < 0.03, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
@@ -516,12 +522,7 @@ def test_welded_smooth_shaded_box_under_a_sky_matches_cycles(bpy_clean):
     face plane) shared one estimate of the sky from an origin above all three planes, as
     for a lamp: the box came out 23 % off, 1.21 x Cycles; measured now 1.2 %, 0.998."""
     bpy = bpy_clean
-    floor_plane(bpy)
-    bpy.ops.mesh.primitive_cube_add(size=0.5, location=(0.1, 0.0, 0.3))       # 5 cm up
-    cube = bpy.context.object
-    bpy.ops.object.shade_smooth()
-    cube.data.materials.append(diffuse(bpy, "Grey", (0.6, 0.6, 0.6)))
-    bpy.ops.object.select_all(action="DESELECT")
+    cube = _welded_smooth_cube_over_a_floor(bpy)
     world = bpy.data.worlds.new("Sky")
     bpy.context.scene.world = world
     if world.node_tree is None:
