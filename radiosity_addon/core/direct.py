@@ -191,8 +191,7 @@ class _ShadowRays:
 
     def _chunk_args(self, k):
         (a, b), ns = self.chunks[k], len(self.sources)
-        G = None if self.G is None else self.G[a:b]
-        return a, b, self.starts[k * ns:(k + 1) * ns], G, self._origins(a, b)
+        return a, b, self.starts[k * ns:(k + 1) * ns], self._origins(a, b)
 
     def _origins(self, a, b):
         """(m,3) float32 the shadow rays' origins of points a..b-1, nudged off the surface;
@@ -206,7 +205,7 @@ class _ShadowRays:
     def first_round(self, k):
         """Per source, for the points of chunk ``k``: (sum of contributions (m,3), shadow
         rays that reached it (m,), rays cast (m,)) of the first round."""
-        a, b, start_k, G, org = self._chunk_args(k)
+        a, b, start_k, org = self._chunk_args(k)
         X, N, ep, first = self.X[a:b], self.N[a:b], self.eps[a:b], self.first[a:b]
         out, rays = [], 0
         for src, start in zip(self.sources, start_k):
@@ -226,7 +225,7 @@ class _ShadowRays:
     def rest_round(self, k):
         """Per source, for chunk ``k``: (sum of the rest's contributions (m,3), samples
         used per point (m,)): the rest of each point's samples where ``self.more``."""
-        a, b, start_k, G, org = self._chunk_args(k)
+        a, b, start_k, org = self._chunk_args(k)
         X, N, ep = self.X[a:b], self.N[a:b], self.eps[a:b]
         n_pt, first = self.counts[a:b], self.first[a:b]
         out, rays = [], 0
