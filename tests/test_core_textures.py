@@ -47,3 +47,47 @@ def test_srgb_values_are_interpolated_as_stored_then_made_linear():
     assert sample_image(pix, uv)[0, 0] == 0.5                          # float: linear already
     # Values outside [0, 1] are clipped before the curve.
     assert sample_image(pix * 2.0, uv, srgb=True)[0, 0] == 1.0
+
+
+def test_grid_cells_number_the_grid_points_and_split_the_triangle_evenly():
+    from radiosity_addon.core.textures import grid_cell, grid_points
+
+    rng = np.random.default_rng(3)
+    u, v = rng.random(200_000), rng.random(200_000)
+    inside = u + v < 1
+    for k in (1, 2, 4, 7):
+        P = grid_points(k)
+        assert P.shape == (k * k, 3) and np.allclose(P.sum(axis=1), 1) and (P > 0).all()
+        assert (grid_cell(P[:, 1], P[:, 2], k) == np.arange(k * k)).all()
+        share = np.bincount(grid_cell(u[inside], v[inside], k), minlength=k * k) / inside.sum()
+        np.testing.assert_allclose(share, 1 / k ** 2, rtol=0.1)   # equal areas
+    # On the edges and just outside: the nearest sub-triangle, never -1.
+    assert (grid_cell(np.array([1.0, 0.0, 0.5, -0.1, 1.2]), np.array([0.0, 1.0, 0.5, 0.3, 0.3]), 4) >= 0).all()
+
+
+def test_elements_reflect_their_own_part_of_their_parent_s_texture():
+    """A face whose texture is dark on one side: its elements on that side reflect the
+    dark part (their reflectance), and the detail inside an element is over its own mean."""
+    from radiosity_addon.core.elements import subdivide
+    from radiosity_addon.core.geometry import PatchScene
+    from radiosity_addon.core.textures import ReflectanceGrid, grid_points, reflectance_at, texture_detail
+
+    V = np.array([[0, 0, 0], [4, 0, 0], [0, 4, 0.0]])
+    sc = PatchScene(V, [[0, 1, 2]], [[0.5, 0.5, 0.5]], [[0, 0, 0]])
+    k = 8
+    P = grid_points(k)
+    dark = P[:, 1] < 0.5                          # u < 1/2: x < 2
+    ratio = np.where(dark, 0.2, 1.0)[:, None] * np.ones(3)
+    ratio /= ratio.mean(axis=0)
+    sc.reflectance_grid = ReflectanceGrid(1, [0], ratio[None], k)
+    m = np.mean(np.where(dark, 0.2, 1.0))
+    np.testing.assert_allclose(reflectance_at(sc, [0, 0, 0], [0.1, 0.9, 0.9], [0.05, 0.05, 0.05])[:, 0],
+                               np.minimum(0.5 * np.array([0.2, 1.0, 1.0]) / m, 1.0), rtol=1e-3)
+    sc.reflectance[:] = 0.3                       # (no clipping at 1 below)
+    el = subdivide(sc, 0.5).scene
+    x = el.centroid[:, 0]
+    assert el.reflectance[x < 1.5, 0].max() < 0.5 * el.reflectance[x > 2.5, 0].min()
+    np.testing.assert_allclose(np.average(el.reflectance[:, 0], weights=el.area), 0.3, rtol=0.05)
+    # An element on the dark side reflects its texels: the detail over its own mean is 1.
+    e = int(np.flatnonzero(x < 1.0)[0])
+    np.testing.assert_allclose(texture_detail(el, [e], [1 / 3], [1 / 3]), 1.0, rtol=1e-3)

@@ -474,3 +474,60 @@ def test_dark_principled_room_passes_on_its_gloss_like_cycles(bpy_clean):
           f"bounced-light vertices ({bounced.sum()}) {ratio:.4f}")
     assert bounced.sum() > 300
     assert abs(ratio - 1) < 0.04 and err < 0.035, (ratio, err)
+
+
+# ---------------------------------------------------------------- texture detail up close
+def banded_wall_on_a_floor(bpy, dark=0.03, light=0.9):
+    """A white floor (10 x 10 quads over 2.4 m) and, standing on it off its grid lines,
+    a wall of one quad (2.4 x 1.2 m) whose texture is ``dark`` in its lower half and
+    ``light`` above (Extend: no wrap at the edges), under a sun 40 deg up that lights the
+    wall's textured face and the floor before it."""
+    floor = grid_mesh(bpy, "Floor", (-1.2, -1.2, 0), (2.4, 0, 0), (0, 2.4, 0), 10, diffuse(bpy, "F", (0.8, 0.8, 0.8)))
+    wall = grid_mesh(bpy, "Wall", (-1.2, 0.37, 0), (2.4, 0, 0), (0, 0, 1.2), 1)    # faces -y
+    h = 32
+    pix = np.ones((h, 8, 4))
+    pix[..., :3] = np.where((np.arange(h) + 0.5) / h < 0.5, dark, light)[:, None, None]
+    mat = textured_material(bpy, image(bpy, "Band", pix))
+    for nd in mat.node_tree.nodes:
+        if nd.type == "TEX_IMAGE":
+            nd.extension = "EXTEND"
+    wall.data.materials.append(mat)
+    me = wall.data
+    uv = me.uv_layers.new(name="UVMap")
+    lv = np.empty(len(me.loops), np.int64)
+    me.loops.foreach_get("vertex_index", lv)
+    co = np.empty(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3)[lv]
+    uv.uv.foreach_set("vector", np.stack([(co[:, 0] + 1.2) / 2.4, co[:, 2] / 1.2], 1).astype(np.float32).ravel())
+    sun = add_light(bpy, "SUN", (0, 0, 3), energy=3.0, angle=0.0)
+    sun.rotation_euler = (np.radians(50), 0.0, 0.0)           # travels +y and down
+    bpy.context.view_layer.update()
+    return floor, wall
+
+
+def test_a_big_textured_face_reflects_its_texels_not_its_mean_like_cycles(bpy_clean):
+    """One quad of wall, dark in its lower half and bright above, standing on a floor:
+    the floor before its foot sees the dark half up close.  Cycles reads the texels where
+    its rays land; the add-on took the face's mean albedo there (0.47), in the solve, the
+    wall's elements and the gather's near hits alike, and baked the floor before the wall
+    1.135 x Cycles (14 % per vertex, the floor 7.2 %).  Now each element reflects its own
+    part of the texture and a near hit the texel under it (core.textures.ReflectanceGrid)."""
+    bpy = bpy_clean
+    floor, wall = banded_wall_on_a_floor(bpy)
+    r1, r2 = cycles_pair(bpy, [floor, wall], 256)
+    x, _ = addon(bpy, [floor, wall])
+    nf = len(floor.data.vertices)
+    P = np.array([v.co for v in floor.data.vertices])
+    before = (P[:, 1] > 0.0) & (P[:, 1] < 0.37)                 # the floor row before the wall
+    r = 0.5 * (r1 + r2)
+    err_floor = corrected_error(x[:nf], r1[:nf], r2[:nf])
+    err_before = corrected_error(x[:nf][before], r1[:nf][before], r2[:nf][before])
+    ratio_before = x[:nf][before].mean() / r[:nf][before].mean()
+    wall_dev = np.abs(x[nf:] - r[nf:]).max() / r[nf:].mean()
+    print(f"\n[banded wall] floor {err_floor:.4f}, the row before the wall {err_before:.4f} "
+          f"(ratio {ratio_before:.4f}), wall's vertices at most {wall_dev:.4f} of its mean off")
+    assert before.sum() == 11
+    assert abs(ratio_before - 1) < 0.02 and err_before < 0.02, (ratio_before, err_before)
+    assert err_floor < 0.015, err_floor
+    assert wall_dev < 0.02, wall_dev

@@ -20,6 +20,7 @@ from ..core import principled as _principled
 from ..core.color import srgb_mean_linear
 from ..core.terms import evaluate, evaluate_scalar
 from ..core.textures import sample_image
+from ..core import textures as _textures
 from . import lights as _lights
 from . import materials as _materials
 from .visibility import Visibility
@@ -294,6 +295,7 @@ class _Sampler:
         self.warnings = warnings
         self._pixels = {}
         self._means = {}
+        self._sat = {}
 
     def pixels(self, image):
         """(pixels as stored, whether they are 8-bit sRGB), and the linear mean color."""
@@ -395,6 +397,81 @@ class _Sampler:
         return sample
 
 
+    def summed_area(self, image, alpha=False):
+        """The image's (linear) :func:`core.textures.summed_area` table, or None; the last
+        few kept (a 1024 x 1024 image's is 25 MB)."""
+        key = ("sat", alpha, (image.original or image).as_pointer())
+        sat = self._sat.get(key)
+        if sat is None:
+            if alpha:
+                a = self.alpha(image)
+                sat = None if a is None else _textures.summed_area(a)
+            else:
+                pix, _mean = self.pixels(image)
+                sat = None if pix is None else _textures.summed_area(pix[0], srgb=pix[1])
+            if len(self._sat) >= 4:
+                self._sat.pop(next(iter(self._sat)))
+            self._sat[key] = sat
+        return sat
+
+    def bind_cells(self, mesh: _MeshData, tri_sel, C):
+        """``sample(source)``: (K n, 3) the mean of each source over the K sub-triangles
+        ``C`` ((K, 3, 3) the barycentric weights of their corners, mesh corner order) of
+        every selected triangle (cell k of triangle i at row K i + k): an image's texels
+        over the cell's UV box (summed-area tables), a color attribute at its centroid."""
+        K = len(C)
+        n = len(tri_sel) * K
+        P = C.mean(axis=1)
+
+        def boxes(uvname):
+            uv = mesh.uv_corners(uvname)
+            if uv is None:
+                return None, None
+            uvc = np.einsum("pak,tkc->tpac", C, uv[tri_sel]).reshape(n, 3, 2)
+            return uvc.min(axis=1), uvc.max(axis=1)
+
+        def sample_alpha(src):
+            _, image, uvname, _interp, ext = src
+            sat = self.summed_area(image, alpha=True)
+            if sat is None:
+                return np.ones(n)
+            lo, hi = boxes(uvname)
+            if lo is None:
+                return np.full(n, float(self.alpha(image).mean()))
+            return _textures.box_mean(sat, lo, hi, ext)[:, 0]
+
+        def sample(src):
+            if src[0] == "PRINCIPLED":
+                _, which, exprs = src
+                vals = [evaluate_scalar(e, n, sample, sample_alpha) for e in exprs]
+                return np.repeat(_principled.factor_array(which, vals)[:, None], 3, axis=1)
+            if src[0] == "IMAGE":
+                _, image, uvname, _interp, ext = src
+                pix, mean = self.pixels(image)
+                if pix is None:
+                    return np.ones((n, 3))
+                lo, hi = boxes(uvname)
+                if lo is None:
+                    return np.broadcast_to(mean, (n, 3))
+                return _textures.box_mean(self.summed_area(image), lo, hi, ext)
+            col = mesh.attribute_colors(src[1], self.exclude, corners=True)
+            if col is None:
+                return np.ones((n, 3))
+            return np.einsum("pk,tkc->tpc", P, col[tri_sel]).reshape(-1, 3)
+        return sample
+
+
+#: Texture detail inside the faces (core.textures.ReflectanceGrid): each textured face's
+#: mean reflectance over each of its GRID_SPLIT**2 sub-triangles (the texels under it, not
+#: one texel: a point sample's brick or mortar would bias every near hit that lands in the
+#: cell), read where a gather ray lands beside its point.  4: 16 values a face.  Only faces
+#: longer than 1 / GRID_MIN_FRACTION of the scene's size (the diagonal of its bounds) take
+#: one: a small face's texture varies too little across it for its mean to mislead (Sponza:
+#: 22k of its 262k triangles, 3 s).
+GRID_SPLIT = 4
+GRID_MIN_FRACTION = 100.0
+
+
 def _is_editable(ob):
     """False for objects or meshes linked from a library (read-only here)."""
     data = ob.data
@@ -436,6 +513,7 @@ class _Exporter:
         self.parts = {k: [] for k in ("verts", "tris", "rho", "le", "mid", "rec", "rhod",
                                       "tri_obj", "poly", "loops", "cn")}
         self.alpha = []             # (global triangles, resolved alpha expression)
+        self.grid = []              # (global triangles, ReflectanceGrid ratios)
         self.n_verts = self.n_tris = 0
         self.faceless = []          # mesh objects without faces (only vertices or edges)
         self.ray_vis_off = []       # objects with Cycles' Shadow or Diffuse ray visibility off
@@ -534,9 +612,14 @@ class _Exporter:
             tri_v = tri_v[:, [0, 2, 1]]
             loops = loops[:, [0, 2, 1]]
         nt = md.n_tris
-        rho, rho_d, le, mid, textured = self._slot_colors(md, ob_eval, mirrored)
+        rho, rho_d, le, mid, textured, grid = self._slot_colors(md, ob_eval, mirrored)
         receives = mode == "INCLUDE"
         rho_d = _shown_colors(rho, rho_d, le, textured, st, self.light_only, receives, mirrored)
+        if receives and not (st is not None and st.override_reflectance):
+            if ob_eval.type == "MESH" and grid:           # (md stays in the mesh cache)
+                tv = wpos[tri_v]
+                size = np.linalg.norm(tv - np.roll(tv, 1, axis=1), axis=2).max(axis=1)
+                self.grid.extend((md, sel, info, mirrored, self.n_tris, size[sel]) for sel, info in grid)
         entry = self._entry(orig, parent, is_inst, mode, md)
         self.objects.append(entry)
         p = self.parts
@@ -567,6 +650,7 @@ class _Exporter:
         le = np.empty((nt, 3))
         mid = np.zeros(nt, np.int64)
         textured = []
+        grid = []
         if not slots:
             slot_of_tri = np.zeros(nt, np.int64)
             slots = [None]
@@ -589,9 +673,45 @@ class _Exporter:
                     shown, 3 * len(sel), self.sampler.bind(md, sel, corners=True)).reshape(-1, 3, 3)))
             le[sel] = evaluate(info.emission, len(sel), sample)
             mid[sel] = gid
+            if GRID_SPLIT > 1 and any(srcs for _, srcs in info.reflectance):
+                grid.append((sel, info))
             if info.alpha is not None:
                 self.alpha.append((sel + self.n_tris, self.sampler.resolve(info.alpha, md, sel, mirrored)))
-        return rho, rho_d, le, mid, textured
+        return rho, rho_d, le, mid, textured, grid
+
+    def _reflectance_grid(self, scene):
+        """The ReflectanceGrid of the textured faces larger than 1 / GRID_MIN_FRACTION of
+        the scene's size (None if there are none)."""
+        if not self.grid or GRID_SPLIT < 2:
+            return None
+        v = scene.vertices[scene.valid_vertices] if hasattr(scene, "valid_vertices") else scene.vertices
+        diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
+        tris, ratios = [], []
+        for md, sel, info, mirrored, start, size in self.grid:
+            big = sel[size > diag / GRID_MIN_FRACTION]
+            if len(big):
+                tris.append(big + start)
+                ratios.append(self._grid(info, md, big, mirrored))
+        if not tris:
+            return None
+        return _textures.ReflectanceGrid(self.n_tris, np.concatenate(tris), np.concatenate(ratios), GRID_SPLIT)
+
+    def _grid(self, info, md, sel, mirrored):
+        """(len(sel), K, 3) float32: each triangle's reflectance over the cells of its
+        grid (the PatchScene's corner order) over its mean over them (1 where that is 0)."""
+        C = _textures.grid_cell_corners(GRID_SPLIT)
+        if mirrored:                      # the PatchScene's corners 1 and 2 are the mesh's 2 and 1
+            C = C[:, :, [0, 2, 1]]
+        K = len(C)
+        out = np.empty((len(sel), K, 3), np.float32)
+        for a in range(0, len(sel), 32768):
+            part = sel[a:a + 32768]
+            g = np.asarray(evaluate(info.reflectance, K * len(part), self.sampler.bind_cells(md, part, C)),
+                           np.float64).reshape(len(part), K, 3)
+            np.clip(g, 0.0, 1.0, out=g)
+            mean = g.mean(axis=1, keepdims=True)
+            out[a:a + 32768] = np.where(mean > 1e-6, g / np.maximum(mean, 1e-6), 1.0)
+        return out
 
     def _entry(self, orig, parent, is_inst, mode, md):
         if is_inst:
@@ -653,6 +773,7 @@ class _Exporter:
                            two_sided=two_sided,
                            display_reflectance=_display_reflectance(p["rhod"]), alpha=alpha,
                            corner_normal=np.concatenate(p["cn"]))
+        scene.reflectance_grid = self._reflectance_grid(scene)
         scene.corner_weight = _loop_corner_weights(np.concatenate(p["tri_obj"]),
                                                    np.concatenate(p["loops"]), scene.valid)
         emap = ExportMap(objects=self.objects, tri_object=np.concatenate(p["tri_obj"]),

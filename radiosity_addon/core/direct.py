@@ -10,6 +10,7 @@ from .bins import bincount_rows
 from .color import LUMINANCE
 from .lights import AreaLight, EmitterLight, SkyLight
 from .sampling import R4_STARTS, frames_of, r4_windows, r_sequence
+from .textures import texture_detail
 
 __all__ = ["light_sources", "coarse_cause", "direct_irradiance", "patch_points", "points_per_patch", "corner_gather",
            "HitLight", "NearHits"]
@@ -1046,7 +1047,9 @@ class _Gather:
                                geometric=None if self.sn_ext is None else fq)
         ind = np.take(self.ind_ext, jq, axis=0)
         wq3 = np.stack([w0, bu, bv], axis=1).astype(np.float64)
-        return np.take(self.rho_ext, jq, axis=0) * Eq + np.einsum("qk,qkc->qc", wq3, ind.reshape(-1, 3, 3))
+        out = np.take(self.rho_ext, jq, axis=0) * Eq + np.einsum("qk,qkc->qc", wq3, ind.reshape(-1, 3, 3))
+        detail = texture_detail(scene, tq, uq, vq)        # the texel where it lands
+        return out if detail is None else out * detail
 
     def _near_values(self, k, prim, hu, hv, hq, jq):
         """(q,3) the reflected radiance at the near hits ``hq`` (table rows ``jq``): the
@@ -1107,6 +1110,9 @@ class _Gather:
         if self.meter is not None:
             self.meter.add(len(hq))
         rho = np.take(self.rho_near, jq, axis=0)
+        detail = texture_detail(scene, tq, uq, vq)        # the texel where it lands, not
+        if detail is not None:                            # the face's mean (Cycles reads it)
+            rho = np.minimum(rho * detail, 1.0)
         return rho / np.pi * Ed + rho * L2
 
     def _near_emitted(self, prim2, j2, d2, o2, nq, cos2):

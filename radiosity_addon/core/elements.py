@@ -152,7 +152,8 @@ def _element_scene(scene, V, el_tris, parent, el_bary):
         cn = np.einsum("ekj,ejc->ekc", el_bary, scene.corner_normal[parent])
         ln = np.linalg.norm(cn, axis=2, keepdims=True)
         cn = np.where(ln > 1e-12, cn / np.maximum(ln, 1e-12), scene.normal[parent][:, None, :])
-    el = PatchScene(V, el_tris, scene.reflectance[parent], scene.emission[parent],
+    rho, grid_mean = _element_reflectance(scene, parent, el_bary)
+    el = PatchScene(V, el_tris, rho, scene.emission[parent],
                     material_index=scene.material_index[parent], receives=scene.receives[parent],
                     lights=scene.lights, sky=scene.sky,
                     two_sided_emission=scene.two_sided_emission, two_sided=scene.two_sided,
@@ -161,7 +162,30 @@ def _element_scene(scene, V, el_tris, parent, el_bary):
     # The mesh the renderer shades: Cycles' corner points and its shadow rays' offset off
     # the smooth surface are the parents' (reconstruct._cycles_corners, _lift).
     el.parent_scene, el.parent, el.parent_bary = scene, parent, el_bary
+    el.grid_mean = grid_mean
     return el
+
+
+def _element_reflectance(scene, parent, el_bary):
+    """(E, 3) each element's reflectance: its parent's, times the mean of the parent's
+    texture detail (``reflectance_grid``) over the element, where the parent has one (a
+    big textured face split into elements: each reflects its own part of the texture, as
+    Cycles reads the texels there); and (E, 3) that mean (None without a grid)."""
+    rho = scene.reflectance[parent]
+    grid = getattr(scene, "reflectance_grid", None)
+    if grid is None or el_bary is None:
+        return rho, None
+    from .textures import grid_points
+
+    P = grid_points(2)                                    # 4 points spread over each element
+    e = np.flatnonzero(grid.row[parent] >= 0)
+    mean = np.ones((len(parent), 3))
+    for a in range(0, len(e), 65536):
+        ee = e[a:a + 65536]
+        pb = np.einsum("pk,ekj->epj", P, el_bary[ee]).reshape(-1, 3)
+        r = grid.ratio_at(np.repeat(parent[ee], len(P)), pb[:, 1], pb[:, 2])
+        mean[ee] = r.reshape(len(ee), len(P), 3).mean(axis=1)
+    return np.clip(rho * mean, 0.0, 1.0), mean
 
 
 def _alpha(scene, parent, el_bary):

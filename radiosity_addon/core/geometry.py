@@ -157,6 +157,9 @@ class PatchScene:
         #: for the triangle that stands for a face corner in Cycles' vertex bake, else 0;
         #: set by the Blender export); None: area-weighted (reconstruct._smooth_plan).
         self.corner_weight = None
+        #: optional core.textures.ReflectanceGrid: the textures' detail inside their faces
+        #: (set by the Blender export), read where a gather ray lands beside its point.
+        self.reflectance_grid = None
         self.emission = le
         self.material_index = _read_flags("material_index", material_index, T, np.int64, 0)
         self.receives = _read_flags("receives", receives, T, bool, True)
