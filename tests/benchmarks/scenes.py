@@ -742,7 +742,8 @@ def make_sponza(path, src=None, normal_maps=False):
         raise FileNotFoundError(
             f"{src}: the Crytek Sponza glTF is not here. Get Sponza.gltf, Sponza.bin and the "
             "textures from KhronosGroup/glTF-Sample-Models (2.0/Sponza/glTF) into that folder, "
-            "or set SPONZA_GLTF.")
+            "or set SPONZA_GLTF (without Sponza.bin: tools/rebuild_sponza.py builds it from "
+            "public pieces).")
     sc = new_scene("Sponza")
     import addon_utils
 
