@@ -91,3 +91,29 @@ def test_elements_reflect_their_own_part_of_their_parent_s_texture():
     # An element on the dark side reflects its texels: the detail over its own mean is 1.
     e = int(np.flatnonzero(x < 1.0)[0])
     np.testing.assert_allclose(texture_detail(el, [e], [1 / 3], [1 / 3]), 1.0, rtol=1e-3)
+
+
+def test_box_means_read_the_texels_under_a_region_not_one_texel():
+    """summed_area / box_mean: a UV box reads the mean of the texels it covers (at least
+    the nearest one); Repeat wraps, Extend clamps; 8-bit sRGB codes are made linear
+    before they are averaged (the mean light reflected)."""
+    from radiosity_addon.core.textures import box_mean, summed_area
+
+    rng = np.random.default_rng(5)
+    pix = rng.random((8, 16, 3))
+    sat = summed_area(pix)
+    lo = np.array([[0.0, 0.0], [0.25, 0.5], [-0.25, 0.9], [0.51, 0.26], [1.51, -0.74]])
+    hi = np.array([[1.0, 1.0], [0.5, 0.75], [0.25, 1.2], [0.52, 0.27], [1.52, -0.73]])
+    m = box_mean(sat, lo, hi)
+    np.testing.assert_allclose(m[0], pix.reshape(-1, 3).mean(axis=0))
+    np.testing.assert_allclose(m[1], pix[4:6, 4:8].reshape(-1, 3).mean(axis=0))
+    tiled = np.tile(pix, (3, 3, 1))                 # rows 7..9, columns -4..3, wrapped
+    np.testing.assert_allclose(m[2], tiled[8 + 7:8 + 10, 16 - 4:16 + 4].reshape(-1, 3).mean(axis=0))
+    np.testing.assert_allclose(m[3], pix[2, 8])     # inside one texel: that texel
+    np.testing.assert_allclose(m[4], pix[2, 8])     # the same, one tile over
+    ext = box_mean(sat, lo[2:3], hi[2:3], "EXTEND")
+    np.testing.assert_allclose(ext[0], pix[7:8, 0:4].reshape(-1, 3).mean(axis=0))   # clamped
+    codes = np.zeros((1, 2, 3))
+    codes[0, 1] = 1.0                                                        # black and white
+    lin = box_mean(summed_area(codes, srgb=True), np.array([[0.0, 0.0]]), np.array([[1.0, 1.0]]))
+    np.testing.assert_allclose(lin[0], 0.5)                                  # not sRGB 0.5 (0.21)

@@ -399,20 +399,19 @@ class _Sampler:
 
     def summed_area(self, image, alpha=False):
         """The image's (linear) :func:`core.textures.summed_area` table, or None; the last
-        few kept (a 1024 x 1024 image's is 25 MB)."""
+        few kept."""
         key = ("sat", alpha, (image.original or image).as_pointer())
-        sat = self._sat.get(key)
-        if sat is None:
+        if key not in self._sat:
             if alpha:
                 a = self.alpha(image)
-                sat = None if a is None else _textures.summed_area(a)
+                sat = None if a is None else _textures.summed_area(a, step=GRID_TEXEL_STEP)
             else:
                 pix, _mean = self.pixels(image)
-                sat = None if pix is None else _textures.summed_area(pix[0], srgb=pix[1])
+                sat = None if pix is None else _textures.summed_area(pix[0], srgb=pix[1], step=GRID_TEXEL_STEP)
             if len(self._sat) >= 4:
                 self._sat.pop(next(iter(self._sat)))
             self._sat[key] = sat
-        return sat
+        return self._sat[key]
 
     def bind_cells(self, mesh: _MeshData, tri_sel, C):
         """``sample(source)``: (K n, 3) the mean of each source over the K sub-triangles
@@ -427,8 +426,9 @@ class _Sampler:
             uv = mesh.uv_corners(uvname)
             if uv is None:
                 return None, None
-            uvc = np.einsum("pak,tkc->tpac", C, uv[tri_sel]).reshape(n, 3, 2)
-            return uvc.min(axis=1), uvc.max(axis=1)
+            uvc = np.matmul(C[None], uv[tri_sel][:, None]).reshape(n, 3, 2)     # (n, 3 corners, 2)
+            a, b, c = uvc[:, 0], uvc[:, 1], uvc[:, 2]
+            return np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
 
         def sample_alpha(src):
             _, image, uvname, _interp, ext = src
@@ -462,14 +462,17 @@ class _Sampler:
 
 
 #: Texture detail inside the faces (core.textures.ReflectanceGrid): each textured face's
-#: mean reflectance over each of its GRID_SPLIT**2 sub-triangles (the texels under it, not
-#: one texel: a point sample's brick or mortar would bias every near hit that lands in the
-#: cell), read where a gather ray lands beside its point.  4: 16 values a face.  Only faces
-#: longer than 1 / GRID_MIN_FRACTION of the scene's size (the diagonal of its bounds) take
-#: one: a small face's texture varies too little across it for its mean to mislead (Sponza:
-#: 22k of its 262k triangles, 3 s).
+#: mean reflectance over each of its GRID_SPLIT**2 sub-triangles (the texels under its UV
+#: box, from summed-area tables; one texel, a point sample's brick or mortar line, would
+#: bias every near hit that lands in the cell), read where a gather ray lands beside
+#: its point.  4: 16 values a face.  Only faces longer than 1 / GRID_MIN_FRACTION of the
+#: scene's size (the diagonal of its bounds) take one: a small face's texture varies too
+#: little across it for its mean to mislead (Sponza: 22k of its 262k triangles).
 GRID_SPLIT = 4
 GRID_MIN_FRACTION = 100.0
+#: ... over blocks of GRID_TEXEL_STEP x GRID_TEXEL_STEP texels (a big face's cells cover
+#: many; Sponza's 1024 x 1024 images: 256 x 256 tables, 1/16 of the work).
+GRID_TEXEL_STEP = 4
 
 
 def _is_editable(ob):

@@ -87,17 +87,24 @@ def grid_cell_corners(k: int) -> np.ndarray:
     return np.concatenate([1.0 - uv.sum(axis=2, keepdims=True), uv], axis=2)
 
 
-def summed_area(pix, srgb=False) -> np.ndarray:
+def summed_area(pix, srgb=False, step=1) -> np.ndarray:
     """(h + 1, w + 1, c) float64: the summed-area table of an image's (linear) values, row
-    and column 0 zero, for :func:`box_mean`."""
+    and column 0 zero, for :func:`box_mean`; ``step`` > 1: of the means of its step x step
+    blocks (an image of h / step x w / step texels: 1 / step**2 of the work, for regions
+    of many texels)."""
     if srgb:                              # 8-bit codes k / 255: one table lookup each
         codes = np.rint(np.clip(pix, 0.0, 1.0) * 255.0).astype(np.uint8)
         val = srgb_to_linear(np.arange(256) / 255.0)[codes]
     else:
         val = np.asarray(pix, np.float64)
+    while step >= 2 and val.shape[0] >= 4 and val.shape[1] >= 4:      # halved, step a power of 2
+        h, w = val.shape[0] // 2, val.shape[1] // 2
+        val = 0.5 * (val[0:2 * h:2] + val[1:2 * h:2])
+        val = 0.5 * (val[:, 0:2 * w:2] + val[:, 1:2 * w:2])
+        step //= 2
     h, w, c = val.shape
     sat = np.zeros((h + 1, w + 1, c))
-    np.cumsum(np.cumsum(val, axis=0), axis=1, out=sat[1:, 1:])
+    np.add.accumulate(np.add.accumulate(val, axis=0), axis=1, out=sat[1:, 1:])
     return sat
 
 
