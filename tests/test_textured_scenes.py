@@ -492,14 +492,7 @@ def banded_wall_on_a_floor(bpy, dark=0.03, light=0.9):
         if nd.type == "TEX_IMAGE":
             nd.extension = "EXTEND"
     wall.data.materials.append(mat)
-    me = wall.data
-    uv = me.uv_layers.new(name="UVMap")
-    lv = np.empty(len(me.loops), np.int64)
-    me.loops.foreach_get("vertex_index", lv)
-    co = np.empty(len(me.vertices) * 3, np.float32)
-    me.vertices.foreach_get("co", co)
-    co = co.reshape(-1, 3)[lv]
-    uv.uv.foreach_set("vector", np.stack([(co[:, 0] + 1.2) / 2.4, co[:, 2] / 1.2], 1).astype(np.float32).ravel())
+    planar_uv(wall, lo=np.array([-1.2, 0.0]), size=np.array([2.4, 1.2]), axes=(0, 2))    # v: height
     sun = add_light(bpy, "SUN", (0, 0, 3), energy=3.0, angle=0.0)
     sun.rotation_euler = (np.radians(50), 0.0, 0.0)           # travels +y and down
     bpy.context.view_layer.update()

@@ -369,10 +369,7 @@ class _Sampler:
 
         def sample(src):
             if src[0] == "PRINCIPLED":
-                # A Principled BSDF's share of its base color, from textured inputs.
-                _, which, exprs = src
-                vals = [evaluate_scalar(e, n, sample, sample_alpha) for e in exprs]
-                return np.repeat(_principled.factor_array(which, vals)[:, None], 3, axis=1)
+                return _principled_share(src, n, sample, sample_alpha)
             if src[0] == "IMAGE":
                 _, image, uvname, interp, ext = src
                 pix, mean = self.pixels(image)
@@ -442,9 +439,7 @@ class _Sampler:
 
         def sample(src):
             if src[0] == "PRINCIPLED":
-                _, which, exprs = src
-                vals = [evaluate_scalar(e, n, sample, sample_alpha) for e in exprs]
-                return np.repeat(_principled.factor_array(which, vals)[:, None], 3, axis=1)
+                return _principled_share(src, n, sample, sample_alpha)
             if src[0] == "IMAGE":
                 _, image, uvname, _interp, ext = src
                 pix, mean = self.pixels(image)
@@ -473,6 +468,14 @@ GRID_MIN_FRACTION = 100.0
 #: ... over blocks of GRID_TEXEL_STEP x GRID_TEXEL_STEP texels (a big face's cells cover
 #: many; Sponza's 1024 x 1024 images: 256 x 256 tables, 1/16 of the work).
 GRID_TEXEL_STEP = 4
+
+
+def _principled_share(src, n, sample, sample_alpha):
+    """(n, 3) a Principled BSDF's share of its base color (a PRINCIPLED source), from its
+    textured inputs read by ``sample`` / ``sample_alpha``."""
+    _, which, exprs = src
+    vals = [evaluate_scalar(e, n, sample, sample_alpha) for e in exprs]
+    return np.repeat(_principled.factor_array(which, vals)[:, None], 3, axis=1)
 
 
 def _is_editable(ob):
