@@ -524,3 +524,21 @@ def test_a_big_textured_face_reflects_its_texels_not_its_mean_like_cycles(bpy_cl
     assert abs(ratio_before - 1) < 0.02 and err_before < 0.02, (ratio_before, err_before)
     assert err_floor < 0.015, err_floor
     assert wall_dev < 0.02, wall_dev
+
+
+def test_a_big_textured_face_with_broken_uvs_bakes_finite_colors(bpy_clean):
+    """The banded wall with NaN, huge and infinite UVs at its corners (a broken import):
+    the bake stopped with "reflectance: contains NaN or inf (2 rows)"; now those
+    coordinates read as 0, the colors are finite and a warning names the mesh."""
+    bpy = bpy_clean
+    floor, wall = banded_wall_on_a_floor(bpy)
+    uv = wall.data.uv_layers["UVMap"].uv
+    buf = np.empty(len(uv) * 2, np.float32)
+    uv.foreach_get("vector", buf)
+    buf[0], buf[3], buf[4] = np.nan, 3e38, -np.inf
+    uv.foreach_set("vector", buf)
+    wall.data.update()
+    x, report = addon(bpy, [floor, wall])
+    assert np.isfinite(x).all() and (x >= 0).all()
+    assert x[:len(floor.data.vertices)].mean() > 0.1          # the floor is still lit
+    assert any("UV maps with NaN or infinite coordinates" in w and "Wall" in w for w in report.warnings)

@@ -80,6 +80,7 @@ class _MeshData:
         nv, nl = len(me.vertices), len(me.loops)
         self.n_verts, self.n_corners = nv, nl
         self._uv = {}
+        self.broken_uv = []       # UV maps with NaN or infinite coordinates (read as 0)
         self._colors = {}
         if nv == 0 or nl == 0:          # no faces (an empty mesh has no position attribute)
             self.positions = np.zeros((nv, 3))
@@ -150,6 +151,10 @@ class _MeshData:
                 buf = np.empty(self.n_corners * 2, np.float32)
                 layer.uv.foreach_get("vector", buf)
                 uv = buf.reshape(-1, 2).astype(np.float64)
+                bad = ~np.isfinite(uv)
+                if bad.any():             # (a broken import): some texel, never NaN colors
+                    uv[bad] = 0.0
+                    self.broken_uv.append(layer.name)
                 self._uv[name] = uv[self.loops]
         return self._uv[name]
 
@@ -424,6 +429,8 @@ class _Sampler:
             if uv is None:
                 return None, None
             uvc = np.matmul(C[None], uv[tri_sel][:, None]).reshape(n, 3, 2)     # (n, 3 corners, 2)
+            # NaN or huge UVs (broken meshes) read some texel, never garbage indices.
+            uvc = np.clip(np.nan_to_num(uvc, nan=0.0, posinf=0.0, neginf=0.0), -1e6, 1e6)
             a, b, c = uvc[:, 0], uvc[:, 1], uvc[:, 2]
             return np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
 
@@ -714,9 +721,12 @@ class _Exporter:
             part = sel[a:a + 32768]
             g = np.asarray(evaluate(info.reflectance, K * len(part), self.sampler.bind_cells(md, part, C)),
                            np.float64).reshape(len(part), K, 3)
-            np.clip(g, 0.0, 1.0, out=g)
+            ok = np.isfinite(g).all(axis=(1, 2))          # (a face with a NaN keeps its mean)
+            g = np.clip(np.nan_to_num(g), 0.0, 1.0)
             mean = g.mean(axis=1, keepdims=True)
-            out[a:a + 32768] = np.where(mean > 1e-6, g / np.maximum(mean, 1e-6), 1.0)
+            r = np.where(mean > 1e-6, g / np.maximum(mean, 1e-6), 1.0)
+            r[~ok] = 1.0
+            out[a:a + 32768] = r
         return out
 
     def _entry(self, orig, parent, is_inst, mode, md):
@@ -750,6 +760,10 @@ class _Exporter:
         if not self.objects:
             raise ValueError("no mesh objects to bake: the view layer has no visible, included "
                              "mesh geometry" + "".join(f" ({w})" for w in vis.warnings(MESHLIKE)))
+        broken = sorted({f"'{md.name}' ({', '.join(md.broken_uv)})" for md in self.cache.values() if md.broken_uv})
+        if broken:
+            warnings.append("UV maps with NaN or infinite coordinates, read as 0 there (fix or "
+                            "re-unwrap them): " + ", ".join(broken))
         _dedupe_shared_meshes(self.objects, warnings)
         if mats.not_understood:
             warnings.insert(0, "materials not understood, using their viewport color: "

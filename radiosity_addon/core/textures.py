@@ -36,7 +36,7 @@ def sample_image(pix, uv, interpolation="Linear", extension="REPEAT", srgb=False
 
 def _lookup(pix, uv, interpolation, extension):
     h, w = pix.shape[:2]
-    uv = np.asarray(uv, np.float64)
+    uv = np.clip(np.asarray(uv, np.float64), -1e6, 1e6)     # (huge UVs: no integer overflow)
     if interpolation == "Closest":
         x, ix = texel_index(np.floor(uv[:, 0] * w).astype(np.int64), w, extension)
         y, iy = texel_index(np.floor(uv[:, 1] * h).astype(np.int64), h, extension)
@@ -133,7 +133,7 @@ def box_mean(sat, lo, hi, extension="REPEAT") -> np.ndarray:
         def F(X, Y):
             return sat[Y, X]
     total = F(x1, y1) - F(x0, y1) - F(x1, y0) + F(x0, y0)
-    return total / ((x1 - x0) * (y1 - y0)).astype(np.float64)[:, None]
+    return total / np.maximum((x1 - x0) * (y1 - y0), 1).astype(np.float64)[:, None]
 
 
 def _cell_table(k):
