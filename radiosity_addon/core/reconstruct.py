@@ -322,6 +322,7 @@ class ShadingPoints:
         tick = tick or (lambda part: None)
         pts = _nudged_corners(scene, tris).reshape(-1, 3)
         nrm = shading_normals(scene, tris)
+        tick(0.05)
         if len(tris) == 0:
             self.corner = np.zeros(0, np.int64)
             self.count = np.zeros(0, np.int64)
@@ -331,8 +332,10 @@ class ShadingPoints:
             self.group = np.zeros(0, np.int64)
             return
         key0 = self._keys(scene, tris, nrm, angle_deg)
+        tick(0.05)
         fn = np.repeat(scene.normal[tris], 3, axis=0)
         key = self._by_plane(key0, fn, nrm, angle_deg)
+        tick(0.05)
         w = np.repeat(scene.area[tris], 3)
         corner, X = self._group(key, pts)
         tick(0.2)
@@ -340,8 +343,11 @@ class ShadingPoints:
             flat = ~self._bent_points(corner, fn, nrm)[corner]     # corners of one-plane points
             tick(0.2)
             own = self._blocked_corners(scene, tris, caster, pts, nrm, corner, X, flat)
+            tick(0.05)
             qc = _cycles_corners(scene, tris).reshape(-1, 3)
+            tick(0.05)
             cut = self._cut_off_corners(scene, tris, caster, qc, fn)
+            tick(0.05)
             own = np.union1d(own, cut)
             if len(cut):
                 pts = pts.copy()
@@ -349,6 +355,7 @@ class ShadingPoints:
             if len(own):
                 key = self._apart(key, own)
                 corner, X = self._group(key, pts)
+                tick(0.05)
             self._stay = np.zeros(len(pts), bool)
             self._stay[cut] = True
             pts, X = self._alone_at_cycles(corner, key0, key, pts, qc, X)
@@ -357,6 +364,7 @@ class ShadingPoints:
         tick(0.2)
         if caster is not None and self._bent.any():
             own = self._buried_corners(scene, tris, caster, pts, fn, corner)
+            tick(0.05)
             if len(own):
                 key = self._apart(key, own)
                 corner, X = self._group(key, pts)
@@ -367,7 +375,7 @@ class ShadingPoints:
         # points, their shading and face normals); the rest of their light is the point's.
         self.edge = np.zeros(0, np.int64)
         if caster is not None and sharp:
-            self.edge = self._shadow_edge_corners(scene, tris, caster, qc, nrm, corner, sharp)
+            self.edge = self._shadow_edge_corners(scene, tris, caster, qc, nrm, corner, sharp, tick)
             self.edge_X, self.edge_N, self.edge_Ng = qc[self.edge], nrm[self.edge], fn[self.edge]
         # The points one vertex and shading normal were split into by their faces' planes
         # share their gather rays (corner_gather's ``groups``); parted corners do not.
@@ -461,7 +469,7 @@ class ShadingPoints:
                 L[probe])
         return np.flatnonzero(blocked)
 
-    def _shadow_edge_corners(self, scene, tris, caster, qc, nrm, corner, sharp):
+    def _shadow_edge_corners(self, scene, tris, caster, qc, nrm, corner, sharp, tick=lambda part: None):
         """Corners that see a sharp light (``sharp``: the suns, as
         :func:`sharp_lights` lists them) otherwise than their point does: a shadow edge
         runs between the vertex and the corner's point in Cycles' bake (``qc``), a
@@ -477,21 +485,25 @@ class ShadingPoints:
         oc = qc + 2 * ep_c[:, None] * fn
         ep_p = scene.ray_epsilon(self.X, self.Ng, self.tri)
         op = self.X + ep_p[:, None] * self.Ng
+        tick(0.0)
         q = np.flatnonzero(~self._stay)          # (the others are at their points already)
         edge = np.zeros(len(qc), bool)
         from .direct import _terminator_share
 
         lift = _lift(scene, np.repeat(tris, 3)[q], qc[q])
+        tick(0.0)
         for where in sharp:
             o = oc[q]
             if lift is not None:
                 # From the smooth surface, as Cycles' shadow rays start (terminator_lift).
                 o = o + _terminator_share(nrm[q] @ where, fn[q] @ where)[:, None] * lift
             vc = self._sees(caster, o, nrm[q], where)
+            tick(0.0)
             pp = np.unique(corner[q])
             vp = np.zeros(len(self.X), bool)
             vp[pp] = self._sees(caster, op[pp], self.N[pp], where)
             edge[q] |= vc != vp[corner[q]]
+            tick(0.0)
         return np.flatnonzero(edge)
 
     @staticmethod
