@@ -398,7 +398,6 @@ class _Sampler:
             return col[tri_sel].reshape(n, 3)
         return sample
 
-
     def summed_area(self, image, alpha=False):
         """The image's (linear) :func:`core.textures.summed_area` table, or None; the last
         few kept."""
@@ -526,7 +525,9 @@ class _Exporter:
         self.parts = {k: [] for k in ("verts", "tris", "rho", "le", "mid", "rec", "rhod",
                                       "tri_obj", "poly", "loops", "cn")}
         self.alpha = []             # (global triangles, resolved alpha expression)
-        self.grid = []              # (global triangles, ReflectanceGrid ratios)
+        # textured slots for the ReflectanceGrid: (mesh data, triangles, material, mirrored,
+        # first global triangle, longest edges)
+        self.grid = []
         self.n_verts = self.n_tris = 0
         self.faceless = []          # mesh objects without faces (only vertices or edges)
         self.ray_vis_off = []       # objects with Cycles' Shadow or Diffuse ray visibility off
@@ -697,7 +698,7 @@ class _Exporter:
         the scene's size (None if there are none)."""
         if not self.grid or GRID_SPLIT < 2:
             return None
-        v = scene.vertices[scene.valid_vertices] if hasattr(scene, "valid_vertices") else scene.vertices
+        v = scene.vertices
         diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
         tris, ratios = [], []
         for md, sel, info, mirrored, start, size in self.grid:

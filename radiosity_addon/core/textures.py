@@ -66,17 +66,12 @@ def _lookup(pix, uv, interpolation, extension):
 def grid_points(k: int) -> np.ndarray:
     """(k*k, 3) barycentric weights of the centroids of the k*k sub-triangles a triangle
     splits into (each edge cut in k), in the order :func:`grid_cell` numbers them."""
-    i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
-    up = (i + j) <= k - 1
-    down = (i + j) <= k - 2
-    u = np.r_[(i[up] + 1 / 3), (i[down] + 2 / 3)] / k
-    v = np.r_[(j[up] + 1 / 3), (j[down] + 2 / 3)] / k
-    return np.stack([1.0 - u - v, u, v], axis=1)
+    return grid_cell_corners(k).mean(axis=1)
 
 
 def grid_cell_corners(k: int) -> np.ndarray:
-    """(k*k, 3, 3) the barycentric weights of each sub-triangle's three corners, in the
-    order of :func:`grid_points` (their mean is its centroid)."""
+    """(k*k, 3, 3) the barycentric weights of each sub-triangle's three corners: the k(k+1)/2
+    upright ones, then the k(k-1)/2 upside-down ones, as :func:`grid_cell` numbers them."""
     i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
     up = (i + j) <= k - 1
     down = (i + j) <= k - 2
@@ -162,19 +157,19 @@ def grid_cell(u, v, k: int) -> np.ndarray:
 
 
 class ReflectanceGrid:
-    """A texture's detail inside the faces it covers: per textured triangle, the
-    reflectance at the k*k sub-triangle centroids of :func:`grid_points` over the face's
-    own (its mean over them is 1).  The solve and the corner values take each face's mean
-    reflectance; a gather ray that lands right beside its point (a near hit) reads the
-    texture where it lands, as Cycles reads the texel there: a big textured face seen up
-    close (a wall's dark top row under its bright middle) reflects what is under the hit,
-    not the face's mean.  ``tris`` (G,) the triangles, ``ratio`` (G, k*k, 3)."""
+    """A texture's detail inside the faces it covers: per textured triangle, its mean
+    reflectance over each of its k*k sub-triangles (:func:`grid_cell_corners`) over the
+    face's own (their mean is 1).  The solve and the corner values take each face's (or
+    element's) mean reflectance; a gather ray that lands right beside its point (a near
+    hit) reads the part of the texture it lands on, as Cycles reads the texels there: a
+    big textured face seen up close (a wall dark at its foot) reflects what is under the
+    hit, not the face's mean.  ``tris`` (G,) the triangles, ``ratio`` (G, k*k, 3)."""
 
     def __init__(self, n_tris, tris, ratio, k):
         self.k = int(k)
         self.row = np.full(int(n_tris), -1, np.int64)
         self.row[np.asarray(tris, np.int64)] = np.arange(len(tris))
-        self.ratio = np.asarray(ratio, np.float16)           # (2 bytes a value: Sponza 25 MB)
+        self.ratio = np.asarray(ratio, np.float16)           # (2 bytes a value: Sponza 2 MB)
 
     def ratio_at(self, tri, u, v) -> np.ndarray:
         """(n, 3) the reflectance at the points over their face's (1 off the grid)."""
