@@ -595,3 +595,27 @@ def test_a_lone_corner_is_shaded_at_its_point_in_cycles_bake():
     d = lamp.position - qc[0]
     E = 400.0 / (4 * np.pi) * d[2] / np.linalg.norm(d) ** 3
     assert abs(L[0, 0, 0] / (0.5 * E / np.pi) - 1) < 0.01, (L[0, 0], 0.5 * E / np.pi)
+
+
+def test_a_light_only_bake_spends_its_gather_rays_on_dark_surfaces_too():
+    """A light-only bake shows every surface white: a dark floor's light is shown as much
+    as a white one's, and its noise must be no larger.  (The gather once weighed each
+    point's error by its reflectance: the dark half of this floor, rho 0.05 beside 0.7,
+    took the fewest rays and was 3.9-4.8x as noisy as the white half, seed to seed.)"""
+    sc = scenes.closed_box(n=10, rho=0.7, emission=0.0)
+    c = sc.vertices[sc.triangles].mean(axis=1)
+    rho = np.full((len(c), 3), 0.7)
+    rho[(c[:, 2] < 1e-6) & (c[:, 0] < 0.5)] = 0.05
+    room = PatchScene(sc.vertices, sc.triangles, rho, np.zeros((len(c), 3)),
+                      lights=[PointLight([0.5, 0.5, 0.8], [10.0, 10.0, 10.0], radius=0.05)],
+                      display_reflectance=np.ones((len(c), 3)))      # light-only
+    sol = solve(room, tolerance=0.01, seed=0)
+    V = [corners_to_vertices(room, corner_radiance(room, sol, samples=32, seed=s, final_gather=2,
+                                                    gather_samples=64)) for s in range(4)]
+    v = room.vertices
+    inner = (v[:, 2] < 1e-6) & (v[:, 1] > 0.05) & (v[:, 1] < 0.95)
+    dark = inner & (v[:, 0] > 0.05) & (v[:, 0] < 0.45)
+    white = inner & (v[:, 0] > 0.55) & (v[:, 0] < 0.95)
+    d2 = np.mean([(V[a] - V[b]) ** 2 / 2 for a, b in ((0, 1), (2, 3))], axis=0)
+    ratio = np.sqrt(d2[dark].mean() / d2[white].mean())
+    assert ratio < 1.6, ratio

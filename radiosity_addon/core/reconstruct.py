@@ -781,9 +781,27 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
     return E
 
 
+def ring_mean(edges, values, weights=None):
+    """(P,) the ``weights``-weighted mean of ``values`` (P,) over each point, its mesh
+    neighbours (``edges`` (E,2)) and theirs, each counted once per path of edges to it
+    (a smooth kernel)."""
+    P = len(values)
+    values = np.asarray(values, np.float64)
+    if len(edges) == 0:
+        return values
+    w = np.ones(P) if weights is None else np.asarray(weights, np.float64)
+    i, j = edges[:, 0], edges[:, 1]
+
+    def ring(x):
+        return x + np.bincount(i, x[j], P) + np.bincount(j, x[i], P)
+
+    num, den = ring(ring(w * values)), ring(ring(w))
+    return num / np.maximum(den, 1e-300)
+
+
 #: The last gather pass's error target (filtered_gather's ``pilot``): a point's standard
-#: error after the filter at most this times the mean light of the vertex colors
-#: (reflectance x irradiance, over the points), divided by its own reflectance -- the
+#: error after the filter at most this times the mean light of the vertex colors (shown
+#: reflectance x irradiance, over the points), divided by its own shown reflectance -- the
 #: error of its color, against the colors' mean, which is what per-vertex RMSE measures.
 _GATHER_TARGET = 0.005
 #: The same for the passes before the last (:meth:`_Shade._first_pass`), against the
@@ -1878,8 +1896,8 @@ class _Shade:
             if bounce < self.passes - 1:
                 # An earlier pass only feeds the next one's hits: fewer rays.  Its rays'
                 # spread tells the last pass how many each point needs.
-                gr, m2 = self._first_pass(refl, seed, kw, field_dir, field_ind)
-                pilot = self._pilot(gr, m2, field_dir)
+                gr, m2, rays = self._first_pass(refl, seed, kw, field_dir, field_ind)
+                pilot = self._pilot(gr, m2, field_dir, rays)
             else:
                 gr = filtered_gather(scene, self.caster, sp, refl, self.gather_samples, seed,
                                      written=self.written, pilot=pilot, **kw)
@@ -1924,16 +1942,25 @@ class _Shade:
                                        samples=int(c), seed=seed + int(c), moments=True,
                                        **_points_kw(kw, q))
             gr[q], m2[q] = g, m
-        return gr, m2
+        return gr, m2, n
 
     def _point_light(self, field_dir):
         """((P,), (P,3)): each point's reflectance (luminance) and direct irradiance (the
         mean of its corners'), what the gather passes weigh their errors by."""
         sp = self.sp
-        return (luminance(self.scene.reflectance[sp.tri]),
+        return (luminance(self._shown()),
                 group_mean(sp.corner, field_dir[self.tri_ok].reshape(-1, 3), len(sp)))
 
-    def _pilot(self, gr, m2, field_dir):
+    def _shown(self):
+        """(P,3) the reflectance each point's color shows of its light (the scene's display
+        reflectance, a face's corners' mean: 1 in a light-only bake), the weight of its
+        light's error in the colors.  (Weighed by the reflectance instead, the dark
+        textures of a light-only bake of a 262k-triangle level took the fewest rays and
+        were its noisiest vertices.)"""
+        rd = self.scene.display_reflectance[self.sp.tri]
+        return rd.mean(axis=1) if rd.ndim == 3 else rd
+
+    def _pilot(self, gr, m2, field_dir, rays=None):
         """(sigma, limit) per point for the last pass (filtered_gather's ``pilot``): the
         per-ray standard deviation of the luminance the rays read, and the error each point
         may have: _GATHER_TARGET x the mean color (reflectance x (direct + indirect
@@ -1945,10 +1972,20 @@ class _Shade:
         color error is its luminance error x sqrt(mean_c (rho_c E_c)^2) / lum(E), E its
         indirect light.  For grey surfaces that is rho; a red wall's luminance (0.2 of its
         red) hid three times its red channel's error, and it was the Cornell box's noisiest
-        object (4.6 % per vertex at 64 gather rays, the box 2.3 %)."""
-        sigma = np.sqrt(np.maximum(m2 - luminance(gr) ** 2, 0.0))
+        object (4.6 % per vertex at 64 gather rays, the box 2.3 %).
+
+        ``rays`` (P,): the rays each point took; the spread is pooled over each point and
+        two rings of its mesh neighbours (:func:`ring_mean`), weighed by them.  A point's
+        few rays often miss a small bright area its neighbours' rays find (a dark
+        gallery's view of a sunlit floor): on a 262k-triangle level, the points that took
+        the fewest rays in the last pass read there a spread up to ten times what their
+        16 pilot rays had, and carried a third of its noise."""
+        var = np.maximum(m2 - luminance(gr) ** 2, 0.0)
+        if rays is not None:
+            var = ring_mean(self.sp.edges, var, np.asarray(rays, np.float64))
+        sigma = np.sqrt(var)
         _, direct = self._point_light(field_dir)
-        rho3 = self.scene.reflectance[self.sp.tri]
+        rho3 = self._shown()
         level = float(np.mean(rho3 * (direct + gr)))
         lum = luminance(gr)
         with np.errstate(divide="ignore", invalid="ignore"):
