@@ -619,3 +619,40 @@ def test_a_light_only_bake_spends_its_gather_rays_on_dark_surfaces_too():
     d2 = np.mean([(V[a] - V[b]) ** 2 / 2 for a, b in ((0, 1), (2, 3))], axis=0)
     ratio = np.sqrt(d2[dark].mean() / d2[white].mean())
     assert ratio < 1.6, ratio
+
+
+def _box_on_a_floor_under_the_sky():
+    fv, ft = scenes.grid([-2, -2, 0], [4, 0, 0], [0, 4, 0], 16, 16)
+    v, t, _ = scenes.merge([(fv, ft)] + list(scenes._box_faces([-0.5, -0.5, 0], [0.5, 0.5, 1], 4, inward=False)))
+    T = len(t)
+    return PatchScene(v, t, np.full((T, 3), 0.5), np.zeros((T, 3)), sky=[1.0, 1.0, 1.0]), len(fv)
+
+
+def test_the_gather_s_rays_that_leave_the_scene_sample_the_sky_too(monkeypatch):
+    """A gather ray that leaves the scene is a cosine-weighted sample of the sky, as the
+    direct light's sky samples are; the sky's light takes both (reconstruct
+    _SKY_FROM_GATHER): per-vertex noise seed to seed 2.0 % -> 1.0 % here, the mean the same as
+    with 32 times the light samples."""
+    from radiosity_addon.core import reconstruct as R
+
+    sc, n_floor = _box_on_a_floor_under_the_sky()
+    sol = solve(sc, tolerance=0.01, seed=0)
+
+    def bake(seed, samples=32):
+        return corners_to_vertices(sc, corner_radiance(sc, sol, samples=samples, seed=seed,
+                                                       final_gather=2, gather_samples=64))
+
+    V = [bake(s) for s in range(4)]
+    d2 = np.mean([(V[a] - V[b]) ** 2 / 2 for a, b in ((0, 1), (2, 3))], axis=0)
+    noise = np.sqrt(d2.mean()) / np.mean(V)
+    assert noise < 0.013, noise
+    # Unbiased: the mean of the four seeds against the sky's light from 32x the samples.
+    monkeypatch.setattr(R, "_SKY_FROM_GATHER", False)
+    ref = np.mean([bake(s, samples=1024) for s in (10, 11)], axis=0)
+    floor = slice(0, n_floor)
+    for sel in (slice(None), floor):
+        assert abs(np.mean([x[sel].mean() for x in V]) / ref[sel].mean() - 1) < 0.005
+    # Per vertex (the box's foot, its shadowed sides): no bias above the seeds' noise
+    # (measured 0.72 %, the references' own gather noise included; noise 0.98 %).
+    err = np.sqrt(np.mean((np.mean(V, axis=0) - ref) ** 2)) / ref.mean()
+    assert err < noise, (err, noise)

@@ -577,7 +577,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
                   hit_light=None, moments=False, meter=None, tris=None, near=None, geometric=None,
                   reflected_bubble=None, bright=None, open_backs=None, emitted_below=False,
-                  groups=None, close_reach=None):
+                  groups=None, close_reach=None, escapes=False):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -617,11 +617,14 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     the same position and shading normal; each keeps the rays above its own plane.
     ``close_reach`` (M,), with ``emitters`` and without ``groups``: also return, last,
     per point the fraction of its rays that meet an emitter nearer than that.
+    ``escapes``: also return, last, per point the fraction of its rays that leave the
+    scene (above its face, through cut-outs' clear texels): cosine-weighted samples of
+    the sky, as the direct light's are.
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
     M = len(X)
-    out = [np.zeros((M, 3)), np.zeros((M, 3)), np.zeros(M), np.zeros(M), np.zeros(M)]
+    out = [np.zeros((M, 3)), np.zeros((M, 3)), np.zeros(M), np.zeros(M), np.zeros(M), np.zeros(M)]
     if M > 0 and (reflected is not None or emitters is not None):
         plan = None if groups is None or geometric is None else ray_groups(groups, N, geometric)
         if plan is None:
@@ -646,7 +649,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
             at = gi * slot_g.shape[1] + slot_of[1]
         S = g.S
         full = [np.zeros((len(g.X) * S, 3)), np.zeros((len(g.X) * S, 3)), np.zeros(len(g.X) * S),
-                np.zeros(len(g.X) * S), np.zeros(len(g.X) * S)]
+                np.zeros(len(g.X) * S), np.zeros(len(g.X) * S), np.zeros(len(g.X) * S)]
         for (a, b), parts in zip(g.chunks, caster.map(g.chunk, list(range(len(g.chunks))))):
             for o, p in zip(full, parts):
                 o[a * S:b * S] = p
@@ -654,9 +657,10 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
         close = getattr(g, "close", None)
     else:
         close = np.zeros(M)
-    E_emit, E_refl, back, m2, inv_t = out
+    E_emit, E_refl, back, m2, inv_t, esc = out
     return ((E_emit, E_refl) + ((back,) if back_fraction else ()) + ((m2, inv_t) if moments else ())
-            + ((close if close is not None else np.zeros(M),) if close_reach is not None else ()))
+            + ((close if close is not None else np.zeros(M),) if close_reach is not None else ())
+            + ((esc,) if escapes else ()))
 
 
 #: Ray groups (:func:`ray_groups`): at most this many points share one set of rays; they
@@ -882,12 +886,14 @@ class _Gather:
                         samples, axis=0)
         prim, hu, hv = self.caster.intersect_uv(org, d)
         prim_e = prim
+        miss = prim < 0
         mask = None                                       # (rays, S): rays above each slot's face
         if self.S > 1:                                    # (a batched matmul: 10x an einsum)
             mask = np.matmul(d.reshape(m, samples, 3), self.G[a:b].transpose(0, 2, 1)).reshape(-1, self.S) > 0
         elif self.G is not None:                          # rays below the face: nothing
-            prim = np.where(np.matmul(d.reshape(m, samples, 3), self.G[a:b][:, :, None]).ravel() > 0,
-                            prim, -1)
+            above = np.matmul(d.reshape(m, samples, 3), self.G[a:b][:, :, None]).ravel() > 0
+            prim = np.where(above, prim, -1)
+            miss &= above
         # Embree's numbering + 1: row 0 is a miss, with normal 0 (so it is no front hit).
         j = prim.astype(np.int64)
         j += 1
@@ -926,11 +932,14 @@ class _Gather:
             hit_back &= ~np.take(self.open_ext, j, mode="clip")
         if mask is not None:
             n_back = (hit_back[:, None] & mask).reshape(m, samples, S).sum(axis=1).ravel() / samples
+            n_esc = (miss[:, None] & mask).reshape(m, samples, S).sum(axis=1).ravel() / samples
         else:
             n_back = hit_back.reshape(m, samples).sum(axis=1) / samples
+            n_esc = miss.reshape(m, samples).sum(axis=1) / samples
         if self.meter is not None:
             self.meter.add(len(d))
-        return out_e * (np.pi / samples), out_r * (np.pi / samples), n_back, out_m2, out_inv_t
+        return (out_e * (np.pi / samples), out_r * (np.pi / samples), n_back, out_m2, out_inv_t,
+                n_esc)
 
     def _mean_inverse_distance(self, prim, j, nh, org, cos_y_all, m):
         """(m,) the mean 1 / hit distance of the hits (fronts and backs), from the hit

@@ -702,7 +702,7 @@ def _group_rays(group, rays):
 
 
 def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, written=None,
-                    pilot=None, **kw):
+                    pilot=None, escapes=None, **kw):
     """(P,3) the final gather's irradiance at the shading points ``sp``.
 
     The noise of a point's value is that of all the rays that went into it, its own and
@@ -728,6 +728,9 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
     more of its aim than brings its error under that: the dark galleries of a sunlit
     level need few rays.  (Decided on another pass's rays, the counts do not bias this
     one.)
+    ``escapes`` (dict): receives "fraction" (P,), the share of each point's rays that
+    left the scene (samples of the sky, see :meth:`_Shade._sky_from_gather`), and "rays"
+    (P,), how many it cast (the noise rule's new estimates not counted).
     ``kw``: :func:`corner_gather`'s options (valid corners, back sides, ...).
     """
     from .direct import corner_gather
@@ -736,8 +739,8 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
     G = max(int(gather_samples), 1)
     n0 = max(16, G // 4) if G >= 64 else G
     r0 = meter.rays if meter is not None else 0
-    _, E, m2, inv_t = corner_gather(scene, caster, sp.X, sp.N, refl, None, samples=n0, seed=seed,
-                                    moments=True, meter=meter, **kw)
+    _, E, m2, inv_t, esc = corner_gather(scene, caster, sp.X, sp.N, refl, None, samples=n0, seed=seed,
+                                         moments=True, meter=meter, escapes=True, **kw)
     R = 1.0 / np.maximum(inv_t, 1e-30)
     aim = G * np.minimum(sp.count, _CORNERS_MAX)
     near = sp.near(R * _SHARE_RADIUS)                         # (edges) within reach
@@ -761,17 +764,21 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
     n = np.full(P, n0, np.int64)
     acc = E * n0
     acc2 = m2 * n0
+    acc_esc = esc * n0
     for k in range(1, _MAX_LEVEL + 1):
         q = np.flatnonzero(level == k)
         if len(q) == 0:
             continue
         extra = n0 * (2 ** k - 1)
-        _, Ek, m2k, _ = corner_gather(scene, caster, sp.X[q], sp.N[q], refl, None, samples=extra,
-                                      seed=seed + seeds.GATHER_LEVEL * k, moments=True, meter=meter,
-                                      **_points_kw(kw, q))
+        _, Ek, m2k, _, esck = corner_gather(scene, caster, sp.X[q], sp.N[q], refl, None, samples=extra,
+                                            seed=seed + seeds.GATHER_LEVEL * k, moments=True, meter=meter,
+                                            escapes=True, **_points_kw(kw, q))
         acc[q] += Ek * extra
         acc2[q] += m2k * extra
+        acc_esc[q] += esck * extra
         n[q] += extra
+    if escapes is not None:
+        escapes.update(fraction=acc_esc / n, rays=n.copy())
     E = acc / n[:, None]
     se = np.sqrt(np.maximum(acc2 / n - luminance(E) ** 2, 0.0) / n)   # of each point's value
     E, se = _noisiest_again(scene, caster, sp, refl, E, se, n, share, seed, meter, kw, written,
@@ -798,6 +805,10 @@ def ring_mean(edges, values, weights=None):
     num, den = ring(ring(w * values)), ring(ring(w))
     return num / np.maximum(den, 1e-300)
 
+
+#: The sky's light from its light samples and the last gather pass's rays together
+#: (:meth:`_Shade._sky_from_gather`).
+_SKY_FROM_GATHER = True
 
 #: The last gather pass's error target (filtered_gather's ``pilot``): a point's standard
 #: error after the filter at most this times the mean light of the vertex colors (shown
@@ -1388,7 +1399,6 @@ class _Shade:
         if self.hot is not None:
             f, k = np.divmod(self.hot[0], 3)
             E_dir[tri_ok[f], k] = self.hot[1]
-        E_dir = smooth_corner_values(scene, E_dir, self.angle_deg)
         if self.passes and back is None:
             back = self.back_fractions()
         valid = self.readable_corners(back)
@@ -1397,6 +1407,8 @@ class _Shade:
         bubble = self.face_centres(field_dir, valid) if self.passes else None
         E_ind = self.final_gather(field_dir, E_ind, valid, front_flags, *backs, bubble=bubble,
                                   close=close)
+        self._sky_from_gather(E_dir)
+        E_dir = smooth_corner_values(scene, E_dir, self.angle_deg)
         if valid is not None:
             # Corners buried inside a closed object that no light reaches (the floor under
             # a block) get none, as in Cycles, whose rays from there all meet the object's
@@ -1408,6 +1420,26 @@ class _Shade:
         if stats is not None:
             stats.update(phases=self.meter.phases, points=len(sp), rays=self.meter.rays)
         return E_dir, E_ind
+
+    def _sky_from_gather(self, E_dir):
+        """The sky's light in ``E_dir`` (T,3,3) from its light samples and the last gather
+        pass's rays together.  Both are cosine-weighted directions above the point's face
+        (through the cut-outs' clear texels), and a gather ray that leaves the scene is a
+        sample of the sky's light as much as a light sample that does; the gather casts 1
+        to 16 times as many.  Each point's sky light becomes the mean over all of them,
+        the same correction on each of its corners (those shaded at points of their own
+        too: it is 0 on average).  (In a 262k-triangle level lit by a sun and the sky, the
+        direct light's noise per vertex was as large as the gather's.)"""
+        esc = getattr(self, "_escapes", None)
+        if self.sky_e is None or not esc:
+            return
+        sky = [s for s in self.lights.sources if isinstance(s, SkyLight)]
+        L = np.sum([np.asarray(s.radiance, np.float64) for s in sky], axis=0)
+        ng = esc["rays"].astype(np.float64)
+        w = ng / (ng + self.sky_n)
+        delta = w[:, None] * (np.pi * L * esc["fraction"][:, None] - self.sky_e)
+        tri_ok = self.tri_ok
+        E_dir[tri_ok] = np.maximum(E_dir[tri_ok] + self.sp.to_corners(delta), 0.0)
 
     def _edge_direct(self, E_dir):
         """The direct light of the corners on a sharp shadow's edge (ShadingPoints.edge)
@@ -1453,12 +1485,25 @@ class _Shade:
         plan = None if sp.Ng is None else ray_groups(sp.group, sp.N, sp.Ng)
         lift = self._stay_lift()
         sources = self.lights.sources
+        sky = [s for s in sources if isinstance(s, SkyLight)]
+        # The sky's part apart when the gather's rays will sample it too (_sky_from_gather).
+        self.sky_e = None
+        self.sky_n = self.samples * np.minimum(sp.count, _CORNERS_MAX)
+        apart = bool(sky) and _SKY_FROM_GATHER and self.passes > 0
         if plan is None:
-            e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, sources,
+            e = direct_irradiance(self.scene, self.caster, sp.X, sp.N,
+                                  [s for s in sources if not (apart and isinstance(s, SkyLight))],
                                   samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
                                   seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
                                   tris=sp.tri, offset=sp.Ng, neighbours=sp.corner.reshape(-1, 3),
                                   lift=lift, sky_face=sp.Ng)
+            if apart:
+                self.sky_e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, sky,
+                                               samples=self.sky_n, seed=self.seed + seeds.SHADE_DIRECT_SKY,
+                                               meter=meter, adaptive=True, tris=sp.tri, offset=sp.Ng,
+                                               neighbours=sp.corner.reshape(-1, 3), lift=lift,
+                                               sky_face=sp.Ng)
+                e = e + self.sky_e
         else:
             # The points of one vertex and shading normal that the face planes split (the
             # gather's ray groups) see the same light of the lamps, sun and glowing faces
@@ -1469,7 +1514,6 @@ class _Shade:
             rep, (gi, _), _, off = plan
             n = np.minimum(np.bincount(gi, weights=sp.count).astype(np.int64), _CORNERS_MAX)
             rest = [s for s in sources if not isinstance(s, SkyLight)]
-            sky = [s for s in sources if isinstance(s, SkyLight)]
             e = np.zeros((len(sp), 3))
             if rest:
                 e += direct_irradiance(self.scene, self.caster, sp.X[rep], sp.N[rep], rest,
@@ -1478,11 +1522,13 @@ class _Shade:
                                        neighbours=gi[sp.corner].reshape(-1, 3),
                                        lift=None if lift is None else lift[rep])[gi]
             if sky:
-                e += direct_irradiance(self.scene, self.caster, sp.X, sp.N, sky,
-                                       samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
-                                       seed=self.seed + seeds.SHADE_DIRECT_SKY, meter=meter,
-                                       adaptive=True, tris=sp.tri, offset=sp.Ng, sky_face=sp.Ng,
-                                       neighbours=sp.corner.reshape(-1, 3))
+                e_sky = direct_irradiance(self.scene, self.caster, sp.X, sp.N, sky,
+                                          samples=self.sky_n, seed=self.seed + seeds.SHADE_DIRECT_SKY,
+                                          meter=meter, adaptive=True, tris=sp.tri, offset=sp.Ng,
+                                          sky_face=sp.Ng, neighbours=sp.corner.reshape(-1, 3))
+                e += e_sky
+                if apart:
+                    self.sky_e = e_sky
         back = close = None
         if em is not None:
             # The other half of the MIS pair: mis_rays cosine rays, as many per point as
@@ -1899,8 +1945,9 @@ class _Shade:
                 gr, m2, rays = self._first_pass(refl, seed, kw, field_dir, field_ind)
                 pilot = self._pilot(gr, m2, field_dir, rays)
             else:
+                self._escapes = {}
                 gr = filtered_gather(scene, self.caster, sp, refl, self.gather_samples, seed,
-                                     written=self.written, pilot=pilot, **kw)
+                                     written=self.written, pilot=pilot, escapes=self._escapes, **kw)
             if bright:
                 gr = gr + bright.irradiance(shot[0], shot[1], bubble=shot[2])
             field_ind = field_ind.copy()
