@@ -806,7 +806,7 @@ def ring_mean(edges, values, weights=None):
     return num / np.maximum(den, 1e-300)
 
 
-#: The sky's light from its light samples and the last gather pass's rays together
+#: The sky's light from its light samples and the gather passes' rays together
 #: (:meth:`_Shade._sky_from_gather`).
 _SKY_FROM_GATHER = True
 
@@ -1423,7 +1423,7 @@ class _Shade:
 
     def _sky_from_gather(self, E_dir):
         """The sky's light in ``E_dir`` (T,3,3) from its light samples and the last gather
-        pass's rays together.  Both are cosine-weighted directions above the point's face
+        passes' rays together.  Both are cosine-weighted directions above the point's face
         (through the cut-outs' clear texels), and a gather ray that leaves the scene is a
         sample of the sky's light as much as a light sample that does; the gather casts 1
         to 16 times as many.  Each point's sky light becomes the mean over all of them,
@@ -1436,8 +1436,12 @@ class _Shade:
         sky = [s for s in self.lights.sources if isinstance(s, SkyLight)]
         L = np.sum([np.asarray(s.radiance, np.float64) for s in sky], axis=0)
         ng = esc["rays"].astype(np.float64)
+        out = esc["fraction"] * ng
+        first = getattr(self, "_escapes_first", None)
+        if first is not None:                 # the passes before the last: the same points
+            out, ng = out + first[0], ng + first[1]
         w = ng / (ng + self.sky_n)
-        delta = w[:, None] * (np.pi * L * esc["fraction"][:, None] - self.sky_e)
+        delta = w[:, None] * (np.pi * L * (out / np.maximum(ng, 1))[:, None] - self.sky_e)
         tri_ok = self.tri_ok
         E_dir[tri_ok] = np.maximum(E_dir[tri_ok] + self.sp.to_corners(delta), 0.0)
 
@@ -1983,12 +1987,17 @@ class _Shade:
         m2 = np.zeros(len(sp))
         if self.meter is not None:
             self.meter.expect(_group_rays(kw.get("groups"), n))
+        escaped = np.zeros(len(sp))
         for c in np.unique(n):
             q = np.flatnonzero(n == c)
-            _, g, m, _ = corner_gather(self.scene, self.caster, sp.X[q], sp.N[q], refl, None,
-                                       samples=int(c), seed=seed + int(c), moments=True,
-                                       **_points_kw(kw, q))
+            _, g, m, _, esc = corner_gather(self.scene, self.caster, sp.X[q], sp.N[q], refl, None,
+                                            samples=int(c), seed=seed + int(c), moments=True,
+                                            escapes=True, **_points_kw(kw, q))
             gr[q], m2[q] = g, m
+            escaped[q] += esc * c
+        # (Its rays that leave the scene sample the sky too: _sky_from_gather.)
+        prev = getattr(self, "_escapes_first", None)
+        self._escapes_first = (escaped, n) if prev is None else (prev[0] + escaped, prev[1] + n)
         return gr, m2, n
 
     def _point_light(self, field_dir):
