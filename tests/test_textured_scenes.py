@@ -126,7 +126,11 @@ def test_light_only_matches_cycles_diffuse_bake_without_color(bpy_clean):
 
 
 def test_full_is_albedo_times_light_only_per_corner(bpy_clean):
-    """On diffuse surfaces Full = albedo (the texture at each corner) x Light Only."""
+    """On diffuse surfaces Full = albedo (the texture at each corner) x Light Only -- within
+    the gather's noise: a light-only bake spends its gather rays by the light it shows (every
+    surface white), a full one by the colors (dark textures need fewer), so the two draw
+    different rays (before, they were the same bake to 1e-4; now 2.3 % apart at the most,
+    the means 0.1 %)."""
     bpy = bpy_clean
     floor, wall = textured_room(bpy, n=6)
     kw = dict(domain="CORNER", rays_per_patch=64, gather_samples=64, direct_samples=16)
@@ -139,7 +143,8 @@ def test_full_is_albedo_times_light_only_per_corner(bpy_clean):
     rho = np.zeros((o.corners, 3))
     rho[emap.tri_loops[s].ravel()] = ps.display_reflectance[s].reshape(-1, 3)
     assert np.ptp(rho[:, 0]) > 0.5                                     # textured
-    np.testing.assert_allclose(full, rho * light, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(full, rho * light, rtol=0.06, atol=1e-3)
+    assert abs(full.mean() / (rho * light).mean() - 1) < 0.01
 
 
 def test_light_only_preview_multiplies_base_color_by_the_bake(bpy_clean):
