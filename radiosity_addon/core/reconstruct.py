@@ -1407,8 +1407,12 @@ class _Shade:
         bubble = self.face_centres(field_dir, valid) if self.passes else None
         E_ind = self.final_gather(field_dir, E_ind, valid, front_flags, *backs, bubble=bubble,
                                   close=close)
+        # (A million triangles' smoothing takes seconds: progress lines and Esc between.)
+        self.meter.ping()
         self._sky_from_gather(E_dir)
+        self.meter.ping()
         E_dir = smooth_corner_values(scene, E_dir, self.angle_deg)
+        self.meter.ping()
         if valid is not None:
             # Corners buried inside a closed object that no light reaches (the floor under
             # a block) get none, as in Cycles, whose rays from there all meet the object's
@@ -1956,6 +1960,7 @@ class _Shade:
                 gr = gr + bright.irradiance(shot[0], shot[1], bubble=shot[2])
             field_ind = field_ind.copy()
             field_ind[tri_ok] = sp.to_corners(gr)
+            meter.ping()
             ind = smooth_corner_values(scene, field_ind, self.angle_deg)
         return ind
 
