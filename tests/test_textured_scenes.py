@@ -129,8 +129,8 @@ def test_full_is_albedo_times_light_only_per_corner(bpy_clean):
     """On diffuse surfaces Full = albedo (the texture at each corner) x Light Only -- within
     the gather's noise: a light-only bake spends its gather rays by the light it shows (every
     surface white), a full one by the colors (dark textures need fewer), so the two draw
-    different rays (before, they were the same bake to 1e-4; now 2.3 % apart at the most,
-    the means 0.1 %)."""
+    different rays (before, they were the same bake to 1e-4; now 0.8 % apart at the most,
+    the means 0.003 %)."""
     bpy = bpy_clean
     floor, wall = textured_room(bpy, n=6)
     kw = dict(domain="CORNER", rays_per_patch=64, gather_samples=64, direct_samples=16)

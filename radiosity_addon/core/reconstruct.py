@@ -788,24 +788,6 @@ def filtered_gather(scene, caster, sp, refl, gather_samples, seed, meter=None, w
     return E
 
 
-def ring_mean(edges, values, weights=None):
-    """(P,) the ``weights``-weighted mean of ``values`` (P,) over each point, its mesh
-    neighbours (``edges`` (E,2)) and theirs, each counted once per path of edges to it
-    (a smooth kernel)."""
-    P = len(values)
-    values = np.asarray(values, np.float64)
-    if len(edges) == 0:
-        return values
-    w = np.ones(P) if weights is None else np.asarray(weights, np.float64)
-    i, j = edges[:, 0], edges[:, 1]
-
-    def ring(x):
-        return x + np.bincount(i, x[j], P) + np.bincount(j, x[i], P)
-
-    num, den = ring(ring(w * values)), ring(ring(w))
-    return num / np.maximum(den, 1e-300)
-
-
 #: The sky's light from its light samples and the gather passes' rays together
 #: (:meth:`_Shade._sky_from_gather`).
 _SKY_FROM_GATHER = True
@@ -1950,8 +1932,8 @@ class _Shade:
             if bounce < self.passes - 1:
                 # An earlier pass only feeds the next one's hits: fewer rays.  Its rays'
                 # spread tells the last pass how many each point needs.
-                gr, m2, rays = self._first_pass(refl, seed, kw, field_dir, field_ind)
-                pilot = self._pilot(gr, m2, field_dir, rays)
+                gr, m2 = self._first_pass(refl, seed, kw, field_dir, field_ind)
+                pilot = self._pilot(gr, m2, field_dir)
             else:
                 self._escapes = {}
                 gr = filtered_gather(scene, self.caster, sp, refl, self.gather_samples, seed,
@@ -2003,7 +1985,7 @@ class _Shade:
         # (Its rays that leave the scene sample the sky too: _sky_from_gather.)
         prev = getattr(self, "_escapes_first", None)
         self._escapes_first = (escaped, n) if prev is None else (prev[0] + escaped, prev[1] + n)
-        return gr, m2, n
+        return gr, m2
 
     def _point_light(self, field_dir):
         """((P,), (P,3)): each point's reflectance (luminance) and direct irradiance (the
@@ -2021,7 +2003,7 @@ class _Shade:
         rd = self.scene.display_reflectance[self.sp.tri]
         return rd.mean(axis=1) if rd.ndim == 3 else rd
 
-    def _pilot(self, gr, m2, field_dir, rays=None):
+    def _pilot(self, gr, m2, field_dir):
         """(sigma, limit) per point for the last pass (filtered_gather's ``pilot``): the
         per-ray standard deviation of the luminance the rays read, and the error each point
         may have: _GATHER_TARGET x the mean color (reflectance x (direct + indirect
@@ -2035,16 +2017,10 @@ class _Shade:
         red) hid three times its red channel's error, and it was the Cornell box's noisiest
         object (4.6 % per vertex at 64 gather rays, the box 2.3 %).
 
-        ``rays`` (P,): the rays each point took; the spread is pooled over each point and
-        two rings of its mesh neighbours (:func:`ring_mean`), weighed by them.  A point's
-        few rays often miss a small bright area its neighbours' rays find (a dark
-        gallery's view of a sunlit floor): on a 262k-triangle level, the points that took
-        the fewest rays in the last pass read there a spread up to ten times what their
-        16 pilot rays had, and carried a third of its noise."""
-        var = np.maximum(m2 - luminance(gr) ** 2, 0.0)
-        if rays is not None:
-            var = ring_mean(self.sp.edges, var, np.asarray(rays, np.float64))
-        sigma = np.sqrt(var)
+        (The spread pooled over two rings of mesh neighbours -- a point's 16 pilot rays
+        often miss the small bright area its neighbours' rays find -- cast 35 % more rays
+        on a 262k-triangle level for 0.1 % of its error against Cycles: not kept.)"""
+        sigma = np.sqrt(np.maximum(m2 - luminance(gr) ** 2, 0.0))
         _, direct = self._point_light(field_dir)
         rho3 = self._shown()
         level = float(np.mean(rho3 * (direct + gr)))
