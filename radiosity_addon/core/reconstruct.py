@@ -1408,7 +1408,7 @@ class _Shade:
         return E_dir, E_ind
 
     def _sky_from_gather(self, E_dir):
-        """The sky's light in ``E_dir`` (T,3,3) from its light samples and the last gather
+        """The sky's light in ``E_dir`` (T,3,3) from its light samples and the gather
         passes' rays together.  Both are cosine-weighted directions above the point's face
         (through the cut-outs' clear texels), and a gather ray that leaves the scene is a
         sample of the sky's light as much as a light sample that does; the gather casts 1
