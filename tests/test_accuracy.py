@@ -485,6 +485,9 @@ def test_world_over_open_plane_with_occluder_matches_cycles(bpy_clean):
     receivers = [plane] + cube[1:]            # the box's bottom sits on the floor: black in both
     err, ratio, x, r = compare(bpy, receivers, samples=512)
     assert err < 0.03, f"relative RMSE {err:.4f}, add-on/Cycles {ratio:.4f}"
+    # The sky's light from its light samples and the gather's escaping rays together:
+    # 0.58 % (1.33 % with the light samples alone, Cycles' own noise included in both).
+    assert err < 0.009, f"relative RMSE {err:.4f}"
     # The box's sides see the floor right at their foot: the gather must read the floor's
     # own corner values there, not vertex averages darkened by the floor under the box.
     n = len(plane.data.vertices)
