@@ -428,8 +428,9 @@ class _Sampler:
             if uv is None:
                 return None, None
             uvc = np.matmul(C[None], uv[tri_sel][:, None]).reshape(n, 3, 2)     # (n, 3 corners, 2)
-            # NaN or huge UVs (broken meshes) read some texel, never garbage indices.
-            uvc = np.clip(np.nan_to_num(uvc, nan=0.0, posinf=0.0, neginf=0.0), -1e6, 1e6)
+            # Huge UVs (broken meshes; NaN and inf are 0 already, _MeshData.uv_corners)
+            # read some texel, never garbage indices.
+            uvc = np.clip(uvc, -1e6, 1e6)
             a, b, c = uvc[:, 0], uvc[:, 1], uvc[:, 2]
             return np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
 

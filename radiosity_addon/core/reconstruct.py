@@ -1342,6 +1342,9 @@ class _Shade:
         if written is not None:
             w = np.asarray(written, bool)[tri_ok].ravel()
             self.written = np.bincount(self.sp.corner, weights=w, minlength=len(self.sp)) > 0
+        # The sky's light apart (direct_light) and the gather's rays that left the scene,
+        # the last pass's and the earlier passes' (_sky_from_gather).
+        self.sky_e = self.sky_n = self._escapes = self._escapes_first = None
         self.open_backs = self._lit_backs(scene, sol)
         self.meter.plan.update(self._plan())
 
@@ -1416,14 +1419,14 @@ class _Shade:
         the same correction on each of its corners (those shaded at points of their own
         too: it is 0 on average).  (In a 262k-triangle level lit by a sun and the sky, the
         direct light's noise per vertex was as large as the gather's.)"""
-        esc = getattr(self, "_escapes", None)
+        esc = self._escapes
         if self.sky_e is None or not esc:
             return
         sky = [s for s in self.lights.sources if isinstance(s, SkyLight)]
         L = np.sum([np.asarray(s.radiance, np.float64) for s in sky], axis=0)
         ng = esc["rays"].astype(np.float64)
         out = esc["fraction"] * ng
-        first = getattr(self, "_escapes_first", None)
+        first = self._escapes_first
         if first is not None:                 # the passes before the last: the same points
             out, ng = out + first[0], ng + first[1]
         w = ng / (ng + self.sky_n)
@@ -1477,19 +1480,19 @@ class _Shade:
         sources = self.lights.sources
         sky = [s for s in sources if isinstance(s, SkyLight)]
         # The sky's part apart when the gather's rays will sample it too (_sky_from_gather).
-        self.sky_e = None
-        self.sky_n = self.samples * np.minimum(sp.count, _CORNERS_MAX)
+        per_point = self.samples * np.minimum(sp.count, _CORNERS_MAX)
+        self.sky_e, self.sky_n = None, per_point
         apart = bool(sky) and _SKY_FROM_GATHER and self.passes > 0
         if plan is None:
             e = direct_irradiance(self.scene, self.caster, sp.X, sp.N,
                                   [s for s in sources if not (apart and isinstance(s, SkyLight))],
-                                  samples=self.samples * np.minimum(sp.count, _CORNERS_MAX),
+                                  samples=per_point,
                                   seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
                                   tris=sp.tri, offset=sp.Ng, neighbours=sp.corner.reshape(-1, 3),
                                   lift=lift, sky_face=sp.Ng)
             if apart:
                 self.sky_e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, sky,
-                                               samples=self.sky_n, seed=self.seed + seeds.SHADE_DIRECT_SKY,
+                                               samples=per_point, seed=self.seed + seeds.SHADE_DIRECT_SKY,
                                                meter=meter, adaptive=True, tris=sp.tri, offset=sp.Ng,
                                                neighbours=sp.corner.reshape(-1, 3), lift=lift,
                                                sky_face=sp.Ng)
@@ -1513,7 +1516,7 @@ class _Shade:
                                        lift=None if lift is None else lift[rep])[gi]
             if sky:
                 e_sky = direct_irradiance(self.scene, self.caster, sp.X, sp.N, sky,
-                                          samples=self.sky_n, seed=self.seed + seeds.SHADE_DIRECT_SKY,
+                                          samples=per_point, seed=self.seed + seeds.SHADE_DIRECT_SKY,
                                           meter=meter, adaptive=True, tris=sp.tri, offset=sp.Ng,
                                           sky_face=sp.Ng, neighbours=sp.corner.reshape(-1, 3))
                 e += e_sky
@@ -1983,7 +1986,7 @@ class _Shade:
             gr[q], m2[q] = g, m
             escaped[q] += esc * c
         # (Its rays that leave the scene sample the sky too: _sky_from_gather.)
-        prev = getattr(self, "_escapes_first", None)
+        prev = self._escapes_first
         self._escapes_first = (escaped, n) if prev is None else (prev[0] + escaped, prev[1] + n)
         return gr, m2
 
