@@ -17,7 +17,7 @@ import numpy as np
 
 from ..core import AlphaCutout, PatchScene
 from ..core import principled as _principled
-from ..core.color import srgb_mean_linear
+from ..core.color import srgb_mean_linear, srgb_to_linear
 from ..core.terms import evaluate, evaluate_scalar
 from ..core.textures import sample_image
 from ..core import textures as _textures
@@ -267,6 +267,78 @@ class _HitAlpha:
         return np.clip(out, 0.0, 1.0)
 
 
+class _HitReflectance:
+    """The reflectance at ray hits on the big textured faces (``ReflectanceGrid.lookup``),
+    NumPy only: as Cycles reads the texels where a ray lands.  Groups of triangles (one
+    material slot on one mesh) with their resolved term lists (:meth:`_Sampler.resolve`);
+    8-bit images are kept as bytes (a 1024 x 1024 texture: 3 MB, not 25)."""
+
+    def __init__(self, n_tris):
+        self.group = np.full(n_tris, -1, np.int64)
+        self.local = np.zeros(n_tris, np.int64)
+        self.terms = []
+
+    def add(self, tris, terms):
+        self.group[tris] = len(self.terms)
+        self.local[tris] = np.arange(len(tris))
+        self.terms.append(terms)
+
+    def lookup(self, tri, u, v):
+        """(n, 3) the reflectance at the points (1-u-v, u, v) of triangles ``tri`` (1 off
+        the groups)."""
+        tri = np.asarray(tri, np.int64)
+        out = np.ones((len(tri), 3))
+        w = np.column_stack([1.0 - np.asarray(u, np.float64) - v, u, v])
+        g_of = self.group[tri]
+        order = np.argsort(g_of, kind="stable")
+        gs, first = np.unique(g_of[order], return_index=True)
+        bounds = np.r_[first, len(order)]
+        for g, a, b in zip(gs, bounds[:-1], bounds[1:]):
+            if g < 0:
+                continue
+            m = order[a:b]
+            out[m] = np.clip(evaluate(self.terms[g], len(m), _hit_sampler(w[m], self.local[tri[m]])), 0.0, 1.0)
+        return out
+
+
+def _hit_sampler(wm, loc):
+    """``sample(source)`` for resolved sources (:meth:`_Sampler.resolve`) at the points of
+    barycentric weights ``wm`` (n, 3) of the group's triangles ``loc``."""
+    n = len(wm)
+
+    def at_uv(src):
+        uv = src[4]
+        return None if uv is None else np.einsum("nk,nkc->nc", wm, uv[loc])
+
+    def sample_alpha(src):
+        alpha = src[3]
+        if alpha is None:
+            return np.ones(n)
+        uv = at_uv(src)
+        if uv is None:
+            return np.full(n, float(alpha.mean()))
+        return sample_image(alpha, uv, src[5], src[6])[:, 0]
+
+    def sample(src):
+        if src[0] == "PRINCIPLED":
+            return _principled_share(src, n, sample, sample_alpha)
+        if src[0] == "HIT_IMAGE":
+            _, pix, mean, _alpha, _uv, interp, ext = src
+            if pix is None:
+                return np.ones((n, 3))
+            uv = at_uv(src)
+            if uv is None:
+                return np.broadcast_to(mean, (n, 3))
+            img, srgb = pix
+            if img.dtype == np.uint8:                     # (as stored: bytes / 255)
+                val = sample_image(img, uv, interp, ext) * (1.0 / 255.0)
+                return srgb_to_linear(np.clip(val, 0.0, 1.0)) if srgb else val
+            return sample_image(img, uv, interp, ext, srgb=srgb)
+        col = src[1]
+        return np.ones((n, 3)) if col is None else np.einsum("nk,nkc->nc", wm, col[loc])
+    return sample
+
+
 class _MaterialTable:
     """Interprets each material once; hands out global ids for PatchScene.material_index."""
 
@@ -325,17 +397,34 @@ class _Sampler:
             self._pixels[key] = _materials.image_alpha(image)
         return self._pixels[key]
 
-    def resolve(self, expr, mesh: _MeshData, tri_sel, mirrored):
-        """A scalar expression with its image and attribute sources replaced by arrays
+    def compact_pixels(self, image):
+        """:meth:`pixels`, 8-bit images as bytes (uint8, the stored value x 255) to keep
+        past the export; float images as float32."""
+        key = ("compact", (image.original or image).as_pointer())
+        if key not in self._pixels:
+            (got, mean) = self.pixels(image)
+            if got is not None:
+                pix, srgb = got
+                pix = (np.rint(np.clip(pix, 0.0, 1.0) * 255.0).astype(np.uint8)
+                       if not image.is_float else pix.astype(np.float32))
+                got = (pix, srgb)
+            self._pixels[key] = (got, mean)
+        return self._pixels[key]
+
+    def resolve(self, expr, mesh: _MeshData, tri_sel, mirrored, rgb=False):
+        """A scalar expression (with ``rgb``, a term list; its images compact,
+        :meth:`compact_pixels`) with its image and attribute sources replaced by arrays
         (pixels; UVs / colors at the corners of the ``tri_sel`` triangles, in the
         PatchScene's corner order): evaluated later, without bpy, at ray hits."""
         order = [0, 2, 1] if mirrored else [0, 1, 2]
 
         def source(src):
+            if src[0] == "PRINCIPLED":
+                return ("PRINCIPLED", src[1], tuple(walk(e) for e in src[2]))
             if src[0] == "IMAGE":
                 _, image, uvname, interp, ext = src
-                pix, mean = self.pixels(image)
-                alpha = self.alpha(image)
+                pix, mean = self.compact_pixels(image) if rgb else self.pixels(image)
+                alpha = None if rgb else self.alpha(image)
                 uv = mesh.uv_corners(uvname)
                 uv = None if uv is None else uv[tri_sel][:, order]
                 return ("HIT_IMAGE", pix, mean, alpha, uv, interp, ext)
@@ -354,7 +443,7 @@ class _Sampler:
             if kind == "CHAN":
                 return ("CHAN", terms(e[1]), e[2])
             return ("MATH", e[1], walk(e[2]), walk(e[3]), e[4])
-        return walk(expr)
+        return terms(expr) if rgb else walk(expr)
 
     def bind(self, mesh: _MeshData, tri_sel, corners=False):
         """``sample(source)``: (n, 3) values per selected triangle, or with ``corners``
@@ -472,6 +561,11 @@ class _Sampler:
 #: little across it for its mean to mislead (Sponza: 22k of its 262k triangles).
 GRID_SPLIT = 4
 GRID_MIN_FRACTION = 100.0
+#: ... and a gather ray that lands near its point on such a face reads the texels where it
+#: lands (``ReflectanceGrid.lookup``), as Cycles does: a wall's top beside a big roof
+#: face sees a strip a few centimetres wide along the roof's edge, finer than any cell
+#: (Sponza: the wall tops 2-3x off Cycles' indirect light with the cells' means).
+HIT_TEXELS = True
 #: ... over blocks of GRID_TEXEL_STEP x GRID_TEXEL_STEP texels (a big face's cells cover
 #: many; Sponza's 1024 x 1024 images: 256 x 256 tables, 1/16 of the work).
 GRID_TEXEL_STEP = 4
@@ -702,14 +796,20 @@ class _Exporter:
         v = scene.vertices
         diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0
         tris, ratios = [], []
+        hits = _HitReflectance(self.n_tris) if HIT_TEXELS else None
         for md, sel, info, mirrored, start, size in self.grid:
             big = sel[size > diag / GRID_MIN_FRACTION]
             if len(big):
                 tris.append(big + start)
                 ratios.append(self._grid(info, md, big, mirrored))
+                if hits is not None:
+                    hits.add(big + start, self.sampler.resolve(info.reflectance, md, big, mirrored, rgb=True))
         if not tris:
             return None
-        return _textures.ReflectanceGrid(self.n_tris, np.concatenate(tris), np.concatenate(ratios), GRID_SPLIT)
+        grid = _textures.ReflectanceGrid(self.n_tris, np.concatenate(tris), np.concatenate(ratios), GRID_SPLIT)
+        if hits is not None:
+            grid.lookup = hits.lookup
+        return grid
 
     def _grid(self, info, md, sel, mirrored):
         """(len(sel), K, 3) float32: each triangle's reflectance over the cells of its

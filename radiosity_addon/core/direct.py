@@ -1077,7 +1077,7 @@ class _Gather:
         ind = np.take(self.ind_ext, jq, axis=0)
         wq3 = np.stack([w0, bu, bv], axis=1).astype(np.float64)
         out = np.take(self.rho_ext, jq, axis=0) * Eq + np.einsum("qk,qkc->qc", wq3, ind.reshape(-1, 3, 3))
-        detail = texture_detail(scene, tq, uq, vq)        # the texel where it lands
+        detail = texture_detail(scene, tq, uq, vq, exact=True)        # the texel where it lands
         return out if detail is None else out * detail
 
     def _near_values(self, k, prim, hu, hv, hq, jq):
@@ -1139,7 +1139,7 @@ class _Gather:
         if self.meter is not None:
             self.meter.add(len(hq))
         rho = np.take(self.rho_near, jq, axis=0)
-        detail = texture_detail(scene, tq, uq, vq)        # the texel where it lands, not
+        detail = texture_detail(scene, tq, uq, vq, exact=True)        # the texel where it lands, not
         if detail is not None:                            # the face's mean (Cycles reads it)
             rho = np.minimum(rho * detail, 1.0)
         return rho / np.pi * Ed + rho * L2

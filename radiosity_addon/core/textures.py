@@ -170,6 +170,9 @@ class ReflectanceGrid:
         self.row = np.full(int(n_tris), -1, np.int64)
         self.row[np.asarray(tris, np.int64)] = np.arange(len(tris))
         self.ratio = np.asarray(ratio, np.float16)           # (2 bytes a value: Sponza 2 MB)
+        #: Optional ``lookup(tri, u, v)`` -> (n, 3) the reflectance at the texels under the
+        #: points of the grid's triangles (the export's; NumPy only), read at ray hits.
+        self.lookup = None
 
     def ratio_at(self, tri, u, v) -> np.ndarray:
         """(n, 3) the reflectance at the points over their face's (1 off the grid)."""
@@ -182,24 +185,37 @@ class ReflectanceGrid:
         return out
 
 
-def texture_detail(scene, tri, u, v):
+def texture_detail(scene, tri, u, v, exact=False):
     """(n, 3) the reflectance at the points (1-u-v, u, v) of triangles ``tri`` over their
-    face's mean (``scene.reflectance_grid``; on an element scene its parent's, the
-    element's (u, v) turned into its parent's), or None where the scene has no grid."""
+    face's (``scene.reflectance``): the mean over the grid cell they lie in
+    (``scene.reflectance_grid``; on an element scene its parent's, the element's (u, v)
+    turned into its parent's), or None where the scene has no grid.  ``exact``: the
+    texels under the points themselves where the grid has a ``lookup`` (ray hits)."""
     grid = getattr(scene, "reflectance_grid", None)
-    if grid is not None:
-        return grid.ratio_at(tri, u, v)
-    parent = getattr(scene, "parent_scene", None)
-    if parent is None or getattr(parent, "reflectance_grid", None) is None:
-        return None
+    parent = None
+    if grid is None:
+        parent = getattr(scene, "parent_scene", None)
+        grid = None if parent is None else getattr(parent, "reflectance_grid", None)
+        if grid is None:
+            return None
     tri = np.asarray(tri, np.int64)
     u = np.asarray(u, np.float64)
     v = np.asarray(v, np.float64)
-    w = np.stack([1.0 - u - v, u, v], axis=1)
-    pb = np.einsum("nk,nkj->nj", w, scene.parent_bary[tri])
-    r = parent.reflectance_grid.ratio_at(scene.parent[tri], pb[:, 1], pb[:, 2])
-    gm = getattr(scene, "grid_mean", None)           # the element's own mean is its reflectance
-    return r if gm is None else r / np.maximum(gm[tri], 1e-6)
+    ptri = tri
+    if parent is not None:
+        w = np.stack([1.0 - u - v, u, v], axis=1)
+        pb = np.einsum("nk,nkj->nj", w, scene.parent_bary[tri])
+        ptri, u, v = scene.parent[tri], pb[:, 1], pb[:, 2]
+    if exact and grid.lookup is not None:
+        out = np.ones((len(tri), 3))
+        m = np.flatnonzero(grid.row[ptri] >= 0)
+        if len(m):
+            rho = scene.reflectance[tri[m]]
+            out[m] = np.where(rho > 1e-6, grid.lookup(ptri[m], u[m], v[m]) / np.maximum(rho, 1e-6), 1.0)
+        return out
+    r = grid.ratio_at(ptri, u, v)
+    gm = None if parent is None else getattr(scene, "grid_mean", None)
+    return r if gm is None else r / np.maximum(gm[tri], 1e-6)   # the element's own mean
 
 
 def reflectance_at(scene, tri, u, v) -> np.ndarray:
