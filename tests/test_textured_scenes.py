@@ -531,6 +531,55 @@ def test_a_big_textured_face_reflects_its_texels_not_its_mean_like_cycles(bpy_cl
     assert wall_dev < 0.02, wall_dev
 
 
+def wall_beside_a_bright_strip(bpy, strip_texels=8, n_tex=128):
+    """One floor quad (2.4 m) whose texture is dark (0.2) but for a bright strip (0.9,
+    ``strip_texels`` of ``n_tex`` texels: 15 cm) along its far edge, and a white wall
+    (8 x 8 quads) standing on that edge facing the floor, under a sun straight overhead:
+    the wall gets no direct light, only what the floor reflects, and its foot mostly
+    what the strip right beside it reflects (Sponza's wall tops beside its big roof
+    faces, a gutter strip along their edge)."""
+    pix = np.ones((n_tex, 8, 4))
+    v = (np.arange(n_tex) + 0.5) / n_tex
+    pix[..., :3] = np.where(v > 1.0 - strip_texels / n_tex, 0.9, 0.2)[:, None, None]
+    mat = textured_material(bpy, image(bpy, "Strip", pix))
+    for nd in mat.node_tree.nodes:
+        if nd.type == "TEX_IMAGE":
+            nd.extension = "EXTEND"
+    floor = grid_mesh(bpy, "Floor", (-1.2, -1.2, 0), (2.4, 0, 0), (0, 2.4, 0), 1, mat)
+    planar_uv(floor, lo=np.array([-1.2, -1.2]), size=np.array([2.4, 2.4]))   # v: along y
+    wall = grid_mesh(bpy, "Wall", (-1.2, 1.2, 0), (2.4, 0, 0), (0, 0, 1.2), 8,
+                     diffuse(bpy, "W", (0.8, 0.8, 0.8)))                    # faces -y
+    add_light(bpy, "SUN", (0, 0, 3), energy=3.0, angle=0.0)                 # travels -z
+    bpy.context.view_layer.update()
+    return floor, wall
+
+
+def test_a_wall_beside_a_thin_bright_strip_of_a_big_floor_face_sees_its_texels(bpy_clean):
+    """The light a wall gets from a 15 cm bright strip of a big textured floor face beside
+    it.  The floor reflected the mean of its texture at 3 points inside (the dark part
+    only), its elements a grid cell's mean (a quarter of the face across) and the gather's
+    near hits the same cells: the wall's foot baked at 0.07 of Cycles, the wall 150-190 %
+    off per vertex.  Now the face reflects its texture's mean over all of it, each element
+    the mean of 16 texel reads over itself, and a near hit the texel where it lands
+    (ReflectanceGrid.lookup), as Cycles reads it.  (The rows above 0.4 m, whose hits are
+    farther than an element, read the elements' means: 8-18 % bright.)"""
+    bpy = bpy_clean
+    floor, wall = wall_beside_a_bright_strip(bpy)
+    r1, r2 = cycles_pair(bpy, [wall], 256, **LIGHT_PASS)
+    x, _ = addon(bpy, [wall], content="LIGHT")
+    z = np.array([v.co.z for v in wall.data.vertices])
+    r = 0.5 * (r1 + r2)
+    foot = z < 0.01
+    low = (z > 0.1) & (z < 0.2)
+    err = corrected_error(x, r1, r2)
+    ratios = [x[s].mean() / r[s].mean() for s in (foot, low)]
+    print(f"\n[bright strip] wall {err:.4f}, bottom row / Cycles {ratios[0]:.3f}, "
+          f"second row {ratios[1]:.3f}")
+    assert foot.sum() == 9 and low.sum() == 9
+    assert abs(ratios[0] - 1) < 0.05 and abs(ratios[1] - 1) < 0.05, ratios
+    assert err < 0.12, err
+
+
 def test_a_big_textured_face_with_broken_uvs_bakes_finite_colors(bpy_clean):
     """The banded wall with NaN, huge and infinite UVs at its corners (a broken import):
     the bake stopped with "reflectance: contains NaN or inf (2 rows)"; now those

@@ -301,14 +301,24 @@ class _HitReflectance:
         return out
 
 
-def _hit_sampler(wm, loc):
+def _hit_sampler(wm, loc, closest=True):
     """``sample(source)`` for resolved sources (:meth:`_Sampler.resolve`) at the points of
-    barycentric weights ``wm`` (n, 3) of the group's triangles ``loc``."""
+    barycentric weights ``wm`` (n, 3) of the group's triangles ``loc``; each source and UV
+    map read once (a Principled BSDF's Metallic and Roughness are two channels of one
+    image).  ``closest``: the texel under each point, not the bilinear blend of four (a
+    ray hit anywhere in a texel reads it: the same mean over the hits, a quarter of the
+    reads)."""
     n = len(wm)
+    seen, uvs = {}, {}
 
     def at_uv(src):
         uv = src[4]
-        return None if uv is None else np.einsum("nk,nkc->nc", wm, uv[loc])
+        if uv is None:
+            return None
+        if id(uv) not in uvs:
+            uvs[id(uv)] = (1.0 - wm[:, 1:].sum(axis=1))[:, None] * uv[loc, 0] + \
+                wm[:, 1:2] * uv[loc, 1] + wm[:, 2:3] * uv[loc, 2]
+        return uvs[id(uv)]
 
     def sample_alpha(src):
         alpha = src[3]
@@ -320,6 +330,12 @@ def _hit_sampler(wm, loc):
         return sample_image(alpha, uv, src[5], src[6])[:, 0]
 
     def sample(src):
+        key = id(src)
+        if key not in seen:
+            seen[key] = _sample(src)
+        return seen[key]
+
+    def _sample(src):
         if src[0] == "PRINCIPLED":
             return _principled_share(src, n, sample, sample_alpha)
         if src[0] == "HIT_IMAGE":
@@ -330,6 +346,7 @@ def _hit_sampler(wm, loc):
             if uv is None:
                 return np.broadcast_to(mean, (n, 3))
             img, srgb = pix
+            interp = "Closest" if closest else interp
             if img.dtype == np.uint8:                     # (as stored: bytes / 255)
                 val = sample_image(img, uv, interp, ext) * (1.0 / 255.0)
                 return srgb_to_linear(np.clip(val, 0.0, 1.0)) if srgb else val
@@ -417,17 +434,22 @@ class _Sampler:
         (pixels; UVs / colors at the corners of the ``tri_sel`` triangles, in the
         PatchScene's corner order): evaluated later, without bpy, at ray hits."""
         order = [0, 2, 1] if mirrored else [0, 1, 2]
+        done, uvs = {}, {}              # (one array per image and per UV map: read once)
 
         def source(src):
             if src[0] == "PRINCIPLED":
                 return ("PRINCIPLED", src[1], tuple(walk(e) for e in src[2]))
             if src[0] == "IMAGE":
                 _, image, uvname, interp, ext = src
-                pix, mean = self.compact_pixels(image) if rgb else self.pixels(image)
-                alpha = None if rgb else self.alpha(image)
-                uv = mesh.uv_corners(uvname)
-                uv = None if uv is None else uv[tri_sel][:, order]
-                return ("HIT_IMAGE", pix, mean, alpha, uv, interp, ext)
+                key = ((image.original or image).as_pointer(), uvname, interp, ext)
+                if key not in done:
+                    pix, mean = self.compact_pixels(image) if rgb else self.pixels(image)
+                    alpha = None if rgb else self.alpha(image)
+                    if uvname not in uvs:
+                        uv = mesh.uv_corners(uvname)
+                        uvs[uvname] = None if uv is None else uv[tri_sel][:, order]
+                    done[key] = ("HIT_IMAGE", pix, mean, alpha, uvs[uvname], interp, ext)
+                return done[key]
             col = mesh.attribute_colors(src[1], self.exclude, corners=True)
             return ("HIT_ATTR", None if col is None else col[tri_sel][:, order])
 
@@ -806,19 +828,29 @@ class _Exporter:
                     hits.add(big + start, self.sampler.resolve(info.reflectance, md, big, mirrored, rgb=True))
         if not tris:
             return None
-        grid = _textures.ReflectanceGrid(self.n_tris, np.concatenate(tris), np.concatenate(ratios), GRID_SPLIT)
+        tris = np.concatenate(tris)
+        grid = _textures.ReflectanceGrid(self.n_tris, tris, np.concatenate([r for r, _ in ratios]), GRID_SPLIT)
+        # These faces reflect the mean of their texture over all of them (the cells' box
+        # means), not at 3 points inside (a thin bright strip along an edge: missed).
+        means = np.concatenate([m for _, m in ratios])
+        ok = np.isfinite(means).all(axis=1)
+        rho = scene.reflectance.copy()               # (a new array: none shares it)
+        rho[tris[ok]] = np.clip(means[ok], 0.0, 1.0)
+        scene.reflectance = rho
         if hits is not None:
             grid.lookup = hits.lookup
         return grid
 
     def _grid(self, info, md, sel, mirrored):
-        """(len(sel), K, 3) float32: each triangle's reflectance over the cells of its
-        grid (the PatchScene's corner order) over its mean over them (1 where that is 0)."""
+        """((len(sel), K, 3) float32, (len(sel), 3)): each triangle's reflectance over the
+        cells of its grid (the PatchScene's corner order) over its mean over them (1 where
+        that is 0), and that mean (NaN where a cell is not finite)."""
         C = _textures.grid_cell_corners(GRID_SPLIT)
         if mirrored:                      # the PatchScene's corners 1 and 2 are the mesh's 2 and 1
             C = C[:, :, [0, 2, 1]]
         K = len(C)
         out = np.empty((len(sel), K, 3), np.float32)
+        means = np.full((len(sel), 3), np.nan)
         for a in range(0, len(sel), 32768):
             part = sel[a:a + 32768]
             g = np.asarray(evaluate(info.reflectance, K * len(part), self.sampler.bind_cells(md, part, C)),
@@ -829,7 +861,8 @@ class _Exporter:
             r = np.where(mean > 1e-6, g / np.maximum(mean, 1e-6), 1.0)
             r[~ok] = 1.0
             out[a:a + 32768] = r
-        return out
+            means[a:a + 32768][ok] = mean[ok, 0]
+        return out, means
 
     def _entry(self, orig, parent, is_inst, mode, md):
         if is_inst:

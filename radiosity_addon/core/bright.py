@@ -30,6 +30,7 @@ from .bins import bincount_rows
 from .color import luminance
 from . import seeds
 from .direct import _cosine_directions, readable_blend
+from .textures import texture_detail
 
 #: A face side is bright when its reflected radiance is this many times the median of the
 #: lit front sides'.
@@ -121,6 +122,7 @@ class BrightFaces:
         self.near_factor = float(near_factor)
         self.rows = np.zeros(len(L) + 1)
         self._memo = None
+        self._detail = None               # (the texel detail at the landed rays' origins)
         self.k = np.zeros(len(sp))
         self.entries = np.zeros(0, np.int64)
         if ref <= 0 or not np.isfinite(ref) or len(sp) == 0:
@@ -387,6 +389,15 @@ class BrightFaces:
             L[g] = np.einsum("nk,nkc->nc", b[g], rb) if rb.ndim == 3 else rb
         if self.direct_L is not None:
             L += self.direct_L                    # (aligned with ``landed``)
+        if len(f):
+            # A ray leaves with the light of the texel under its origin, not of the face's
+            # mean reflectance (a floor face's bright strip beside a wall, Cycles).
+            if self._detail is None:
+                b0 = self.bary[rays[f]].astype(np.float64)
+                d = texture_detail(self.scene, tri[f], b0[:, 1], b0[:, 2], exact=True)
+                self._detail = False if d is None else d
+            if self._detail is not False:
+                L[f] *= self._detail
         self._memo = (key, L)
         return L
 

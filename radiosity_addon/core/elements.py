@@ -177,13 +177,23 @@ def _element_reflectance(scene, parent, el_bary):
         return rho, None
     from .textures import grid_points
 
-    P = grid_points(2)                                    # 4 points spread over each element
+    exact = grid.lookup is not None
+    # With the texels (the grid's lookup): the mean of 16 points spread over each element;
+    # else the grid cells' at 4.  (A floor face's 15 cm bright strip beside a wall fell in
+    # one cell of a quarter of the face: its 30 cm elements reflected the cell's mean, and
+    # the wall above them baked 40 % dark against Cycles.)
+    P = grid_points(4 if exact else 2)
     e = np.flatnonzero(grid.row[parent] >= 0)
     mean = np.ones((len(parent), 3))
-    for a in range(0, len(e), 65536):
-        ee = e[a:a + 65536]
+    for a in range(0, len(e), 16384 if exact else 65536):
+        ee = e[a:a + (16384 if exact else 65536)]
         pb = np.einsum("pk,ekj->epj", P, el_bary[ee]).reshape(-1, 3)
-        r = grid.ratio_at(np.repeat(parent[ee], len(P)), pb[:, 1], pb[:, 2])
+        pt = np.repeat(parent[ee], len(P))
+        if exact:
+            r = grid.lookup(pt, pb[:, 1], pb[:, 2])
+            r = np.where(scene.reflectance[pt] > 1e-6, r / np.maximum(scene.reflectance[pt], 1e-6), 1.0)
+        else:
+            r = grid.ratio_at(pt, pb[:, 1], pb[:, 2])
         mean[ee] = r.reshape(len(ee), len(P), 3).mean(axis=1)
     return np.clip(rho * mean, 0.0, 1.0), mean
 

@@ -92,11 +92,16 @@ def _bilinear_array(table, roughness, f0):
     """Bilinear lookup of ``table`` on the KEEP grid, (n,) arrays."""
     r = np.clip(np.asarray(roughness, np.float64), 0.0, 1.0)
     f = np.clip(np.asarray(f0, np.float64), 0.0, 1.0)
-    by_f0 = np.stack([np.interp(f, KEEP_F0, row) for row in table])          # (R, n)
+    table = np.asarray(table, np.float64)
     i = np.clip(np.searchsorted(KEEP_ROUGHNESS, r, side="right") - 1, 0, len(KEEP_ROUGHNESS) - 2)
     w = (r - KEEP_ROUGHNESS[i]) / (KEEP_ROUGHNESS[i + 1] - KEEP_ROUGHNESS[i])
-    cols = np.arange(len(r))
-    return by_f0[i, cols] * (1.0 - w) + by_f0[i + 1, cols] * w
+    j = np.clip(np.searchsorted(KEEP_F0, f, side="right") - 1, 0, len(KEEP_F0) - 2)
+    x = (f - KEEP_F0[j]) / (KEEP_F0[j + 1] - KEEP_F0[j])
+    # (Four table entries a sample: a lookup per grid row costs 12 passes over the samples,
+    # and a ray hit on a textured Principled face reads four of these.)
+    lo = table[i, j] * (1.0 - x) + table[i, j + 1] * x
+    hi = table[i + 1, j] * (1.0 - x) + table[i + 1, j + 1] * x
+    return lo * (1.0 - w) + hi * w
 
 
 def transport_layer(roughness, f0):
@@ -166,7 +171,10 @@ def factor_array(which, values):
     coat = np.clip(coat, 0.0, 1.0)
     if which in ("transport", "gloss"):
         t_keep, t_gloss = transport_layer_array(roughness, f0_array(ior, level))
-        ck, cg = transport_layer_array(coat_rough, f0_array(coat_ior, 0.5))
+        if np.any(coat > 0):
+            ck, cg = transport_layer_array(coat_rough, f0_array(coat_ior, 0.5))
+        else:                             # (no coat: nothing of it to look up)
+            ck = cg = 0.0
         c_keep = 1.0 - coat * (1.0 - ck)
         if which == "transport":
             return (dielectric * t_keep + metallic * (1.0 - transmission)) * c_keep
