@@ -213,9 +213,9 @@ def _stricter(a, b):
     return a if order[a] >= order[b] else b
 
 
-class _HitAlpha:
-    """The alpha of alpha-tested triangles at ray hits (``AlphaCutout.lookup``), NumPy only:
-    groups of triangles (one material on one object) with their resolved expression."""
+class _HitTerms:
+    """Material expressions at ray hits, NumPy only: groups of triangles (one material
+    slot on one mesh) with their resolved expressions (:meth:`_Sampler.resolve`)."""
 
     def __init__(self, n_tris):
         self.group = np.full(n_tris, -1, np.int64)
@@ -227,82 +227,50 @@ class _HitAlpha:
         self.local[tris] = np.arange(len(tris))
         self.exprs.append(expr)
 
-    def lookup(self, tri, u, v):
-        tri = np.asarray(tri, np.int64)
-        out = np.ones(len(tri))
-        w = np.column_stack([1.0 - u - v, u, v]).astype(np.float64)
-        g_of = self.group[tri]
-        for g in np.unique(g_of[g_of >= 0]):
-            m = np.flatnonzero(g_of == g)
-            loc = self.local[tri[m]]
-            wm = w[m]
-            n = len(m)
-
-            def at_uv(src):
-                uv = src[4]
-                return None if uv is None else np.einsum("nk,nkc->nc", wm, uv[loc])
-
-            def sample(src):
-                if src[0] == "HIT_IMAGE":
-                    _, pix, mean, _alpha, _uv, interp, ext = src
-                    if pix is None:
-                        return np.ones((n, 3))
-                    uv = at_uv(src)
-                    if uv is None:
-                        return np.broadcast_to(mean, (n, 3))
-                    return sample_image(pix[0], uv, interp, ext, srgb=pix[1])
-                col = src[1]
-                return np.ones((n, 3)) if col is None else np.einsum("nk,nkc->nc", wm, col[loc])
-
-            def sample_alpha(src):
-                alpha = src[3]
-                if alpha is None:
-                    return np.ones(n)
-                uv = at_uv(src)
-                if uv is None:
-                    return np.full(n, float(alpha.mean()))
-                return sample_image(alpha, uv, src[5], src[6])[:, 0]
-
-            out[m] = evaluate_scalar(self.exprs[g], n, sample, sample_alpha)
-        return np.clip(out, 0.0, 1.0)
-
-
-class _HitReflectance:
-    """The reflectance at ray hits on the big textured faces (``ReflectanceGrid.lookup``),
-    NumPy only: as Cycles reads the texels where a ray lands.  Groups of triangles (one
-    material slot on one mesh) with their resolved term lists (:meth:`_Sampler.resolve`);
-    8-bit images are kept as bytes (a 1024 x 1024 texture: 3 MB, not 25)."""
-
-    def __init__(self, n_tris):
-        self.group = np.full(n_tris, -1, np.int64)
-        self.local = np.zeros(n_tris, np.int64)
-        self.terms = []
-
-    def add(self, tris, terms):
-        self.group[tris] = len(self.terms)
-        self.local[tris] = np.arange(len(tris))
-        self.terms.append(terms)
-
-    def lookup(self, tri, u, v):
-        """(n, 3) the reflectance at the points (1-u-v, u, v) of triangles ``tri`` (1 off
-        the groups)."""
-        tri = np.asarray(tri, np.int64)
-        out = np.ones((len(tri), 3))
+    def _groups(self, tri, u, v):
+        """(group, rows of the query, the samplers there) for each group the points
+        (1-u-v, u, v) of triangles ``tri`` fall in."""
         w = np.column_stack([1.0 - np.asarray(u, np.float64) - v, u, v])
         g_of = self.group[tri]
         order = np.argsort(g_of, kind="stable")
         gs, first = np.unique(g_of[order], return_index=True)
         bounds = np.r_[first, len(order)]
         for g, a, b in zip(gs, bounds[:-1], bounds[1:]):
-            if g < 0:
-                continue
-            m = order[a:b]
-            out[m] = np.clip(evaluate(self.terms[g], len(m), _hit_sampler(w[m], self.local[tri[m]])), 0.0, 1.0)
+            if g >= 0:
+                m = order[a:b]
+                yield g, m, _hit_sampler(w[m], self.local[tri[m]], closest=self.closest)
+
+
+class _HitAlpha(_HitTerms):
+    """The alpha of alpha-tested triangles at ray hits (``AlphaCutout.lookup``)."""
+    closest = False                       # (bilinear, as Cycles: a cut-out's edge)
+
+    def lookup(self, tri, u, v):
+        tri = np.asarray(tri, np.int64)
+        out = np.ones(len(tri))
+        for g, m, (sample, sample_alpha) in self._groups(tri, u, v):
+            out[m] = evaluate_scalar(self.exprs[g], len(m), sample, sample_alpha)
+        return np.clip(out, 0.0, 1.0)
+
+
+class _HitReflectance(_HitTerms):
+    """The reflectance at ray hits on the big textured faces (``ReflectanceGrid.lookup``),
+    as Cycles reads the texels where a ray lands: the groups' term lists (resolved with
+    ``rgb``: 8-bit images kept as bytes, a 1024 x 1024 texture 3 MB, not 25)."""
+    closest = True
+
+    def lookup(self, tri, u, v):
+        """(n, 3) the reflectance at the points (1-u-v, u, v) of triangles ``tri`` (1 off
+        the groups)."""
+        tri = np.asarray(tri, np.int64)
+        out = np.ones((len(tri), 3))
+        for g, m, (sample, _alpha) in self._groups(tri, u, v):
+            out[m] = np.clip(evaluate(self.exprs[g], len(m), sample), 0.0, 1.0)
         return out
 
 
 def _hit_sampler(wm, loc, closest=True):
-    """``sample(source)`` for resolved sources (:meth:`_Sampler.resolve`) at the points of
+    """(``sample(source)``, ``sample_alpha(source)``) for resolved sources (:meth:`_Sampler.resolve`) at the points of
     barycentric weights ``wm`` (n, 3) of the group's triangles ``loc``; each source and UV
     map read once (a Principled BSDF's Metallic and Roughness are two channels of one
     image).  ``closest``: the texel under each point, not the bilinear blend of four (a
@@ -353,7 +321,7 @@ def _hit_sampler(wm, loc, closest=True):
             return sample_image(img, uv, interp, ext, srgb=srgb)
         col = src[1]
         return np.ones((n, 3)) if col is None else np.einsum("nk,nkc->nc", wm, col[loc])
-    return sample
+    return sample, sample_alpha
 
 
 class _MaterialTable:
