@@ -93,6 +93,42 @@ def test_elements_reflect_their_own_part_of_their_parent_s_texture():
     np.testing.assert_allclose(texture_detail(el, [e], [1 / 3], [1 / 3]), 1.0, rtol=1e-3)
 
 
+def test_hits_read_the_grid_s_texel_lookup_and_elements_its_mean_over_them():
+    """With the export's texel lookup on the grid (a stripe of x < 0.5 at 0.9, else 0.1,
+    finer than any of its 4 x 4 cells): texture_detail(exact=True) is the lookup over the
+    face's reflectance, at a face's own points and at an element's, turned into its
+    parent's; without exact, the cell's mean; an element reflects the mean of 16 reads."""
+    from radiosity_addon.core.elements import subdivide
+    from radiosity_addon.core.geometry import PatchScene
+    from radiosity_addon.core.textures import ReflectanceGrid, texture_detail
+
+    V = np.array([[0, 0, 0], [4, 0, 0], [0, 4, 0.0]])
+    sc = PatchScene(V, [[0, 1, 2]], [[0.25, 0.25, 0.25]], [[0, 0, 0]])
+    grid = ReflectanceGrid(1, [0], np.ones((1, 16, 3)), 4)
+    calls = []
+
+    def lookup(tri, u, v):                         # x = 4 u on this face
+        calls.append(len(tri))
+        return np.where((4 * np.asarray(u) < 0.5)[:, None], 0.9, 0.1) * np.ones(3)
+
+    grid.lookup = lookup
+    sc.reflectance_grid = grid
+    d = texture_detail(sc, [0, 0], [0.1, 0.5], [0.3, 0.3], exact=True)
+    np.testing.assert_allclose(d[:, 0], [0.9 / 0.25, 0.1 / 0.25])
+    np.testing.assert_allclose(texture_detail(sc, [0, 0], [0.1, 0.5], [0.3, 0.3]), 1.0)
+    el = subdivide(sc, 0.25).scene
+    xs = el.tri_vertices[:, :, 0]
+    inside, outside = xs.max(axis=1) < 0.5 - 1e-9, xs.min(axis=1) > 0.5 + 1e-9
+    assert inside.any() and outside.any()
+    np.testing.assert_allclose(el.reflectance[inside, 0], 0.9)
+    np.testing.assert_allclose(el.reflectance[outside, 0], 0.1)
+    x = el.centroid[:, 0]
+    # A hit on an element reads the texel under it, over the element's own reflectance.
+    e = int(np.flatnonzero(x > 0.5)[0])
+    np.testing.assert_allclose(texture_detail(el, [e], [1 / 3], [1 / 3], exact=True), 1.0)
+    assert calls
+
+
 def test_box_means_read_the_texels_under_a_region_not_one_texel():
     """summed_area / box_mean: a UV box reads the mean of the texels it covers (at least
     the nearest one); Repeat wraps, Extend clamps; 8-bit sRGB codes are made linear
