@@ -277,7 +277,7 @@ def _hit_sampler(wm, loc, closest=True):
     ray hit anywhere in a texel reads it: the same mean over the hits, a quarter of the
     reads)."""
     n = len(wm)
-    seen, uvs = {}, {}
+    seen, uvs, bsdfs = {}, {}, {}
 
     def at_uv(src):
         uv = src[4]
@@ -305,7 +305,7 @@ def _hit_sampler(wm, loc, closest=True):
 
     def _sample(src):
         if src[0] == "PRINCIPLED":
-            return _principled_share(src, n, sample, sample_alpha)
+            return _principled_share(src, n, sample, sample_alpha, bsdfs)
         if src[0] == "HIT_IMAGE":
             _, pix, mean, _alpha, _uv, interp, ext = src
             if pix is None:
@@ -406,7 +406,9 @@ class _Sampler:
 
         def source(src):
             if src[0] == "PRINCIPLED":
-                return ("PRINCIPLED", src[1], tuple(walk(e) for e in src[2]))
+                if id(src[2]) not in done:
+                    done[id(src[2])] = (src[2], tuple(walk(e) for e in src[2]))
+                return ("PRINCIPLED", src[1], done[id(src[2])][1])
             if src[0] == "IMAGE":
                 _, image, uvname, interp, ext = src
                 key = ((image.original or image).as_pointer(), uvname, interp, ext)
@@ -561,12 +563,18 @@ HIT_TEXELS = True
 GRID_TEXEL_STEP = 4
 
 
-def _principled_share(src, n, sample, sample_alpha):
+def _principled_share(src, n, sample, sample_alpha, memo=None):
     """(n, 3) a Principled BSDF's share of its base color (a PRINCIPLED source), from its
-    textured inputs read by ``sample`` / ``sample_alpha``."""
+    textured inputs read by ``sample`` / ``sample_alpha``.  ``memo`` (dict): the inputs'
+    values and the layers' lookups kept for the BSDF's other sources at the same points
+    (its reflectance is transport x base + gloss: two sources, one BSDF)."""
     _, which, exprs = src
-    vals = [evaluate_scalar(e, n, sample, sample_alpha) for e in exprs]
-    return np.repeat(_principled.factor_array(which, vals)[:, None], 3, axis=1)
+    if memo is None:
+        memo = {}
+    if id(exprs) not in memo:
+        memo[id(exprs)] = ([evaluate_scalar(e, n, sample, sample_alpha) for e in exprs], {})
+    vals, layers = memo[id(exprs)]
+    return np.repeat(_principled.factor_array(which, vals, layers)[:, None], 3, axis=1)
 
 
 def _is_editable(ob):

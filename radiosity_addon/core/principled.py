@@ -161,20 +161,25 @@ def factors(values):
     return transport, dielectric * keep, dielectric * t_gloss * c_keep + c_gloss
 
 
-def factor_array(which, values):
+def factor_array(which, values, memo=None):
     """(n,) ``which`` ("transport", "display" or "gloss") from the eight input values, (n,)
-    arrays each: :func:`factors` per sample."""
+    arrays each: :func:`factors` per sample.  ``memo`` (dict): the layers' table lookups,
+    kept for another ``which`` of the same values."""
     metallic, transmission, roughness, ior, level, coat, coat_rough, coat_ior = values
     metallic = np.clip(metallic, 0.0, 1.0)
     transmission = np.clip(transmission, 0.0, 1.0)
     dielectric = (1.0 - metallic) * (1.0 - transmission)
     coat = np.clip(coat, 0.0, 1.0)
     if which in ("transport", "gloss"):
-        t_keep, t_gloss = transport_layer_array(roughness, f0_array(ior, level))
-        if np.any(coat > 0):
-            ck, cg = transport_layer_array(coat_rough, f0_array(coat_ior, 0.5))
-        else:                             # (no coat: nothing of it to look up)
-            ck = cg = 0.0
+        memo = {} if memo is None else memo
+        if "layers" not in memo:
+            t_keep, t_gloss = transport_layer_array(roughness, f0_array(ior, level))
+            if np.any(coat > 0):
+                ck, cg = transport_layer_array(coat_rough, f0_array(coat_ior, 0.5))
+            else:                         # (no coat: nothing of it to look up)
+                ck = cg = 0.0
+            memo["layers"] = (t_keep, t_gloss, ck, cg)
+        t_keep, t_gloss, ck, cg = memo["layers"]
         c_keep = 1.0 - coat * (1.0 - ck)
         if which == "transport":
             return (dielectric * t_keep + metallic * (1.0 - transmission)) * c_keep
