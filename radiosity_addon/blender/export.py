@@ -270,8 +270,9 @@ class _HitReflectance(_HitTerms):
 
 
 def _hit_sampler(wm, loc, closest=True):
-    """(``sample(source)``, ``sample_alpha(source)``) for resolved sources (:meth:`_Sampler.resolve`) at the points of
-    barycentric weights ``wm`` (n, 3) of the group's triangles ``loc``; each source and UV
+    """(``sample(source)``, ``sample_alpha(source)``) for resolved sources
+    (:meth:`_Sampler.resolve`) at the points of barycentric weights ``wm`` (n, 3) of the
+    group's triangles ``loc``; each source and UV
     map read once (a Principled BSDF's Metallic and Roughness are two channels of one
     image).  ``closest``: the texel under each point, not the bilinear blend of four (a
     ray hit anywhere in a texel reads it: the same mean over the hits, a quarter of the

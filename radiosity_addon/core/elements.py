@@ -175,7 +175,7 @@ def _element_reflectance(scene, parent, el_bary):
     grid = getattr(scene, "reflectance_grid", None)
     if grid is None or el_bary is None:
         return rho, None
-    from .textures import grid_points
+    from .textures import grid_points, texture_detail
 
     exact = grid.lookup is not None
     # With the texels (the grid's lookup): the mean of 16 points spread over each element;
@@ -188,12 +188,7 @@ def _element_reflectance(scene, parent, el_bary):
     for a in range(0, len(e), 16384 if exact else 65536):
         ee = e[a:a + (16384 if exact else 65536)]
         pb = np.einsum("pk,ekj->epj", P, el_bary[ee]).reshape(-1, 3)
-        pt = np.repeat(parent[ee], len(P))
-        if exact:
-            r = grid.lookup(pt, pb[:, 1], pb[:, 2])
-            r = np.where(scene.reflectance[pt] > 1e-6, r / np.maximum(scene.reflectance[pt], 1e-6), 1.0)
-        else:
-            r = grid.ratio_at(pt, pb[:, 1], pb[:, 2])
+        r = texture_detail(scene, np.repeat(parent[ee], len(P)), pb[:, 1], pb[:, 2], exact=exact)
         mean[ee] = r.reshape(len(ee), len(P), 3).mean(axis=1)
     return np.clip(rho * mean, 0.0, 1.0), mean
 
