@@ -616,7 +616,7 @@ class _Exporter:
         self.sampler = _Sampler(attribute_name, self.warnings)
         self.cache = {}
         self.objects = []
-        self.parts = {k: [] for k in ("verts", "tris", "rho", "le", "mid", "rec", "rhod",
+        self.parts = {k: [] for k in ("verts", "tris", "rho", "lobe", "le", "mid", "rec", "rhod",
                                       "tri_obj", "poly", "loops", "cn")}
         self.alpha = []             # (global triangles, resolved alpha expression)
         # textured slots for the ReflectanceGrid: (mesh data, triangles, material, mirrored,
@@ -720,9 +720,11 @@ class _Exporter:
             tri_v = tri_v[:, [0, 2, 1]]
             loops = loops[:, [0, 2, 1]]
         nt = md.n_tris
-        rho, rho_d, le, mid, textured, grid = self._slot_colors(md, ob_eval, mirrored)
+        rho, rho_d, le, mid, textured, grid, lobe = self._slot_colors(md, ob_eval, mirrored)
         receives = mode == "INCLUDE"
         rho_d = _shown_colors(rho, rho_d, le, textured, st, self.light_only, receives, mirrored)
+        if not receives or (st is not None and st.override_reflectance):
+            lobe[:] = 0.0                 # (an occluder reflects nothing; an override is diffuse)
         if receives and not (st is not None and st.override_reflectance):
             if ob_eval.type == "MESH" and grid:           # (md stays in the mesh cache)
                 tv = wpos[tri_v]
@@ -734,6 +736,7 @@ class _Exporter:
         p["verts"].append(wpos)
         p["tris"].append(tri_v.astype(np.int64) + self.n_verts)
         p["rho"].append(rho)
+        p["lobe"].append(lobe)
         p["rhod"].append(rho_d)
         p["le"].append(le)
         p["mid"].append(mid)
@@ -756,6 +759,7 @@ class _Exporter:
         rho = np.empty((nt, 3))
         rho_d = np.empty((nt, 3))
         le = np.empty((nt, 3))
+        lobe = np.zeros((nt, 3))
         mid = np.zeros(nt, np.int64)
         textured = []
         grid = []
@@ -780,12 +784,18 @@ class _Exporter:
                 textured.append((sel, evaluate(
                     shown, 3 * len(sel), self.sampler.bind(md, sel, corners=True)).reshape(-1, 3, 3)))
             le[sel] = evaluate(info.emission, len(sel), sample)
+            if info.lobe:
+                # (weight, weight x roughness, weight x F0) -> (weight, roughness, F0)
+                lb = evaluate(info.lobe, len(sel), sample)
+                w = lb[:, 0]
+                lobe[sel, 0] = w
+                lobe[sel, 1:] = lb[:, 1:] / np.maximum(w, 1e-12)[:, None]
             mid[sel] = gid
             if GRID_SPLIT > 1 and any(srcs for _, srcs in info.reflectance):
                 grid.append((sel, info))
             if info.alpha is not None:
                 self.alpha.append((sel + self.n_tris, self.sampler.resolve(info.alpha, md, sel, mirrored)))
-        return rho, rho_d, le, mid, textured, grid
+        return rho, rho_d, le, mid, textured, grid, lobe
 
     def _reflectance_grid(self, scene):
         """The ReflectanceGrid of the textured faces larger than 1 / GRID_MIN_FRACTION of
@@ -904,7 +914,7 @@ class _Exporter:
                            lights=lights, sky=sky, two_sided_emission=two_sided_emission,
                            two_sided=two_sided,
                            display_reflectance=_display_reflectance(p["rhod"]), alpha=alpha,
-                           corner_normal=np.concatenate(p["cn"]))
+                           corner_normal=np.concatenate(p["cn"]), lobe=np.concatenate(p["lobe"]))
         scene.reflectance_grid = self._reflectance_grid(scene)
         scene.corner_weight = _loop_corner_weights(np.concatenate(p["tri_obj"]),
                                                    np.concatenate(p["loops"]), scene.valid)

@@ -577,7 +577,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                   seed=0, valid_corners=None, back_fraction=False, reflected_back=None,
                   hit_light=None, moments=False, meter=None, tris=None, near=None, geometric=None,
                   reflected_bubble=None, bright=None, open_backs=None, emitted_below=False,
-                  groups=None, close_reach=None, escapes=False):
+                  groups=None, close_reach=None, escapes=False, lobe=None):
     """Cosine-weighted gather rays from ``points``: (E_emit, E_refl), each (M,3).
 
     E_refl: the final gather, pi/n * sum of the reflected radiance at the hit points,
@@ -620,6 +620,8 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
     ``escapes``: also return, last, per point the fraction of its rays that leave the
     scene (above its face, through cut-outs' clear texels): cosine-weighted samples of
     the sky, as the direct light's are.
+    ``lobe``: a core.gloss.HitLobe: hits on glossy faces add the suns' light their lobe
+    reflects toward the ray's origin (``reflected`` holds only the diffuse share of it).
     """
     X = np.asarray(points, np.float64)
     N = np.asarray(normals, np.float64)
@@ -631,6 +633,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
             g = _Gather(scene, caster, X, N, reflected, emitters, max(int(samples), 1), seed,
                         valid_corners, reflected_back, hit_light, moments, meter, tris, near,
                         geometric, reflected_bubble, bright, open_backs, emitted_below)
+            g.set_lobe(lobe)
             if close_reach is not None:
                 g.close_reach = np.asarray(close_reach, np.float64)
                 g.close = np.zeros(M)
@@ -646,6 +649,7 @@ def corner_gather(scene, caster, points, normals, reflected=None, emitters=None,
                         seed, valid_corners, reflected_back, hit_light, moments, meter,
                         None if tris is None else np.asarray(tris)[rep], near, slot_g,
                         reflected_bubble, bright, open_backs, emitted_below, offset=off)
+            g.set_lobe(lobe)
             at = gi * slot_g.shape[1] + slot_of[1]
         S = g.S
         full = [np.zeros((len(g.X) * S, 3)), np.zeros((len(g.X) * S, 3)), np.zeros(len(g.X) * S),
@@ -726,17 +730,20 @@ def ray_groups(groups, N, G):
     return first, (gid, rank), slot_g, off
 
 
-def _hit_channel(at, tmp, c, rows, w0, bu, bv, bub, bw, q, fixed, qn, near_val):
+def _hit_channel(at, tmp, c, rows, w0, bu, bv, bub, bw, q, fixed, qn, near_val, spec=None):
     """Channel ``c`` of the reflected radiance at the hits, into ``at`` (``tmp``: scratch):
     the blend of the hit face's corner values (``rows`` (H, 9), weights ``w0, bu, bv``),
-    plus the bubble (``bub`` x ``bw``), with the light-at-hit values ``fixed`` at the hits
-    ``q`` and the near estimates ``near_val`` at ``qn`` (None: none)."""
+    plus the bubble (``bub`` x ``bw``) and the suns' gloss toward the ray ``spec`` (hits,
+    (q,3) values), with the light-at-hit values ``fixed`` at the hits ``q`` and the near
+    estimates ``near_val`` at ``qn`` (None: none)."""
     np.multiply(rows[:, c], w0, out=at)
     at += np.multiply(rows[:, 3 + c], bu, out=tmp)
     at += np.multiply(rows[:, 6 + c], bv, out=tmp)
     if bub is not None:
         at += np.multiply(bub[:, c], bw, out=tmp)
         np.maximum(at, 0.0, out=at)
+    if spec is not None:
+        at[spec[0]] += spec[1][:, c]
     if fixed is not None:
         at[q] = fixed[:, c]
     if qn is not None:
@@ -796,6 +803,7 @@ class _Gather:
         self._hit_light_tables(hit_light)
         self._near_tables(near)
         self._shading_normal_tables()
+        self.lobe = self.lobe_ext = self.sun_ext = None        # (set_lobe)
 
     def _shading_normal_tables(self):
         """``sn_ext`` (n_prim, 3, 3): each primitive's corner shading normals, where a
@@ -811,6 +819,35 @@ class _Gather:
         sn = shading_normals(self.scene, p2t).reshape(-1, 3, 3)
         if np.any(np.einsum("pkc,pc->pk", sn, self.scene.normal[p2t]) < 1 - 1e-6):
             self.sn_ext = sn
+
+    def set_lobe(self, lobe):
+        """A core.gloss.HitLobe (or None): ``lobe_ext`` per table row, whether a hit there
+        adds the suns' gloss toward the ray (fronts only), ``sun_ext`` each sun's corner
+        irradiance per primitive row."""
+        self.lobe = lobe
+        self.lobe_ext = self.sun_ext = None
+        if lobe is None or self.refl_ext is None:
+            return
+        flag, ext = lobe.rows(self.caster.prim_to_tri)
+        if not flag.any():
+            return
+        if self.two_sided:
+            flag = np.r_[flag, np.zeros(self.n_prim, bool)]
+        self.lobe_ext, self.sun_ext = flag, ext
+
+    def _lobe_light(self, jh, w0, bu, bv, dh, nh_h):
+        """(q, (q,3)): the hits (of ``jh``, rows) on glossy, sunlit faces and the suns'
+        light their lobe reflects toward the ray (``dh`` the rays' directions, ``nh_h`` the
+        hit faces' normals), the suns' irradiance blended from the corners like the rest."""
+        ql = np.flatnonzero(np.take(self.lobe_ext, jh, mode="clip"))
+        if not len(ql):
+            return None
+        jl = jh[ql]
+        wl = np.stack([w0[ql], bu[ql], bv[ql]], axis=1).astype(np.float64)
+        E = [np.einsum("hk,hkc->hc", wl, np.take(t, jl, axis=0).reshape(-1, 3, 3).astype(np.float64))
+             for t in self.sun_ext]
+        tri = self.caster.prim_to_tri[jl - 1]
+        return ql, self.lobe.at(tri, -dh[ql].astype(np.float64), nh_h[ql].astype(np.float64), E)
 
     def _hit_normals(self, prim_q, uq, vq, face_n):
         """(q,3) the shading normal at the hits (``face_n``: their face normal, turned to
@@ -913,7 +950,7 @@ class _Gather:
             if S > 1:
                 out_inv_t = np.repeat(out_inv_t, S)
         if self.refl_ext is not None:
-            out_r, out_m2 = self._reflected(k, prim, j, hu, hv, front, m, org, nh, cos_y_all, mask)
+            out_r, out_m2 = self._reflected(k, prim, j, hu, hv, front, m, org, nh, cos_y_all, mask, d=d)
         if self.emitters is not None:
             if mask is not None:
                 em_mask = (np.repeat(np.abs(self.G[a:b]).sum(axis=2) > 0, samples, axis=0)
@@ -952,7 +989,7 @@ class _Gather:
         return (np.bincount(hf // self.samples, weights=inv_t, minlength=m)
                 / np.maximum(np.bincount(hf // self.samples, minlength=m), 1))
 
-    def _reflected(self, k, prim, j, hu, hv, front, m, org, nh, cos_y_all, mask=None):
+    def _reflected(self, k, prim, j, hu, hv, front, m, org, nh, cos_y_all, mask=None, d=None):
         """(m,3) the sum of the reflected radiance the rays read at their hits, and (m,)
         the mean square of its luminance (x pi^2 / n; 0 without moments).  A barycentric
         blend of the hit triangle's corner values (smooth where the patch solution is
@@ -974,6 +1011,8 @@ class _Gather:
         if self.valid_ext is not None:
             self._readable_weights(jh, w0, bu, bv)
         ih = h // samples                                 # a point's rays are consecutive
+        spec = (None if self.lobe_ext is None or d is None or not len(h)
+                else self._lobe_light(jh, w0, bu, bv, d[h], nh[h]))
         q = None if self.nee_ext is None else np.flatnonzero(np.take(self.nee_ext, jh, mode="clip"))
         qn = fixed = near_val = None
         if self.size_ext is not None and len(h):
@@ -982,7 +1021,8 @@ class _Gather:
                     / np.maximum(np.abs(cos_y_all[h]), 1e-12))
             qn = np.flatnonzero(dist < np.take(self.size_ext, jh, mode="clip"))
             if len(qn):
-                near_val = self._near_values(k, prim, hu, hv, h[qn], jh[qn])
+                near_val = self._near_values(k, prim, hu, hv, h[qn], jh[qn],
+                                             None if d is None else d[h[qn]])
                 if q is not None and len(q):      # (the near estimate has the light at the hit)
                     q = np.setdiff1d(q, qn, assume_unique=True)
             else:
@@ -1006,13 +1046,13 @@ class _Gather:
             wb[is_near[qb]] = 1.0
         if mask is not None:
             return self._reflected_slots(h, ih, mask, rows, w0, bu, bv, bub, bw, q, fixed, qn,
-                                         near_val, qb, wb, m)
+                                         near_val, qb, wb, m, spec)
         out_r = np.zeros((m, 3))
         at = np.empty(len(h), np.float32)
         tmp = np.empty(len(h), np.float32)
         lum = np.zeros(len(h), np.float32) if moments else None
         for c in range(3):
-            _hit_channel(at, tmp, c, rows, w0, bu, bv, bub, bw, q, fixed, qn, near_val)
+            _hit_channel(at, tmp, c, rows, w0, bu, bv, bub, bw, q, fixed, qn, near_val, spec)
             if qb is not None and len(qb):
                 at[qb] *= wb                    # (near hits: all the gather's, wb = 1)
             out_r[:, c] = np.bincount(ih, weights=at, minlength=m)
@@ -1023,7 +1063,7 @@ class _Gather:
         return out_r, np.bincount(ih, weights=np.square(lum, out=lum), minlength=m) * (np.pi ** 2 / samples)
 
     def _reflected_slots(self, h, ih, mask, rows, w0, bu, bv, bub, bw, q, fixed, qn,
-                         near_val, qb, wb, m):
+                         near_val, qb, wb, m, spec=None):
         """:meth:`_reflected` for ray groups: each hit's value once, summed into every slot
         whose face it lies above (the bright faces' MIS weight per slot: each point has
         its own)."""
@@ -1040,7 +1080,7 @@ class _Gather:
         tmp = np.empty(len(h), np.float32)
         lum = np.zeros(len(h), np.float32) if moments else None
         for c in range(3):
-            _hit_channel(at, tmp, c, rows, w0, bu, bv, bub, bw, q, fixed, qn, near_val)
+            _hit_channel(at, tmp, c, rows, w0, bu, bv, bub, bw, q, fixed, qn, near_val, spec)
             vals = at[ph] if wpair is None else at[ph] * wpair
             out_r[:, c] = np.bincount(pbin, weights=vals, minlength=m * S)
             if moments:
@@ -1080,7 +1120,7 @@ class _Gather:
         detail = texture_detail(scene, tq, uq, vq, exact=True)        # the texel where it lands
         return out if detail is None else out * detail
 
-    def _near_values(self, k, prim, hu, hv, hq, jq):
+    def _near_values(self, k, prim, hu, hv, hq, jq, dq=None):
         """(q,3) the reflected radiance at the near hits ``hq`` (table rows ``jq``): the
         direct light at the hit point (one shadow ray per source) plus one more cosine
         bounce from there that reads the table where it lands, times the reflectance of
@@ -1097,9 +1137,16 @@ class _Gather:
         nq = scene.normal[tq] * np.where(jq > self.n_prim, -1.0, 1.0)[:, None]
         sq = self._hit_normals(prim[hq], uq, vq, nq)
         smooth = self.sn_ext is not None
-        Ed = direct_irradiance(scene, caster, P, sq, self.near.shadowed, samples=1,
-                               seed=self.seed + seeds.HIT_LIGHT_CHUNK * k + seeds.NEAR_LIGHT,
-                               serial=True, tris=tq, geometric=nq if smooth else None)
+        # The suns apart where their gloss goes along the lobe (core.gloss).
+        suns = [] if self.lobe_ext is None or dq is None else self.lobe.suns
+        shadowed = [s for s in self.near.shadowed if not any(s is u for u in suns)]
+        kw = dict(samples=1, serial=True, tris=tq, geometric=nq if smooth else None)
+        Ed = (direct_irradiance(scene, caster, P, sq, shadowed,
+                                seed=self.seed + seeds.HIT_LIGHT_CHUNK * k + seeds.NEAR_LIGHT, **kw)
+              if shadowed else np.zeros((len(hq), 3)))
+        Es = [direct_irradiance(scene, caster, P, sq, [sun],
+                                seed=self.seed + seeds.HIT_LIGHT_CHUNK * k + seeds.NEAR_SUN + 7919 * i, **kw)
+              for i, sun in enumerate(suns)]
         rng = np.random.default_rng(self.seed + seeds.HIT_LIGHT_CHUNK * k + seeds.NEAR_BOUNCE)
         d2 = _cosine_directions(sq, rng.random(len(hq)), rng.random(len(hq)))
         o2 = P + scene.ray_epsilon(P, nq, tq)[:, None] * nq
@@ -1147,7 +1194,17 @@ class _Gather:
         detail = texture_detail(scene, tq, uq, vq, exact=True)   # the texel where it lands,
         if detail is not None:                                   # not the face's mean
             rho = np.minimum(rho * detail, 1.0)
-        return rho / np.pi * Ed + rho * L2
+        out = rho / np.pi * Ed + rho * L2
+        if Es:
+            # The suns: the diffuse share, and the lobe's toward the ray's origin (fronts).
+            lobe = self.lobe.lobe
+            on = (jq <= self.n_prim) & lobe.on[tq]
+            g = np.where(on, lobe.g[tq], 0.0)[:, None]
+            diffuse = np.maximum(rho - g, 0.0) / np.pi
+            v = -np.asarray(dq, np.float64)
+            out += np.sum([diffuse * E + np.where(on, lobe.brdf(tq, l, v, sq), 0.0)[:, None] * E
+                           for l, E in zip(self.lobe.to_sun, Es)], axis=0)
+        return out
 
     def _near_emitted(self, prim2, j2, d2, o2, nq, cos2):
         """(q,3) the glowing faces' radiance the near hits' bounce rays see, power-heuristic

@@ -19,7 +19,7 @@ import numpy as np
 
 __all__ = ["KEEP", "KEEP_F0", "KEEP_ROUGHNESS", "GLOSS", "GLOSS_KEEP", "f0", "f0_array",
            "specular_keep", "specular_keep_array", "transport_layer", "transport_layer_array",
-           "factors", "factor_array"]
+           "factors", "factor_array", "lobe", "LOBE"]
 
 #: The share of a Principled BSDF's light that its diffuse base keeps under the specular
 #: layer, as Cycles bakes it (it weights the diffuse lobe by the layer's albedo seen from
@@ -161,6 +161,21 @@ def factors(values):
     return transport, dielectric * keep, dielectric * t_gloss * c_keep + c_gloss
 
 
+#: The sources of a layer's lobe (core.gloss), three terms of one color channel each:
+#: its weight w, w x roughness and w x F0 (mixed shaders mix them; the export divides).
+LOBE = ("lobe_w", "lobe_wr", "lobe_wf")
+
+
+def lobe(values):
+    """(w, roughness, F0) of the dielectric specular layer (floats): w what metallic,
+    transmission and a coat leave of it (core.gloss)."""
+    metallic, transmission, roughness, ior, level, coat, coat_rough, coat_ior = values
+    dielectric = (1.0 - min(max(metallic, 0.0), 1.0)) * (1.0 - min(max(transmission, 0.0), 1.0))
+    coat = min(max(coat, 0.0), 1.0)
+    c_keep = 1.0 - coat * (1.0 - transport_layer(coat_rough, f0(coat_ior))[0]) if coat > 0 else 1.0
+    return dielectric * c_keep, min(max(float(roughness), 0.0), 1.0), f0(ior, level)
+
+
 def factor_array(which, values, memo=None):
     """(n,) ``which`` ("transport", "display" or "gloss") from the eight input values, (n,)
     arrays each: :func:`factors` per sample.  ``memo`` (dict): the layers' table lookups,
@@ -170,6 +185,14 @@ def factor_array(which, values, memo=None):
     transmission = np.clip(transmission, 0.0, 1.0)
     dielectric = (1.0 - metallic) * (1.0 - transmission)
     coat = np.clip(coat, 0.0, 1.0)
+    if which in LOBE:
+        ck = transport_layer_array(coat_rough, f0_array(coat_ior, 0.5))[0] if np.any(coat > 0) else 0.0
+        w = dielectric * (1.0 - coat * (1.0 - ck))
+        if which == "lobe_w":
+            return w
+        if which == "lobe_wr":
+            return w * np.clip(roughness, 0.0, 1.0)
+        return w * f0_array(ior, level)
     if which in ("transport", "gloss"):
         memo = {} if memo is None else memo
         if "layers" not in memo:

@@ -10,7 +10,7 @@ import copy
 
 import numpy as np
 
-from . import seeds
+from . import gloss as _gloss, seeds
 from .bins import bincount_rows
 from .bright import BrightFaces
 from .color import luminance
@@ -1345,6 +1345,11 @@ class _Shade:
         # The sky's light apart (direct_light) and the gather's rays that left the scene,
         # the last pass's and the earlier passes' (_sky_from_gather).
         self.sky_e = self.sky_n = self._escapes = self._escapes_first = None
+        # Glossy faces: each sun's light at the points apart (core.gloss), what the
+        # gather's hits reflect along the lobe.
+        self.lobe = _gloss.Lobe.of(scene) if final_gather else None
+        self.suns = _gloss.suns_of(lights.sources) if self.lobe is not None else []
+        self.sun_e = []
         self.open_backs = self._lit_backs(scene, sol)
         self.meter.plan.update(self._plan())
 
@@ -1483,13 +1488,19 @@ class _Shade:
         per_point = self.samples * np.minimum(sp.count, _CORNERS_MAX)
         self.sky_e, self.sky_n = None, per_point
         apart = bool(sky) and _SKY_FROM_GATHER and self.passes > 0
+        suns = self.suns
         if plan is None:
-            e = direct_irradiance(self.scene, self.caster, sp.X, sp.N,
-                                  [s for s in sources if not (apart and isinstance(s, SkyLight))],
-                                  samples=per_point,
-                                  seed=self.seed + seeds.SHADE_DIRECT, meter=meter, adaptive=True,
-                                  tris=sp.tri, offset=sp.Ng, neighbours=sp.corner.reshape(-1, 3),
-                                  lift=lift, sky_face=sp.Ng)
+            main = [s for s in sources if not (apart and isinstance(s, SkyLight))
+                    and not any(s is u for u in suns)]
+            kw = dict(samples=per_point, meter=meter, adaptive=True, tris=sp.tri, offset=sp.Ng,
+                      neighbours=sp.corner.reshape(-1, 3), lift=lift, sky_face=sp.Ng)
+            e = (direct_irradiance(self.scene, self.caster, sp.X, sp.N, main,
+                                   seed=self.seed + seeds.SHADE_DIRECT, **kw)
+                 if main else np.zeros((len(sp), 3)))
+            for i, sun in enumerate(suns):
+                self.sun_e.append(direct_irradiance(self.scene, self.caster, sp.X, sp.N, [sun],
+                                                    seed=self.seed + seeds.SHADE_DIRECT_SUN + i, **kw))
+                e = e + self.sun_e[-1]
             if apart:
                 self.sky_e = direct_irradiance(self.scene, self.caster, sp.X, sp.N, sky,
                                                samples=per_point, seed=self.seed + seeds.SHADE_DIRECT_SKY,
@@ -1506,14 +1517,18 @@ class _Shade:
             # corbel's underside) the shared estimate saw 3x Cycles' sky.
             rep, (gi, _), _, off = plan
             n = np.minimum(np.bincount(gi, weights=sp.count).astype(np.int64), _CORNERS_MAX)
-            rest = [s for s in sources if not isinstance(s, SkyLight)]
+            rest = [s for s in sources if not isinstance(s, SkyLight) and not any(s is u for u in suns)]
             e = np.zeros((len(sp), 3))
+            kw = dict(samples=self.samples * n, meter=meter, adaptive=True, tris=sp.tri[rep],
+                      offset=off, neighbours=gi[sp.corner].reshape(-1, 3),
+                      lift=None if lift is None else lift[rep])
             if rest:
                 e += direct_irradiance(self.scene, self.caster, sp.X[rep], sp.N[rep], rest,
-                                       samples=self.samples * n, seed=self.seed + seeds.SHADE_DIRECT,
-                                       meter=meter, adaptive=True, tris=sp.tri[rep], offset=off,
-                                       neighbours=gi[sp.corner].reshape(-1, 3),
-                                       lift=None if lift is None else lift[rep])[gi]
+                                       seed=self.seed + seeds.SHADE_DIRECT, **kw)[gi]
+            for i, sun in enumerate(suns):
+                self.sun_e.append(direct_irradiance(self.scene, self.caster, sp.X[rep], sp.N[rep], [sun],
+                                                    seed=self.seed + seeds.SHADE_DIRECT_SUN + i, **kw)[gi])
+                e += self.sun_e[-1]
             if sky:
                 e_sky = direct_irradiance(self.scene, self.caster, sp.X, sp.N, sky,
                                           samples=per_point, seed=self.seed + seeds.SHADE_DIRECT_SKY,
@@ -1880,6 +1895,7 @@ class _Shade:
         near = (NearHits(self.lights.sources, scene, _NEAR_FACTOR)
                 if nee and _NEAR_FACTOR > 0 else None)
         rho_pi = scene.reflectance[:, None, :] / np.pi
+        hit_lobe = self._hit_lobe()
         pilot = None
         patch_ind = np.broadcast_to(
             (_patch_indirect(scene, self.sol, self.ind_cap) + _ambient(scene, self.sol, self.ind_cap))[:, None, :],
@@ -1889,6 +1905,8 @@ class _Shade:
             # at the corners, indirect from the patches or the previous gather); the
             # gather rays read it, interpolated, where they land.
             refl = rho_pi * (field_dir + field_ind)
+            if hit_lobe is not None:              # the suns' gloss: along the lobe, at the hits
+                hit_lobe.subtract(refl)
             if bounce == 0:
                 baked = np.zeros(scene.n_triangles, bool)
                 baked[tri_ok] = True
@@ -1927,7 +1945,7 @@ class _Shade:
                     else (refl, refl_back, bub))
             kw = dict(valid_corners=valid, reflected_back=refl_back, hit_light=hit_light,
                       meter=meter, tris=sp.tri, near=near, geometric=sp.Ng, groups=sp.group,
-                      reflected_bubble=bub,
+                      reflected_bubble=bub, lobe=hit_lobe,
                       bright=((bright.rows, bright.k, bright.corner_table(shot[0], shot[1], tri_ok, shot[2]),
                                baked) if bright else None))
             meter.step(f"gather {bounce + 1}/{self.passes}")
@@ -1948,6 +1966,22 @@ class _Shade:
             meter.ping()
             ind = smooth_corner_values(scene, field_ind, self.angle_deg)
         return ind
+
+    def _hit_lobe(self):
+        """The gather's core.gloss.HitLobe (None without glossy faces or suns): each sun's
+        irradiance at the corners, the points' own estimates on the baked faces, the
+        patches' elsewhere."""
+        if self.lobe is None or not self.sun_e:
+            return None
+        scene, T = self.scene, self.scene.n_triangles
+        patch = getattr(self.sol, "irradiance_suns", None)
+        tables = []
+        for i, e in enumerate(self.sun_e):
+            t = (corner_values(scene, patch[i], self.angle_deg) if patch is not None and i < len(patch)
+                 else np.zeros((T, 3, 3)))
+            t[self.tri_ok] = self.sp.to_corners(e)
+            tables.append(t)
+        return _gloss.HitLobe(self.lobe, self.suns, tables)
 
     def _first_pass(self, refl, seed, kw, field_dir, field_ind):
         """(gr, m2) (P,3), (P,): a gather pass before the last, whose values only the

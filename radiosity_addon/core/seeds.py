@@ -6,6 +6,9 @@ from __future__ import annotations
 # --- The solve ------------------------------------------------------------------------
 #: Points on the patches for their direct light (fronts), and those points' light samples.
 PATCH_POINTS, PATCH_LIGHT = 7919, 104729
+#: Each sun's own light samples on glossy patches (core.gloss), and the one shot of its
+#: gloss along their lobes.
+PATCH_SUN, PATCH_GLOSS = 104723, 104717
 #: The same for the back sides of two-sided patches.
 BACK_PATCH_POINTS, BACK_PATCH_LIGHT = 7927, 104743
 #: The cosine rays that find which back sides get a patch of their own.
@@ -19,6 +22,8 @@ VISIBLE_POINTS, VISIBLE_RAYS = 15737, 15739
 SHADE_DIRECT = 15485863
 #: The sky's samples at the points of smooth vertices that the face planes split (each its own).
 SHADE_DIRECT_SKY = 15485879
+#: Each sun's own samples at the points, where its gloss goes along the lobe (core.gloss).
+SHADE_DIRECT_SUN = 15485933
 #: Light samples at the corners on a sharp shadow's edge, at their own points.
 SHADE_EDGE_DIRECT = 15485917
 #: The emitters' cosine rays (the other half of the MIS pair); plus the corners a point
@@ -53,6 +58,8 @@ SHADE_BACK_DIRECT = 179424673
 HIT_LIGHT_CHUNK = 7
 #: The same for near hits (NearHits): their light samples and their one more bounce.
 NEAR_LIGHT, NEAR_BOUNCE = 3, 5
+#: ... and their suns' samples, where the gloss goes along the lobe.
+NEAR_SUN = 6
 
 # --- Mesh refinement ---------------------------------------------------------------------
 #: Scoring the edges after pass k: the seed + REFINE_PASS * (k + 1).

@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import formfactors, seeds
+from . import formfactors, gloss as _gloss, seeds
+from . import seeds as _seeds
 from .formfactors import METHODS as FF_METHODS, SceneTooLarge, Shooter, form_factor_matrix
 from .direct import direct_irradiance, light_sources, patch_points, points_per_patch
 from .lights import EmitterLight
@@ -53,6 +54,9 @@ class Solution:
     back_irradiance_direct: np.ndarray | None = None
     back_irradiance_indirect: np.ndarray | None = None
     backs: np.ndarray | None = None
+    #: per sun, when glossy patches took its light apart (core.gloss): (T,3) its share of
+    #: ``irradiance_direct``; None: not taken apart
+    irradiance_suns: list | None = None
     #: set by ``corner_radiance`` with a final gather: the triangles whose corners miss
     #: their direct light by a factor of 2 or more (a lamp close to a big face), whose
     #: colors vertex interpolation cannot hold (Refine Mesh / subdividing helps)
@@ -420,17 +424,29 @@ PATCH_LIGHT_SAMPLES = 64
 
 
 def _patch_direct(scene, caster, tris, sources, options, seeds, side=1.0, meter=None,
-                  points_out=None):
+                  points_out=None, apart=()):
     """(len(tris),3) direct irradiance of lights and sky averaged over each patch (its
     ``side``: 1 front, -1 back): stratified points, more on large patches.
     ``points_out`` (dict): receives the points much brighter than usual ("points",
-    "owner", their light "e") and the number of points per patch ("n_points")."""
+    "owner", their light "e") and the number of points per patch ("n_points").
+    ``apart``: sources among ``sources`` whose light is also kept on its own, each one's
+    (len(tris),3) in ``points_out["apart"]``."""
     per_patch = 4
     samples = max(1, int(options.get("light_samples", PATCH_LIGHT_SAMPLES)) // per_patch)
     counts = points_per_patch(scene.area[tris], per_patch, scene.area[scene.valid])
     pts, owner = patch_points(scene, tris, counts, seed=seeds[0])
-    e = direct_irradiance(scene, caster, pts, side * scene.normal[tris][owner], sources,
-                          samples=samples, seed=seeds[1], tris=np.asarray(tris)[owner], meter=meter)
+    kw = dict(samples=samples, tris=np.asarray(tris)[owner], meter=meter)
+    nrm = side * scene.normal[tris][owner]
+    rest = [s for s in sources if not any(s is a for a in apart)]
+    e = (direct_irradiance(scene, caster, pts, nrm, rest, seed=seeds[1], **kw) if rest
+         else np.zeros((len(pts), 3)))
+    if apart:
+        own = []
+        for i, src in enumerate(apart):
+            ea = direct_irradiance(scene, caster, pts, nrm, [src], seed=seeds[1] + _seeds.PATCH_SUN * (i + 1), **kw)
+            e += ea
+            own.append(group_mean(owner, ea, len(tris)))
+        points_out["apart"] = own
     if points_out is not None:
         # Only the much brighter than usual points are kept (a million faces have
         # millions of points): see _covered_hot_points.
@@ -682,6 +698,11 @@ def _run_solver(run, progress):
             res = _solve_progressive(run, caster, patches, progress)
         else:
             res = _solve_matrix(run, caster, patches, progress)
+        if patches.H_gloss is not None:            # (the suns' gloss arrived: reflected light)
+            nf = patches.n_front
+            res["H_indirect"] = res["H_indirect"] + patches.H_gloss[:nf]
+            if "H_back" in res and len(res["H_back"]):
+                res["H_back"] = res["H_back"] + patches.H_gloss[nf:]
         stats["rays"] = caster.rays if caster else 0
         stats["embree_seconds"] = caster.seconds if caster else 0.0
         stats["embree_wall_seconds"] = caster.wall_seconds if caster else 0.0
@@ -760,12 +781,20 @@ class _ShootingPatches:
         self.E_lights = np.zeros_like(compact.E)
         cuts = caster is not None and run.method == "progressive" and run.matrix is None
         points = {} if caster is not None else None
+        # The suns' light on glossy patches apart: their gloss leaves along the lobe
+        # (core.gloss), not spread like the rest.
+        self.lobe = _gloss.Lobe.of(scene) if caster is not None else None
+        suns = _gloss.suns_of(sources) if self.lobe is not None else []
+        self.E_suns = []
         if sources:
             if meter is not None:
                 meter.step("light on the patches")
+            if points is None and suns:
+                points = {}
             self.E_lights = _patch_direct(scene, caster, compact.index, sources, run.options,
                                           (run.seed + seeds.PATCH_POINTS, run.seed + seeds.PATCH_LIGHT), meter=meter,
-                                          points_out=points)
+                                          points_out=points, apart=suns)
+            self.E_suns = points.pop("apart", []) if points is not None else []
         # Alpha cut-outs: only the part of a patch that is there reflects the light falling
         # on it (light that reaches it through rays already counts only that part).
         self.cov = scene.alpha.coverage() if scene.alpha is not None else None
@@ -813,7 +842,14 @@ class _ShootingPatches:
             self.lit_backs[compact.index[lit]] = True
         if self.cov is not None:
             self.E_lights = self.E_lights * self.cov[compact.index][:, None]
+        # (what the covered points and cut-outs took off the light, off the suns' too)
+        self.E_suns = [np.minimum(e * (1.0 if self.cov is None else self.cov[compact.index][:, None]),
+                                  self.E_lights) for e in self.E_suns]
         reflected = compact.rho * self.E_lights
+        self.suns = suns
+        if self.E_suns:
+            g = (self.lobe.g * self.lobe.on)[compact.index][:, None]
+            reflected = np.maximum(reflected - g * np.sum(self.E_suns, axis=0), 0.0)
         self.area, self.rho, self.E, self.reflected = compact.area, compact.rho, compact.E, reflected
         self.row = self.tri = compact.index
         if nb:
@@ -825,6 +861,20 @@ class _ShootingPatches:
             self.row = np.r_[compact.index, scene.n_triangles + np.arange(nb)]
             self.tri = np.r_[compact.index, compact.index[backs]]
         stats["back_patches"] = int(nb)
+        self.H_gloss = None
+        if self.E_suns:
+            # The suns' gloss, shot once along each patch's lobe: it lights what it meets
+            # (and is reflected on from there by the solve); what leaves goes to the sky.
+            back_row = None
+            if nb:
+                back_row = np.full(len(compact.index), -1, np.int64)
+                back_row[self.backs] = len(compact.index) + np.arange(nb)
+            power = _gloss.shoot(scene, caster, self.lobe, compact.index, self.E_suns, suns,
+                                 run.seed + seeds.PATCH_GLOSS, back_row=back_row)
+            self.H_gloss = power / self.area[:, None]
+            self.reflected = self.reflected + self.rho * self.H_gloss
+            stats["gloss_rays"] = int(_gloss.SHOOT_RAYS * sum(
+                int(np.count_nonzero(self.lobe.on[compact.index] & (e.max(axis=1) > 0))) for e in self.E_suns))
 
 
 def _solve_progressive(run, caster, patches, progress):
@@ -1021,7 +1071,11 @@ def _solution(run, patches, res):
         back_indirect = on_backs(res["H_back"])
         back_direct = on_backs(res["H_back_direct"])
     dB = res["dB"]
-    return Solution(compact.expand(res["B"]), compact.expand(dB), run.stats,
+    suns = None
+    if patches.E_suns:
+        inv_c = 1.0 if patches.cov is None else 1.0 / np.maximum(patches.cov, 1e-3)[compact.index][:, None]
+        suns = [compact.expand(e * inv_c) for e in patches.E_suns]
+    return Solution(compact.expand(res["B"]), compact.expand(dB), run.stats, irradiance_suns=suns,
                     ambient=_ambient(compact.rho, compact.area, dB, res["hit"]),
                     reflectance=scene.reflectance,
                     irradiance_direct=compact.expand(res["H_direct"]),
@@ -1311,4 +1365,6 @@ def _solve_on_elements(scene, method, form_factors, tolerance, max_seconds, seed
                     back_irradiance_indirect=_to_parents(emap, el.back_irradiance_indirect, T,
                                                          el.backs),
                     backs=None if el.backs is None else np.unique(emap.parent[el.backs]),
+                    irradiance_suns=(None if el.irradiance_suns is None
+                                     else [_to_parents(emap, e, T) for e in el.irradiance_suns]),
                     elements=(emap, el))
