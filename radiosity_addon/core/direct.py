@@ -844,8 +844,13 @@ class _Gather:
             return None
         jl = jh[ql]
         wl = np.stack([w0[ql], bu[ql], bv[ql]], axis=1).astype(np.float64)
-        E = [np.einsum("hk,hkc->hc", wl, np.take(t, jl, axis=0).reshape(-1, 3, 3).astype(np.float64))
-             for t in self.sun_ext]
+        E = []
+        for t in self.sun_ext:
+            rows = np.take(t, jl, axis=0).astype(np.float64)
+            e = np.einsum("hk,hkc->hc", wl, rows[:, :9].reshape(-1, 3, 3))
+            if rows.shape[1] > 9:                          # the bubble, 27 u v w
+                e = np.maximum(e + rows[:, 9:] * (27.0 * wl[:, 0] * wl[:, 1] * wl[:, 2])[:, None], 0.0)
+            E.append(e)
         tri = self.caster.prim_to_tri[jl - 1]
         return ql, self.lobe.at(tri, -dh[ql].astype(np.float64), nh_h[ql].astype(np.float64), E)
 
@@ -1028,7 +1033,8 @@ class _Gather:
             else:
                 qn = None
         if q is not None and len(q):
-            fixed = self._light_at_hits(k, prim, hu, hv, h[q], jh[q], w0[q], bu[q], bv[q])
+            fixed = self._light_at_hits(k, prim, hu, hv, h[q], jh[q], w0[q], bu[q], bv[q],
+                                        None if d is None else d[h[q]])
         bub = bw = None
         if self.bub_ext is not None:
             bub = np.take(self.bub_ext, jh, axis=0, mode="clip")
@@ -1099,7 +1105,7 @@ class _Gather:
         wq = readable_blend(np.stack([w0[q], bu[q], bv[q]], axis=1), np.take(self.valid_ext, jh[q], axis=0))
         w0[q], bu[q], bv[q] = wq[:, 0], wq[:, 1], wq[:, 2]
 
-    def _light_at_hits(self, k, prim, hu, hv, hq, jq, w0, bu, bv):
+    def _light_at_hits(self, k, prim, hu, hv, hq, jq, w0, bu, bv, dq=None):
         """(q,3) the reflected radiance at the hits ``hq`` (rows ``jq``) on faces whose
         corners miss their light (a big face next to a lamp): the direct light at the hit
         point itself (one shadow ray per source), plus the interpolated indirect."""
@@ -1110,15 +1116,36 @@ class _Gather:
         P = (1 - uq - vq)[:, None] * tv[:, 0] + uq[:, None] * tv[:, 1] + vq[:, None] * tv[:, 2]
         side = np.where(jq > self.n_prim, -1.0, 1.0)
         fq = scene.normal[tq] * side[:, None]
-        Eq = direct_irradiance(scene, self.caster, P, self._hit_normals(prim[hq], uq, vq, fq),
-                               self.hit_light.sources, samples=1,
-                               seed=self.seed + seeds.HIT_LIGHT_CHUNK * k + 1, serial=True, tris=tq,
-                               geometric=None if self.sn_ext is None else fq)
+        sq = self._hit_normals(prim[hq], uq, vq, fq)
+        # The suns apart where their gloss goes along the lobe (core.gloss).
+        suns = [] if self.lobe_ext is None or dq is None else self.lobe.suns
+        rest = [s for s in self.hit_light.sources if not any(s is u for u in suns)]
+        kw = dict(samples=1, serial=True, tris=tq, geometric=None if self.sn_ext is None else fq)
+        Eq = (direct_irradiance(scene, self.caster, P, sq, rest,
+                                seed=self.seed + seeds.HIT_LIGHT_CHUNK * k + 1, **kw)
+              if rest else np.zeros((len(hq), 3)))
         ind = np.take(self.ind_ext, jq, axis=0)
         wq3 = np.stack([w0, bu, bv], axis=1).astype(np.float64)
-        out = np.take(self.rho_ext, jq, axis=0) * Eq + np.einsum("qk,qkc->qc", wq3, ind.reshape(-1, 3, 3))
+        rho_pi = np.take(self.rho_ext, jq, axis=0)
+        out = rho_pi * Eq + np.einsum("qk,qkc->qc", wq3, ind.reshape(-1, 3, 3))
+        if suns:
+            Es = [direct_irradiance(scene, self.caster, P, sq, [sun],
+                                    seed=self.seed + seeds.HIT_LIGHT_CHUNK * k + seeds.NEAR_SUN + 7919 * (i + 1), **kw)
+                  for i, sun in enumerate(suns)]
+            out += self._lobe_at_hits(tq, jq, rho_pi * np.pi, dq, sq, Es)
         detail = texture_detail(scene, tq, uq, vq, exact=True)        # the texel where it lands
         return out if detail is None else out * detail
+
+    def _lobe_at_hits(self, tq, jq, rho, dq, sq, Es):
+        """(q,3) the suns' light ``Es`` reflected toward the rays ``dq`` at hits on faces
+        ``tq`` (rows ``jq``, reflectance ``rho``, shading normals ``sq``): the diffuse share
+        (rho - g) / pi, and on the fronts of glossy faces the lobe's."""
+        lobe = self.lobe.lobe
+        on = (jq <= self.n_prim) & lobe.on[tq]
+        diffuse = np.maximum(rho - np.where(on, lobe.g[tq], 0.0)[:, None], 0.0) / np.pi
+        v = -np.asarray(dq, np.float64)
+        return np.sum([diffuse * E + np.where(on, lobe.brdf(tq, l, v, sq), 0.0)[:, None] * E
+                       for l, E in zip(self.lobe.to_sun, Es)], axis=0)
 
     def _near_values(self, k, prim, hu, hv, hq, jq, dq=None):
         """(q,3) the reflected radiance at the near hits ``hq`` (table rows ``jq``): the
@@ -1195,15 +1222,8 @@ class _Gather:
         if detail is not None:                                   # not the face's mean
             rho = np.minimum(rho * detail, 1.0)
         out = rho / np.pi * Ed + rho * L2
-        if Es:
-            # The suns: the diffuse share, and the lobe's toward the ray's origin (fronts).
-            lobe = self.lobe.lobe
-            on = (jq <= self.n_prim) & lobe.on[tq]
-            g = np.where(on, lobe.g[tq], 0.0)[:, None]
-            diffuse = np.maximum(rho - g, 0.0) / np.pi
-            v = -np.asarray(dq, np.float64)
-            out += np.sum([diffuse * E + np.where(on, lobe.brdf(tq, l, v, sq), 0.0)[:, None] * E
-                           for l, E in zip(self.lobe.to_sun, Es)], axis=0)
+        if Es:           # the suns: the diffuse share, and the lobe's toward the ray's origin
+            out += self._lobe_at_hits(tq, jq, rho, dq, sq, Es)
         return out
 
     def _near_emitted(self, prim2, j2, d2, o2, nq, cos2):

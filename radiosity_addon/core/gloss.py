@@ -115,16 +115,28 @@ class Lobe:
 
 class HitLobe:
     """For corner_gather: the suns' light reflected along the lobe at the gather's hits.
+    (Each sun's bubble, ``bubbles``, likewise: the reflected bubble holds (rho - g) / pi
+    of it, :meth:`subtract_bubble`.)
 
     ``suns`` the SunLights, ``tables`` one (T,3,3) per sun: its irradiance at every
     corner (0 where it is not known: those faces keep the diffuse share, and the table
     the gather reads (``reflected``) must hold rho / pi x E there, (rho - g) / pi x E
     where this holds E).  ``lobe``: the scene's :class:`Lobe`."""
 
-    def __init__(self, lobe, suns, tables):
+    def __init__(self, lobe, suns, tables, bubbles=None):
         self.lobe, self.suns = lobe, list(suns)
         self.tables = [np.asarray(t, np.float32) for t in tables]
         self.to_sun = [-np.asarray(s.direction, np.float64) for s in self.suns]
+        #: per sun, (T,3): its light at the face centres less the corners' mean (the
+        #: bubble the hits add, 27 u v w), or None
+        self.bubbles = None if bubbles is None else [np.asarray(b, np.float32) for b in bubbles]
+
+    def subtract_bubble(self, bubble):
+        """``bubble`` (T,3) (the reflected bubble) less the suns' g / pi x their bubble."""
+        if self.bubbles is None:
+            return bubble
+        g = (self.lobe.g * self.lobe.on)[:, None] / np.pi
+        return bubble - sum(g * b for b in self.bubbles)
 
     def subtract(self, reflected):
         """``reflected`` (T,3,3) less the suns' diffuse-spread gloss g / pi x E (in place)."""
@@ -139,10 +151,12 @@ class HitLobe:
         lobe and a sun's light, and the suns' (n_prim + 1, 9) corner tables."""
         lit = np.zeros(len(p2t), bool)
         ext = []
-        for t in self.tables:
+        for i, t in enumerate(self.tables):
             tp = t[p2t].reshape(-1, 9)
-            lit |= tp.max(axis=1) > 0
-            ext.append(np.vstack([np.zeros((1, 9), np.float32), tp]))
+            if self.bubbles is not None:             # the bubble as a 10th column
+                tp = np.hstack([tp, self.bubbles[i][p2t]])
+            lit |= tp[:, :9].max(axis=1) > 0
+            ext.append(np.vstack([np.zeros((1, tp.shape[1]), np.float32), tp]))
         return np.r_[False, lit & self.lobe.on[p2t]], ext
 
     def at(self, tris, v, n, E_suns):

@@ -1350,6 +1350,7 @@ class _Shade:
         self.lobe = _gloss.Lobe.of(scene) if final_gather else None
         self.suns = _gloss.suns_of(lights.sources) if self.lobe is not None else []
         self.sun_e = []
+        self.bubble_suns = []             # (face_centres: each sun's bubble)
         self.open_backs = self._lit_backs(scene, sol)
         self.meter.plan.update(self._plan())
 
@@ -1777,9 +1778,16 @@ class _Shade:
         fn = scene.normal[tris]
         Nc = shading_normals(scene, tris).reshape(-1, 3, 3).sum(axis=1)
         Nc /= np.maximum(np.linalg.norm(Nc, axis=1, keepdims=True), 1e-30)
-        Ec = direct_irradiance(scene, self.caster, C, Nc, sources, samples=_CENTRE_SAMPLES,
-                               seed=self.seed + seeds.SHADE_CENTRES, meter=self.meter,
-                               tris=tris, offset=fn, geometric=fn)
+        kw = dict(samples=_CENTRE_SAMPLES, meter=self.meter, tris=tris, offset=fn, geometric=fn)
+        rest = [s for s in sources if not any(s is u for u in self.suns)]
+        Ec = (direct_irradiance(scene, self.caster, C, Nc, rest, seed=self.seed + seeds.SHADE_CENTRES, **kw)
+              if rest else np.zeros((len(tris), 3)))
+        # Each sun's part apart (its gloss goes along the lobe at the hits: core.gloss).
+        Ec_suns = [direct_irradiance(scene, self.caster, C, Nc, [sun],
+                                     seed=self.seed + seeds.SHADE_CENTRES + 2 + i, **kw)
+                   for i, sun in enumerate(self.suns)]
+        for e in Ec_suns:
+            Ec += e
         hidden = np.zeros(len(tris), bool)
         if em is not None:          # the glowing faces' cosine rays: the MIS pair's other half
             ge, _, back = corner_gather(scene, self.caster, C, Nc, None, em, samples=n_cos,
@@ -1792,6 +1800,13 @@ class _Shade:
         bubble[tris] = np.where(hidden[:, None], 0.0, Ec - field_dir[tris].mean(axis=1))
         if valid is not None:
             bubble[~valid.all(axis=1)] = 0.0
+        self.bubble_suns = []
+        for e, se in zip(Ec_suns, self.sun_e):
+            b = np.zeros((T, 3))
+            b[tris] = np.where(hidden[:, None], 0.0, e - self.sp.to_corners(se).mean(axis=1))
+            if valid is not None:
+                b[~valid.all(axis=1)] = 0.0
+            self.bubble_suns.append(b)
         return bubble
 
     def _direct_field(self, E_dir):
@@ -1940,6 +1955,8 @@ class _Shade:
             if bubble is not None:
                 bub_ind = rho_pi[:, 0, :] * self._indirect_bubble(patch_ind, field_ind, valid)
                 bub = rho_pi[:, 0, :] * bubble + bub_ind
+                if hit_lobe is not None:          # the suns' part: along the lobe, at the hits
+                    bub = hit_lobe.subtract_bubble(bub)
             # What the bright faces shoot besides the direct light at the origins.
             shot = ((rho_pi * field_ind, back_ind, bub_ind) if bright and bright.direct_L is not None
                     else (refl, refl_back, bub))
@@ -1981,7 +1998,7 @@ class _Shade:
                  else np.zeros((T, 3, 3)))
             t[self.tri_ok] = self.sp.to_corners(e)
             tables.append(t)
-        return _gloss.HitLobe(self.lobe, self.suns, tables)
+        return _gloss.HitLobe(self.lobe, self.suns, tables, getattr(self, "bubble_suns", None) or None)
 
     def _first_pass(self, refl, seed, kw, field_dir, field_ind):
         """(gr, m2) (P,3), (P,): a gather pass before the last, whose values only the
