@@ -9,7 +9,7 @@ reference's noise.
 import numpy as np
 import pytest
 
-from conftest import color_array, diffuse, grid_mesh, new_material, planar_uv
+from conftest import color_array, diffuse, grid_mesh, new_material, planar_uv, principled
 
 pytest.importorskip("bpy")
 pytestmark = pytest.mark.blender
@@ -479,6 +479,38 @@ def test_dark_principled_room_passes_on_its_gloss_like_cycles(bpy_clean):
           f"bounced-light vertices ({bounced.sum()}) {ratio:.4f}")
     assert bounced.sum() > 300
     assert abs(ratio - 1) < 0.04 and err < 0.035, (ratio, err)
+
+
+def wall_on_a_sunlit_glossy_floor(bpy, base=0.15, roughness=0.5):
+    """A 6 m Principled floor (12 x 12 quads) and a white diffuse wall (2.4 x 1.2 m, 8 x
+    8 quads) standing on it, under a sun straight overhead and no sky: the wall gets no
+    direct light, only what the floor reflects toward it (a courtyard's walls)."""
+    fm = principled(bpy, "F", (base, base, base))
+    fm.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = roughness
+    grid_mesh(bpy, "Floor", (-3, -3, 0), (6, 0, 0), (0, 6, 0), 12, fm)
+    wall = grid_mesh(bpy, "Wall", (-1.2, 0.0, 0), (2.4, 0, 0), (0, 0, 1.2), 8,
+                     diffuse(bpy, "W", (0.8, 0.8, 0.8)))                     # faces -y
+    add_light(bpy, "SUN", (0, 0, 3), energy=3.0, angle=0.0)                  # travels -z
+    bpy.context.view_layer.update()
+    return wall
+
+
+def test_a_sunlit_glossy_floor_sends_its_gloss_up_not_onto_the_wall_beside_it(bpy_clean):
+    """A Principled floor's specular layer reflects the sun toward the mirror direction
+    (straight up, into the open sky), not evenly: the wall standing on it sees little of
+    it.  Passed on as diffuse light, the floor's gloss (a fifth of what a base-0.15 floor
+    passes on) lit the wall 15 % too bright (error 15.7 %; roughness 0.3 on base 0.35:
+    9 %, roughness 0.65: 6 %).  Now the suns' gloss goes along the GGX lobe (core.gloss):
+    0.97 of Cycles, error 3.9 %."""
+    bpy = bpy_clean
+    wall = wall_on_a_sunlit_glossy_floor(bpy)
+    r1, r2 = cycles_pair(bpy, [wall], 256, **LIGHT_PASS)
+    x, _ = addon(bpy, [wall], content="LIGHT")
+    r = 0.5 * (r1 + r2)
+    err = corrected_error(x, r1, r2)
+    ratio = x.mean() / r.mean()
+    print(f"\n[glossy floor] wall {err:.4f}, add-on/Cycles {ratio:.4f}")
+    assert abs(ratio - 1) < 0.05 and err < 0.06, (ratio, err)
 
 
 # ---------------------------------------------------------------- texture detail up close

@@ -442,6 +442,9 @@ class _Sampler:
         """``sample(source)``: (n, 3) values per selected triangle, or with ``corners``
         (3n, 3) per corner (corner k of triangle i at row 3i + k)."""
         n = len(tri_sel) * (3 if corners else 1)
+        # A Principled BSDF's sources (transport, gloss, display, its lobe's three) read
+        # its textured inputs once for these triangles.
+        memo = {}
 
         def sample_alpha(src):
             _, image, uvname, interp, ext = src
@@ -456,7 +459,7 @@ class _Sampler:
 
         def sample(src):
             if src[0] == "PRINCIPLED":
-                return _principled_share(src, n, sample, sample_alpha)
+                return _principled_share(src, n, sample, sample_alpha, memo)
             if src[0] == "IMAGE":
                 _, image, uvname, interp, ext = src
                 pix, mean = self.pixels(image)
