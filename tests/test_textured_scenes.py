@@ -513,6 +513,73 @@ def test_a_sunlit_glossy_floor_sends_its_gloss_up_not_onto_the_wall_beside_it(bp
     assert abs(ratio - 1) < 0.05 and err < 0.06, (ratio, err)
 
 
+def disc_image(bpy, clear=1.0, size=32):
+    """A cut-out's texture: a dark green disc (alpha 1) on a background of color
+    ``clear`` with alpha 0 (foliage textures' clear background is often white)."""
+    c = (np.arange(size) + 0.5) / size
+    U, V = np.meshgrid(c, c, indexing="xy")
+    pix = np.ones((size, size, 4))
+    pix[..., :3] = clear
+    disc = ((U - 0.5) / 0.45) ** 2 + ((V - 0.5) / 0.45) ** 2 < 1.0
+    pix[disc, :3] = (0.05, 0.25, 0.03)
+    pix[..., 3] = disc
+    return image(bpy, "Disc", pix)
+
+
+def test_a_cut_out_s_clear_texels_reflect_nothing_whatever_their_color(bpy_clean):
+    """A sunlit 1 m leaf quad (a disc cut out of a texture whose clear background is
+    white) lying 0.3 m over a dark floor, a white wall standing beside it.  Cycles reads a
+    straight-alpha image as black where its alpha is 0, and its rays meet only the disc.
+    The add-on's leaf reflected the mean of its texture over the whole quad, white
+    background included, and its bright-face shots left from the clear part as well: the
+    wall baked 3.67x Cycles.  Now the clear texels read black, a cut-out's faces reflect
+    the mean over the part of them that is there, and the shots carry the alpha under
+    their origin: 0.98, the same as with a dark background."""
+    bpy = bpy_clean
+    mat = new_material(bpy, "Leaf")
+    nt = mat.node_tree
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = disc_image(bpy)
+    p = nt.nodes["Principled BSDF"]
+    nt.links.new(tex.outputs["Color"], p.inputs["Base Color"])
+    nt.links.new(tex.outputs["Alpha"], p.inputs["Alpha"])
+    grid_mesh(bpy, "Floor", (-2, -2, 0), (4, 0, 0), (0, 4, 0), 8, diffuse(bpy, "F", (0.02, 0.02, 0.02)))
+    leaf = grid_mesh(bpy, "Leaf", (-0.5, -0.5, 0.3), (1, 0, 0), (0, 1, 0), 4, mat)
+    planar_uv(leaf, lo=-0.5, size=1.0)
+    wall = grid_mesh(bpy, "Wall", (-1, 0.55, 0.3), (2, 0, 0), (0, 0, 1), 8,
+                     diffuse(bpy, "W", (0.8, 0.8, 0.8)))                     # faces -y
+    add_light(bpy, "SUN", (0, 0, 3), energy=3.0, angle=0.0)
+    bpy.context.view_layer.update()
+    r1, r2 = cycles_pair(bpy, [wall], 256, **LIGHT_PASS)
+    x, _ = addon(bpy, [wall], content="LIGHT")
+    ratio = x.mean() / (0.5 * (r1 + r2)).mean()
+    print(f"\n[white clear texels] wall add-on/Cycles {ratio:.4f}")
+    assert abs(ratio - 1) < 0.06, ratio
+
+
+def test_a_straight_alpha_image_reads_black_where_it_is_clear_as_in_cycles(bpy_clean):
+    """The colors a bake shows from an image whose alpha is not used: Cycles associates
+    a straight alpha before reading (the clear texels' color is black; measured: a quad's
+    clear white corners bake 0), but not a Channel Packed one (they bake 1)."""
+    from radiosity_addon.blender.export import export_scene
+
+    bpy = bpy_clean
+    img = disc_image(bpy)
+    mat = textured_material(bpy, img)                       # Diffuse BSDF, Color only
+    quad = grid_mesh(bpy, "Quad", (-0.5, -0.5, 0), (1, 0, 0), (0, 1, 0), 4, mat)
+    planar_uv(quad, lo=-0.5, size=1.0)
+    add_light(bpy, "SUN", (0, 0, 3), energy=3.0)
+    got = {}
+    for mode in ("STRAIGHT", "CHANNEL_PACKED"):
+        img.alpha_mode = mode
+        bpy.context.view_layer.update()
+        scene, _ = export_scene(bpy.context.evaluated_depsgraph_get())
+        shown = np.asarray(scene.display_reflectance).reshape(-1, 3, 3)
+        got[mode] = float(shown[:, :, 0].max()), float(scene.reflectance[:, 0].max())
+    assert got["STRAIGHT"][0] < 0.1 and got["STRAIGHT"][1] < 0.3, got       # (the disc's 0.05)
+    assert got["CHANNEL_PACKED"][0] > 0.9, got
+
+
 # ---------------------------------------------------------------- texture detail up close
 def banded_wall_on_a_floor(bpy, dark=0.03, light=0.9):
     """A white floor (10 x 10 quads over 2.4 m) and, standing on it off its grid lines,

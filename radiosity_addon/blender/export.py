@@ -545,6 +545,7 @@ class _Sampler:
             if col is None:
                 return np.ones((n, 3))
             return np.einsum("pk,tkc->tpc", P, col[tri_sel]).reshape(-1, 3)
+        sample.alpha = sample_alpha
         return sample
 
 
@@ -622,6 +623,8 @@ class _Exporter:
         self.parts = {k: [] for k in ("verts", "tris", "rho", "lobe", "le", "mid", "rec", "rhod",
                                       "tri_obj", "poly", "loops", "cn")}
         self.alpha = []             # (global triangles, resolved alpha expression)
+        self.alpha_refl = []        # (global triangles, resolved reflectance) of textured cut-outs
+        self._cutout_refl = []      # (the current mesh's, until its overrides are known)
         # textured slots for the ReflectanceGrid: (mesh data, triangles, material, mirrored,
         # first global triangle, longest edges)
         self.grid = []
@@ -728,6 +731,9 @@ class _Exporter:
         rho_d = _shown_colors(rho, rho_d, le, textured, st, self.light_only, receives, mirrored)
         if not receives or (st is not None and st.override_reflectance):
             lobe[:] = 0.0                 # (an occluder reflects nothing; an override is diffuse)
+        else:                             # (their textures' own colors: see _cutout_means)
+            self.alpha_refl.extend(self._cutout_refl)
+        self._cutout_refl = []
         if receives and not (st is not None and st.override_reflectance):
             if ob_eval.type == "MESH" and grid:           # (md stays in the mesh cache)
                 tv = wpos[tri_v]
@@ -798,7 +804,37 @@ class _Exporter:
                 grid.append((sel, info))
             if info.alpha is not None:
                 self.alpha.append((sel + self.n_tris, self.sampler.resolve(info.alpha, md, sel, mirrored)))
+                if any(srcs for _, srcs in info.reflectance):
+                    self._cutout_refl.append((sel + self.n_tris, self.sampler.resolve(
+                        info.reflectance, md, sel, mirrored, rgb=True)))
         return rho, rho_d, le, mid, textured, grid, lobe
+
+    def _cutout_means(self, scene, alpha_at, k=6):
+        """(T,3) ``scene.reflectance`` with the textured cut-outs' faces reflecting the mean
+        over the part of them that is there: texels and alpha read at k x k points spread
+        over each (as AlphaCutout.coverage), weighted by the alpha.  The clear texels'
+        colors are never seen (a foliage texture's background is often white or black;
+        two of Sponza's three cut-out textures are 1.5-2.3x as bright in a channel there):
+        a wall beside a sunlit leaf quad whose clear texels are white baked 3.7x Cycles."""
+        hits = _HitReflectance(self.n_tris)
+        for t, expr in self.alpha_refl:
+            hits.add(t, expr)
+        tris = np.concatenate([t for t, _ in self.alpha_refl])
+        i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+        up, down = (i + j) < k, (i + j) < k - 1
+        u = np.r_[(i[up] + 1 / 3), (i[down] + 2 / 3)] / k
+        v = np.r_[(j[up] + 1 / 3), (j[down] + 2 / 3)] / k
+        m = len(u)
+        rho = scene.reflectance.copy()               # (a new array: none shares it)
+        for a in range(0, len(tris), 4096):
+            t = tris[a:a + 4096]
+            tt, uu, vv = np.repeat(t, m), np.tile(u, len(t)), np.tile(v, len(t))
+            al = np.clip(np.nan_to_num(alpha_at(tt, uu, vv)), 0.0, 1.0).reshape(len(t), m)
+            c = np.nan_to_num(hits.lookup(tt, uu, vv)).reshape(len(t), m, 3)
+            sw = al.sum(axis=1)
+            ok = sw > 1e-6
+            rho[t[ok]] = np.clip(np.einsum("tp,tpc->tc", al[ok], c[ok]) / sw[ok, None], 0.0, 1.0)
+        return rho
 
     def _reflectance_grid(self, scene):
         """The ReflectanceGrid of the textured faces larger than 1 / GRID_MIN_FRACTION of
@@ -843,11 +879,19 @@ class _Exporter:
         means = np.full((len(sel), 3), np.nan)
         for a in range(0, len(sel), 32768):
             part = sel[a:a + 32768]
-            g = np.asarray(evaluate(info.reflectance, K * len(part), self.sampler.bind_cells(md, part, C)),
+            sample = self.sampler.bind_cells(md, part, C)
+            g = np.asarray(evaluate(info.reflectance, K * len(part), sample),
                            np.float64).reshape(len(part), K, 3)
             ok = np.isfinite(g).all(axis=(1, 2))          # (a face with a NaN keeps its mean)
             g = np.clip(np.nan_to_num(g), 0.0, 1.0)
             mean = g.mean(axis=1, keepdims=True)
+            if info.alpha is not None:
+                # Cut-outs: the mean over the cells weighted by the part of each that is
+                # there (the clear texels' colors are never seen: _opaque_mean).
+                al = np.clip(np.nan_to_num(evaluate_scalar(info.alpha, K * len(part), sample, sample.alpha)),
+                             0.0, 1.0).reshape(len(part), K, 1)
+                sw = al.sum(axis=1, keepdims=True)
+                mean = np.where(sw > 1e-6, (al * g).sum(axis=1, keepdims=True) / np.maximum(sw, 1e-12), mean)
             r = np.where(mean > 1e-6, g / np.maximum(mean, 1e-6), 1.0)
             r[~ok] = 1.0
             out[a:a + 32768] = r
@@ -919,6 +963,8 @@ class _Exporter:
                            display_reflectance=_display_reflectance(p["rhod"]), alpha=alpha,
                            corner_normal=np.concatenate(p["cn"]), lobe=np.concatenate(p["lobe"]))
         scene.reflectance_grid = self._reflectance_grid(scene)
+        if self.alpha_refl:
+            scene.reflectance = self._cutout_means(scene, hit_alpha.lookup)
         scene.corner_weight = _loop_corner_weights(np.concatenate(p["tri_obj"]),
                                                    np.concatenate(p["loops"]), scene.valid)
         emap = ExportMap(objects=self.objects, tri_object=np.concatenate(p["tri_obj"]),

@@ -122,6 +122,7 @@ class BrightFaces:
         self.near_factor = float(near_factor)
         self.rows = np.zeros(len(L) + 1)
         self._memo = None
+        self._alpha = None                 # (_radiance: the alpha under each landed ray's origin)
         self._detail = None               # (the texel detail at the landed rays' origins)
         self.k = np.zeros(len(sp))
         self.entries = np.zeros(0, np.int64)
@@ -398,6 +399,19 @@ class BrightFaces:
                 self._detail = False if d is None else d
             if self._detail is not False:
                 L[f] *= self._detail
+        cut = self.scene.alpha
+        if cut is not None and len(owner):
+            # A cut-out's origins in its clear texels are not there: the rays leave with
+            # the alpha under their origin (the gather's hits, which only land where it is
+            # there, read the same on average).  Before, a sunlit leaf quad shot as if
+            # whole, with its clear texels' color: a wall beside one was 3x Cycles.
+            if self._alpha is None:
+                self._alpha = np.ones(len(owner))
+                t = np.flatnonzero(cut.tested[tri])
+                if len(t):
+                    b0 = self.bary[rays[t]].astype(np.float64)
+                    self._alpha[t] = np.clip(cut.lookup(tri[t], b0[:, 1], b0[:, 2]), 0.0, 1.0)
+            L *= self._alpha[:, None]
         self._memo = (key, L)
         return L
 

@@ -189,8 +189,18 @@ def _element_reflectance(scene, parent, el_bary):
     for a in range(0, len(e), 16384 if exact else 65536):
         ee = e[a:a + (16384 if exact else 65536)]
         pb = np.einsum("pk,ekj->epj", P, el_bary[ee]).reshape(-1, 3)
-        r = texture_detail(scene, np.repeat(parent[ee], len(P)), pb[:, 1], pb[:, 2], exact=exact)
-        mean[ee] = r.reshape(len(ee), len(P), 3).mean(axis=1)
+        pt = np.repeat(parent[ee], len(P))
+        r = texture_detail(scene, pt, pb[:, 1], pb[:, 2], exact=exact).reshape(len(ee), len(P), 3)
+        cut = scene.alpha
+        if cut is not None and cut.tested[parent[ee]].any():
+            # A cut-out's element: the mean over the part of it that is there (the clear
+            # texels read black, as Cycles reads them; the element's alpha counts apart).
+            al = np.where(cut.tested[pt], np.clip(cut.lookup(pt, pb[:, 1], pb[:, 2]), 0.0, 1.0), 1.0)
+            al = al.reshape(len(ee), len(P), 1)
+            sw = al.sum(axis=1)
+            mean[ee] = np.where(sw > 1e-6, (al * r).sum(axis=1) / np.maximum(sw, 1e-12), r.mean(axis=1))
+        else:
+            mean[ee] = r.mean(axis=1)
     return np.clip(rho * mean, 0.0, 1.0), mean
 
 
