@@ -826,8 +826,8 @@ class _Exporter:
         v = np.r_[(j[up] + 1 / 3), (j[down] + 2 / 3)] / k
         m = len(u)
         rho = scene.reflectance.copy()               # (a new array: none shares it)
-        for a in range(0, len(tris), 4096):
-            t = tris[a:a + 4096]
+        for a in range(0, len(tris), 1024):          # (36k points a call: ~90 MB at most)
+            t = tris[a:a + 1024]
             tt, uu, vv = np.repeat(t, m), np.tile(u, len(t)), np.tile(v, len(t))
             al = np.clip(np.nan_to_num(alpha_at(tt, uu, vv)), 0.0, 1.0).reshape(len(t), m)
             c = np.nan_to_num(hits.lookup(tt, uu, vv)).reshape(len(t), m, 3)

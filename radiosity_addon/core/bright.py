@@ -405,13 +405,14 @@ class BrightFaces:
             # the alpha under their origin (the gather's hits, which only land where it is
             # there, read the same on average).  Before, a sunlit leaf quad shot as if
             # whole, with its clear texels' color: a wall beside one was 3x Cycles.
-            if self._alpha is None:
-                self._alpha = np.ones(len(owner))
+            if self._alpha is None:                  # (only the rays of cut-outs: few)
                 t = np.flatnonzero(cut.tested[tri])
-                if len(t):
-                    b0 = self.bary[rays[t]].astype(np.float64)
-                    self._alpha[t] = np.clip(cut.lookup(tri[t], b0[:, 1], b0[:, 2]), 0.0, 1.0)
-            L *= self._alpha[:, None]
+                b0 = self.bary[rays[t]].astype(np.float64)
+                self._alpha = (t, np.clip(cut.lookup(tri[t], b0[:, 1], b0[:, 2]), 0.0, 1.0)
+                               if len(t) else np.zeros(0))
+            t, al = self._alpha
+            if len(t):
+                L[t] *= al[:, None]
         self._memo = (key, L)
         return L
 
