@@ -559,8 +559,9 @@ def test_a_cut_out_s_clear_texels_reflect_nothing_whatever_their_color(bpy_clean
 
 def test_a_straight_alpha_image_reads_black_where_it_is_clear_as_in_cycles(bpy_clean):
     """The colors a bake shows from an image whose alpha is not used: Cycles associates
-    a straight alpha before reading (the clear texels' color is black; measured: a quad's
-    clear white corners bake 0), but not a Channel Packed one (they bake 1)."""
+    a straight alpha with a color image before reading (the clear texels' color is black;
+    measured: a quad's clear white corners bake 0), but not a Channel Packed one or a
+    Non-Color data image (they bake 1: textured_principled_inputs' specular map)."""
     from radiosity_addon.blender.export import export_scene
 
     bpy = bpy_clean
@@ -570,14 +571,18 @@ def test_a_straight_alpha_image_reads_black_where_it_is_clear_as_in_cycles(bpy_c
     planar_uv(quad, lo=-0.5, size=1.0)
     add_light(bpy, "SUN", (0, 0, 3), energy=3.0)
     got = {}
-    for mode in ("STRAIGHT", "CHANNEL_PACKED"):
-        img.alpha_mode = mode
+    for mode in ("STRAIGHT", "CHANNEL_PACKED", "DATA"):
+        if mode == "DATA":
+            img.alpha_mode = "STRAIGHT"
+            img.colorspace_settings.name = "Non-Color"
+        else:
+            img.alpha_mode = mode
         bpy.context.view_layer.update()
         scene, _ = export_scene(bpy.context.evaluated_depsgraph_get())
         shown = np.asarray(scene.display_reflectance).reshape(-1, 3, 3)
         got[mode] = float(shown[:, :, 0].max()), float(scene.reflectance[:, 0].max())
     assert got["STRAIGHT"][0] < 0.1 and got["STRAIGHT"][1] < 0.3, got       # (the disc's 0.05)
-    assert got["CHANNEL_PACKED"][0] > 0.9, got
+    assert got["CHANNEL_PACKED"][0] > 0.9 and got["DATA"][0] > 0.9, got
 
 
 # ---------------------------------------------------------------- texture detail up close

@@ -421,14 +421,15 @@ def image_pixels(image, as_stored=False):
         rgb = pix[..., :3].astype(np.float64)
     else:
         rgb = np.repeat(pix[..., :1], 3, axis=2).astype(np.float64)
-    if image.channels >= 4 and getattr(image, "alpha_mode", "STRAIGHT") == "STRAIGHT":
-        # Cycles associates a straight alpha with the color before it reads the image:
-        # its Color output is black where the alpha is 0, whatever the stored color
-        # (measured: a quad's clear white texels bake 0; with Channel Packed, 1).  A
-        # foliage texture's clear background is often white: a wall beside a sunlit leaf
-        # quad of one baked 3.7x Cycles.
-        rgb[pix[..., 3] <= 0.0] = 0.0
     cs = image.colorspace_settings.name
+    data = bool(getattr(image.colorspace_settings, "is_data", False)) or cs in ("Non-Color", "Raw")
+    if image.channels >= 4 and getattr(image, "alpha_mode", "STRAIGHT") == "STRAIGHT" and not data:
+        # Cycles associates a straight alpha with a color image before it reads it: its
+        # Color output is black where the alpha is 0, whatever the stored color
+        # (measured: a quad's clear white texels bake 0; 1 with the alpha Channel Packed
+        # or the image Non-Color data).  A foliage texture's clear background is often
+        # white: a wall beside a sunlit leaf quad of one baked 3.7x Cycles.
+        rgb[pix[..., 3] <= 0.0] = 0.0
     srgb = not image.is_float and cs in ("sRGB", "sRGB OETF")
     if as_stored:
         return rgb, srgb
