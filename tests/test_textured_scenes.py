@@ -585,6 +585,25 @@ def test_a_straight_alpha_image_reads_black_where_it_is_clear_as_in_cycles(bpy_c
     assert got["CHANNEL_PACKED"][0] > 0.9 and got["DATA"][0] > 0.9, got
 
 
+def test_a_sunlit_metal_floor_sends_its_reflection_along_the_lobe(bpy_clean):
+    """A metal floor (Principled, Metallic 1, base 0.6, roughness 0.7) under a sun
+    straight overhead, a white wall standing on it: a metal's whole reflection is gloss,
+    and it was passed on as diffuse light: the wall 1.37x Cycles (roughness 0.4: 1.60x;
+    0.5 with the sun 60 deg up: 2.82x).  Now the suns' light on a metal goes along its
+    GGX lobe, what the lobe's single scattering loses spread as its further bounces
+    (Kulla-Conty): 1.05.  (Smoother metals come out dark now -- roughness 0.4: 0.66 --
+    since the wall's own light, which a near-mirror floor sends back to it, is still
+    spread like the rest of the light between surfaces.)"""
+    bpy = bpy_clean
+    wall = wall_on_a_sunlit_glossy_floor(bpy, base=0.6, roughness=0.7)
+    bpy.data.materials["F"].node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    r1, r2 = cycles_pair(bpy, [wall], 256, **LIGHT_PASS)
+    x, _ = addon(bpy, [wall], content="LIGHT")
+    ratio = x.mean() / (0.5 * (r1 + r2)).mean()
+    print(f"\n[metal floor] wall {corrected_error(x, r1, r2):.4f}, add-on/Cycles {ratio:.4f}")
+    assert abs(ratio - 1) < 0.12, ratio
+
+
 # ---------------------------------------------------------------- texture detail up close
 def banded_wall_on_a_floor(bpy, dark=0.03, light=0.9):
     """A white floor (10 x 10 quads over 2.4 m) and, standing on it off its grid lines,

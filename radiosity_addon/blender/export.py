@@ -620,7 +620,7 @@ class _Exporter:
         self.sampler = _Sampler(attribute_name, self.warnings)
         self.cache = {}
         self.objects = []
-        self.parts = {k: [] for k in ("verts", "tris", "rho", "lobe", "le", "mid", "rec", "rhod",
+        self.parts = {k: [] for k in ("verts", "tris", "rho", "lobe", "metal", "le", "mid", "rec", "rhod",
                                       "tri_obj", "poly", "loops", "cn")}
         self.alpha = []             # (global triangles, resolved alpha expression)
         self.alpha_refl = []        # (global triangles, resolved reflectance) of textured cut-outs
@@ -726,11 +726,12 @@ class _Exporter:
             tri_v = tri_v[:, [0, 2, 1]]
             loops = loops[:, [0, 2, 1]]
         nt = md.n_tris
-        rho, rho_d, le, mid, textured, grid, lobe = self._slot_colors(md, ob_eval, mirrored)
+        rho, rho_d, le, mid, textured, grid, lobe, metal = self._slot_colors(md, ob_eval, mirrored)
         receives = mode == "INCLUDE"
         rho_d = _shown_colors(rho, rho_d, le, textured, st, self.light_only, receives, mirrored)
         if not receives or (st is not None and st.override_reflectance):
             lobe[:] = 0.0                 # (an occluder reflects nothing; an override is diffuse)
+            metal[:] = 0.0
         else:                             # (their textures' own colors: see _cutout_means)
             self.alpha_refl.extend(self._cutout_refl)
         self._cutout_refl = []
@@ -746,6 +747,7 @@ class _Exporter:
         p["tris"].append(tri_v.astype(np.int64) + self.n_verts)
         p["rho"].append(rho)
         p["lobe"].append(lobe)
+        p["metal"].append(metal)
         p["rhod"].append(rho_d)
         p["le"].append(le)
         p["mid"].append(mid)
@@ -769,6 +771,7 @@ class _Exporter:
         rho_d = np.empty((nt, 3))
         le = np.empty((nt, 3))
         lobe = np.zeros((nt, 3))
+        metal = np.zeros((nt, 3))
         mid = np.zeros(nt, np.int64)
         textured = []
         grid = []
@@ -794,11 +797,15 @@ class _Exporter:
                     shown, 3 * len(sel), self.sampler.bind(md, sel, corners=True)).reshape(-1, 3, 3)))
             le[sel] = evaluate(info.emission, len(sel), sample)
             if info.lobe:
-                # (weight, weight x roughness, weight x F0) -> (weight, roughness, F0)
+                # (w, (w + m) x roughness, w x F0) and m -> (w, roughness, F0)
                 lb = evaluate(info.lobe, len(sel), sample)
                 w = lb[:, 0]
+                m = evaluate(info.lobe2, len(sel), sample)[:, 0] if info.lobe2 else 0.0
                 lobe[sel, 0] = w
-                lobe[sel, 1:] = lb[:, 1:] / np.maximum(w, 1e-12)[:, None]
+                lobe[sel, 1] = lb[:, 1] / np.maximum(w + m, 1e-12)
+                lobe[sel, 2] = lb[:, 2] / np.maximum(w, 1e-12)
+                if info.metal:
+                    metal[sel] = evaluate(info.metal, len(sel), sample)
             mid[sel] = gid
             if GRID_SPLIT > 1 and any(srcs for _, srcs in info.reflectance):
                 grid.append((sel, info))
@@ -807,7 +814,7 @@ class _Exporter:
                 if any(srcs for _, srcs in info.reflectance):
                     self._cutout_refl.append((sel + self.n_tris, self.sampler.resolve(
                         info.reflectance, md, sel, mirrored, rgb=True)))
-        return rho, rho_d, le, mid, textured, grid, lobe
+        return rho, rho_d, le, mid, textured, grid, lobe, metal
 
     def _cutout_means(self, scene, alpha_at, k=6):
         """(T,3) ``scene.reflectance`` with the textured cut-outs' faces reflecting the mean
@@ -961,7 +968,7 @@ class _Exporter:
                            lights=lights, sky=sky, two_sided_emission=two_sided_emission,
                            two_sided=two_sided,
                            display_reflectance=_display_reflectance(p["rhod"]), alpha=alpha,
-                           corner_normal=np.concatenate(p["cn"]), lobe=np.concatenate(p["lobe"]))
+                           corner_normal=np.concatenate(p["cn"]), lobe=np.concatenate(p["lobe"]), metal=np.concatenate(p["metal"]))
         scene.reflectance_grid = self._reflectance_grid(scene)
         if self.alpha_refl:
             scene.reflectance = self._cutout_means(scene, hit_alpha.lookup)

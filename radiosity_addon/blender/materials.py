@@ -53,9 +53,12 @@ class MaterialInfo:
     #: scalar expression of the alpha (cut-outs: light passes where it is below 1), or
     #: None for an opaque material
     alpha: tuple | None = None
-    #: terms of a Principled BSDF's dielectric layer, one channel each: its weight,
-    #: weight x roughness, weight x F0 (core.gloss); empty: none
+    #: terms of a Principled BSDF's specular lobes, one channel each: the dielectric
+    #: layer's weight w, (w + m) x roughness, w x F0; ``lobe2`` the metal's weight m;
+    #: ``metal`` its color m x base (core.gloss); empty: none
     lobe: list = field(default_factory=list)
+    lobe2: list = field(default_factory=list)
+    metal: list = field(default_factory=list)
 
     @property
     def emits(self) -> bool:
@@ -269,49 +272,53 @@ def _principled_terms(node, base, unread):
     base color on as gloss.  (Until 12-24 the base color itself: a sunlit room of base
     0.15 baked its walls 10 % dark.)
 
-    Lobe: the dielectric layer's (weight, weight x roughness, weight x F0), one color
-    channel each (core.gloss: where the suns' gloss goes)."""
+    Lobes (core.gloss: where the suns' gloss goes): the dielectric layer's weight w,
+    (w + m) x roughness and w x F0, one color channel each; the metal's weight m; and
+    the metal's color m x base."""
     exprs = _principled_inputs(node, unread)
     if all(_is_const(e) for e in exprs):
         t, d, g = _principled_math.factors([e[1] for e in exprs])
         gloss = [(np.full(3, g), ())] if g > 0 else []
-        w, r, f = _principled_math.lobe([e[1] for e in exprs])
-        lobe = [(np.array([w, w * r, w * f]), ())] if w > 0 else []
-        return _scale(base, t) + gloss, _scale(base, d), lobe
+        w, r, f, m = _principled_math.lobe([e[1] for e in exprs])
+        lobe = [(np.array([w, (w + m) * r, w * f]), ())] if w + m > 0 else []
+        lobe2 = [(np.array([m, 0.0, 0.0]), ())] if m > 0 else []
+        return _scale(base, t) + gloss, _scale(base, d), lobe, lobe2, _scale(base, m)
     exprs = tuple(exprs)
     transport, display = (_product(base, [(np.ones(3), (("PRINCIPLED", which, exprs),))])
                           for which in ("transport", "display"))
-    lobe = [(np.eye(3)[k], (("PRINCIPLED", which, exprs),)) for k, which in enumerate(_principled_math.LOBE)]
+    lobe = [(np.eye(3)[k], (("PRINCIPLED", which, exprs),)) for k, which in enumerate(_principled_math.LOBE[:3])]
+    lobe2 = [(np.eye(3)[0], (("PRINCIPLED", "lobe_m", exprs),))]
+    metal = _product(base, [(np.ones(3), (("PRINCIPLED", "lobe_m", exprs),))])
     # The specular layer's own reflection, white, passed on besides the base color's.
-    return transport + [(np.ones(3), (("PRINCIPLED", "gloss", exprs),))], display, lobe
+    return transport + [(np.ones(3), (("PRINCIPLED", "gloss", exprs),))], display, lobe, lobe2, metal
 
 
 def _shader(socket, unread=None):
-    """(reflectance terms, display reflectance terms, emission terms, lobe terms) of a shader socket.
+    """(reflectance, display reflectance, emission, lobe, lobe2, metal terms) of a shader socket.
 
     ``unread``: a list that receives "Node: Input" for linked inputs not read."""
     unread = [] if unread is None else unread
     src = _linked_from(socket)
     if src is None:
-        return [], [], [], []  # nothing connected: black, as in Cycles
+        return [], [], [], [], [], []  # nothing connected: black, as in Cycles
     node, _out = src
     kind = node.bl_idname
     if kind == "ShaderNodeBsdfPrincipled":
         base = _color(_input(node, "Base Color"))
         names = []
-        rho, rho_d, lobe = _principled_terms(node, base, names)
+        rho, rho_d, *lobes = _principled_terms(node, base, names)
         unread.extend(f"{node.name}: {n}" for n in names if f"{node.name}: {n}" not in unread)
         le = _scale(_color(_input(node, "Emission Color", "Emission")),
                     _value(_input(node, "Emission Strength")))
-        return rho, rho_d, le, lobe
+        return (rho, rho_d, le, *lobes)
     if kind == "ShaderNodeBsdfDiffuse":
         c = _color(_input(node, "Color"))
         for sock in node.inputs:
             if sock.enabled and sock.is_linked and sock.name not in ("Color", "Weight"):
                 unread.append(f"{node.name}: {sock.name}")
-        return c, c, [], []
+        return c, c, [], [], [], []
     if kind == "ShaderNodeEmission":
-        return [], [], _scale(_color(_input(node, "Color")), _value(_input(node, "Strength"))), []
+        return [], [], _scale(_color(_input(node, "Color")), _value(_input(node, "Strength"))), [], [], []
     if kind == "ShaderNodeMixShader":
         other = _transparent_mix(node)
         if other is not None:
@@ -391,7 +398,7 @@ def interpret(material) -> MaterialInfo:
         return viewport
     unread = []
     try:
-        rho, rho_d, le, lobe = _shader(output.inputs["Surface"], unread)
+        rho, rho_d, le, lobe, lobe2, metal = _shader(output.inputs["Surface"], unread)
     except (_NotUnderstood, KeyError, AttributeError, TypeError, ValueError):
         viewport.understood = False
         return viewport
@@ -401,7 +408,7 @@ def interpret(material) -> MaterialInfo:
         alpha = None
         unread.append("Alpha")
     return MaterialInfo(name, _prune(rho), _prune(le), display=_prune(rho_d), unread=unread,
-                        alpha=alpha, lobe=_prune(lobe))
+                        alpha=alpha, lobe=_prune(lobe), lobe2=_prune(lobe2), metal=_prune(metal))
 
 
 # ---------------------------------------------------------------- images

@@ -1141,10 +1141,10 @@ class _Gather:
         ``tq`` (rows ``jq``, reflectance ``rho``, shading normals ``sq``): the diffuse share
         (rho - g) / pi, and on the fronts of glossy faces the lobe's."""
         lobe = self.lobe.lobe
-        on = (jq <= self.n_prim) & lobe.on[tq]
-        diffuse = np.maximum(rho - np.where(on, lobe.g[tq], 0.0)[:, None], 0.0) / np.pi
+        on = ((jq <= self.n_prim) & lobe.on[tq])[:, None]
+        diffuse = np.maximum(rho - np.where(on, lobe.g3[tq], 0.0), 0.0) / np.pi
         v = -np.asarray(dq, np.float64)
-        return np.sum([diffuse * E + np.where(on, lobe.brdf(tq, l, v, sq), 0.0)[:, None] * E
+        return np.sum([diffuse * E + np.where(on, lobe.brdf(tq, l, v, sq), 0.0) * E
                        for l, E in zip(self.lobe.to_sun, Es)], axis=0)
 
     def _near_values(self, k, prim, hu, hv, hq, jq, dq=None):

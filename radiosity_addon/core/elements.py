@@ -159,7 +159,8 @@ def _element_scene(scene, V, el_tris, parent, el_bary):
                     two_sided_emission=scene.two_sided_emission, two_sided=scene.two_sided,
                     display_reflectance=rho_d, corner_normal=cn,
                     alpha=_alpha(scene, parent, el_bary),
-                    lobe=None if getattr(scene, "lobe", None) is None else scene.lobe[parent])
+                    lobe=None if getattr(scene, "lobe", None) is None else scene.lobe[parent],
+                    metal=None if getattr(scene, "metal", None) is None else scene.metal[parent])
     # The mesh the renderer shades: Cycles' corner points and its shadow rays' offset off
     # the smooth surface are the parents' (reconstruct._cycles_corners, _lift).
     el.parent_scene, el.parent, el.parent_bary = scene, parent, el_bary

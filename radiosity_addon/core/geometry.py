@@ -137,7 +137,7 @@ class PatchScene:
     def __init__(self, vertices, triangles, reflectance, emission, *, material_index=None,
                  receives=None, lights=None, sky=None, two_sided_emission=False,
                  two_sided=False, display_reflectance=None, alpha=None, corner_normal=None,
-                 lobe=None):
+                 lobe=None, metal=None):
         v = _as_array("vertices", vertices, (3,), np.float64)
         t = _read_triangles(triangles)
         T = len(t)
@@ -163,12 +163,18 @@ class PatchScene:
         self.reflectance_grid = None
         #: optional (T,3): a Principled BSDF's dielectric layer per triangle -- weight,
         #: roughness, F0 (core.gloss: where the suns' gloss goes); None: none anywhere
-        self.lobe = None
+        #: ``metal`` (T,3): a metal's color (its share of the reflectance), None: none
+        self.lobe = self.metal = None
+        if metal is not None:
+            mt = np.nan_to_num(_as_array("metal", metal, (3,), np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+            if len(mt) != T:
+                raise ValueError(f"metal: {len(mt)} rows but there are {T} triangles")
+            self.metal = np.clip(mt, 0.0, 1.0) if mt.any() else None
         if lobe is not None:
             lb = np.nan_to_num(_as_array("lobe", lobe, (3,), np.float64), nan=0.0, posinf=0.0, neginf=0.0)
             if len(lb) != T:
                 raise ValueError(f"lobe: {len(lb)} rows but there are {T} triangles")
-            self.lobe = np.clip(lb, 0.0, 1.0) if lb[:, 0].any() else None
+            self.lobe = np.clip(lb, 0.0, 1.0) if (lb[:, 0].any() or self.metal is not None) else None
         self.emission = le
         self.material_index = _read_flags("material_index", material_index, T, np.int64, 0)
         self.receives = _read_flags("receives", receives, T, bool, True)

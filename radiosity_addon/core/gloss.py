@@ -63,14 +63,60 @@ def _smith_lambda(mu, a2):
     return 0.5 * (np.sqrt(1.0 + a2 * (1.0 - mu * mu) / (mu * mu)) - 1.0)
 
 
+def _dg(cl, cv, ch, a2):
+    """(m,) D G2 / (4 n.l n.v): GGX without its Fresnel factor; 0 below the surface."""
+    D = a2 / (np.pi * np.square(ch * ch * (a2 - 1.0) + 1.0))
+    G = 1.0 / (1.0 + _smith_lambda(cl, a2) + _smith_lambda(cv, a2))
+    return np.where((cl > 0) & (cv > 0), D * G / np.maximum(4.0 * cl * cv, 1e-12), 0.0)
+
+
 def ggx(cl, cv, ch, vh, a2, eta):
     """(m,) the GGX reflection BRDF from the cosines: ``cl`` = n.l, ``cv`` = n.v, ``ch`` =
     n.h, ``vh`` = v.h (h the half vector), ``a2`` = alpha^2, ``eta`` the index.  0 where
     either direction is below the surface."""
-    D = a2 / (np.pi * np.square(ch * ch * (a2 - 1.0) + 1.0))
-    G = 1.0 / (1.0 + _smith_lambda(cl, a2) + _smith_lambda(cv, a2))
-    f = _fresnel(vh, eta) * D * G / np.maximum(4.0 * cl * cv, 1e-12)
-    return np.where((cl > 0) & (cv > 0), f, 0.0)
+    return _fresnel(vh, eta) * _dg(cl, cv, ch, a2)
+
+
+_A1 = None
+
+
+def _albedo_one(mu, alpha):
+    """(m,) the albedo of D G2 / (4 n.l n.v) for light from cosine ``mu`` (Fresnel 1),
+    the single scattering's: a 16 x 16 table over (mu, alpha), by sampling the visible
+    normals once (~1 s)."""
+    global _A1
+    if _A1 is None:
+        rng = np.random.default_rng(12345)
+        mus = np.linspace(0.02, 1.0, 16)
+        als = np.linspace(np.sqrt(_MIN_ALPHA), 1.0, 16)
+        M, A = (x.ravel() for x in np.meshgrid(mus, als, indexing="ij"))
+        n = 4096
+        m, a = np.repeat(M, n), np.repeat(A, n)
+        l = np.stack([np.sqrt(1.0 - m * m), np.zeros_like(m), m], axis=1)
+        v, _ = _sample_reflections(l, a, rng.random(len(m)), rng.random(len(m)))
+        a2 = a * a
+        w = (1.0 + _smith_lambda(m, a2)) / (1.0 + _smith_lambda(m, a2) + _smith_lambda(np.clip(v[:, 2], 1e-6, 1.0), a2))
+        _A1 = (mus, als, np.where(v[:, 2] > 0, w, 0.0).reshape(-1, n).mean(axis=1).reshape(16, 16))
+    mus, als, T = _A1
+    return _table(T, mus, als, mu, alpha)
+
+
+def _albedo_mean(alpha):
+    """(m,) the cosine-weighted mean of :func:`_albedo_one` over the light's directions."""
+    _albedo_one(1.0, 1.0)
+    mus, als, T = _A1
+    w = mus * np.gradient(mus)
+    mean = (T * w[:, None]).sum(axis=0) / w.sum()
+    return np.interp(alpha, als, mean)
+
+
+def _table(T, mus, als, mu, alpha):
+    x = np.clip((np.asarray(mu) - mus[0]) / (mus[1] - mus[0]), 0.0, 14.999)
+    y = np.clip((np.asarray(alpha) - als[0]) / (als[1] - als[0]), 0.0, 14.999)
+    i, j = x.astype(np.int64), y.astype(np.int64)
+    fx, fy = x - i, y - j
+    return ((T[i, j] * (1 - fx) + T[i + 1, j] * fx) * (1 - fy)
+            + (T[i, j + 1] * (1 - fx) + T[i + 1, j + 1] * fx) * fy)
 
 
 def _half_cosines(l, v, n):
@@ -91,12 +137,30 @@ class Lobe:
         self.w = np.clip(lobe[:, 0], 0.0, 1.0)
         rough = np.clip(lobe[:, 1], 0.0, 1.0)
         f0 = np.clip(lobe[:, 2], 0.0, 1.0)
-        self.a2 = np.maximum(rough * rough, _MIN_ALPHA) ** 2
+        self.alpha = np.maximum(rough * rough, np.sqrt(_MIN_ALPHA))
+        self.a2 = self.alpha ** 2
         self.eta = _eta(f0)
         # (at most the transport reflectance's least channel: what it takes off stays >= 0)
         self.g = np.minimum(self.w * _principled._bilinear_array(_principled.GLOSS, rough, f0),
                             scene.reflectance.min(axis=1))
-        self.on = (self.w > 0) & (self.g > 0)
+        #: (T,3) a metal's color: all of its share of the reflectance goes along the lobe
+        metal = getattr(scene, "metal", None)
+        self.metal = (np.zeros((len(self.w), 3)) if metal is None
+                      else np.minimum(np.asarray(metal, np.float64), scene.reflectance - self.g[:, None]))
+        self.metal = np.maximum(self.metal, 0.0)
+        # What a metal's lobe loses to the visible normals' masking comes back from its
+        # microfacets' further bounces (Cycles' multiscatter GGX), spread like light from
+        # a rough surface (Kulla-Conty): its color F_avg^2 E / (1 - F_avg (1 - E)), E the
+        # mean albedo, F_avg taken as the metal's color.
+        self.metal_ms = None
+        if self.metal.any():
+            E = _albedo_mean(self.alpha)[:, None]
+            self.e_mean = E[:, 0]
+            self.metal_ms = self.metal ** 2 * E / np.maximum(1.0 - self.metal * (1.0 - E), 1e-6)
+        #: (T,3) what the lobes take off the diffuse share: the layer's gloss and the metal
+        self.g3 = self.g[:, None] + self.metal
+        self.on = ((self.w > 0) & (self.g > 0)) | (self.metal.max(axis=1) > 0)
+        self.scene_normal = scene.normal
 
     @classmethod
     def of(cls, scene):
@@ -107,10 +171,34 @@ class Lobe:
         return lobe if lobe.on.any() else None
 
     def brdf(self, tris, l, v, n):
-        """(m,) w x f(l, v) at points of ``tris`` with normal ``n`` (all unit, (m,3); ``l``
-        may be one (3,) direction)."""
+        """(m,3) w f(l, v) plus the metal's lobe at points of ``tris`` with normal ``n``
+        (all unit, (m,3); ``l`` may be one (3,) direction)."""
         cl, cv, ch, vh = _half_cosines(l, v, n)
-        return self.w[tris] * ggx(cl, cv, ch, vh, self.a2[tris], self.eta[tris])
+        a2 = self.a2[tris]
+        dg = _dg(cl, cv, ch, a2)
+        out = np.repeat((self.w[tris] * _fresnel(vh, self.eta[tris]) * dg)[:, None], 3, axis=1)
+        mt = self.metal[tris]
+        hot = np.flatnonzero(mt.max(axis=1) > 0)
+        if len(hot):
+            al, th = self.alpha[tris][hot], tris[hot]
+            spread = ((1.0 - _albedo_one(np.clip(cl[hot], 0.0, 1.0), al))
+                      * (1.0 - _albedo_one(np.clip(cv[hot], 0.0, 1.0), al))
+                      / (np.pi * np.maximum(1.0 - self.e_mean[th], 1e-3)))
+            spread = np.where((cl[hot] > 0) & (cv[hot] > 0), spread, 0.0)
+            out[hot] += mt[hot] * dg[hot][:, None] + self.metal_ms[th] * spread[:, None]
+        return out
+
+    def shot_share(self, tris, l):
+        """(m,3) the share of the reflectance that one shot along the lobes takes off the
+        light from ``l``: the layer's gloss and the metal's single scattering (its further
+        bounces stay spread, as the solve spreads light)."""
+        out = np.repeat(self.g[tris][:, None], 3, axis=1)
+        hot = np.flatnonzero(self.metal[tris].max(axis=1) > 0)
+        if len(hot):
+            th = tris[hot]
+            cl = np.clip(self.scene_normal[th] @ np.asarray(l, np.float64), 0.0, 1.0)
+            out[hot] += self.metal[th] * _albedo_one(cl, self.alpha[th])[:, None]
+        return out
 
 
 class HitLobe:
@@ -135,12 +223,12 @@ class HitLobe:
         """``bubble`` (T,3) (the reflected bubble) less the suns' g / pi x their bubble."""
         if self.bubbles is None:
             return bubble
-        g = (self.lobe.g * self.lobe.on)[:, None] / np.pi
+        g = self.lobe.g3 * self.lobe.on[:, None] / np.pi
         return bubble - sum(g * b for b in self.bubbles)
 
     def subtract(self, reflected):
         """``reflected`` (T,3,3) less the suns' diffuse-spread gloss g / pi x E (in place)."""
-        g = (self.lobe.g * self.lobe.on)[:, None, None] / np.pi
+        g = (self.lobe.g3 * self.lobe.on[:, None])[:, None, :] / np.pi
         for t in self.tables:
             reflected -= g * t
         np.maximum(reflected, 0.0, out=reflected)
@@ -164,7 +252,7 @@ class HitLobe:
         normal ``n``, each sun's irradiance there ``E_suns`` (list of (m,3))."""
         out = np.zeros((len(tris), 3))
         for l, E in zip(self.to_sun, E_suns):
-            out += self.lobe.brdf(tris, l, v, n)[:, None] * E
+            out += self.lobe.brdf(tris, l, v, n) * E
         return out
 
 
@@ -230,20 +318,22 @@ def shoot(scene, caster, lobe, patch_tris, E_suns, suns, seed, rays=SHOOT_RAYS, 
         lloc[:, 2] = np.maximum(lloc[:, 2], 1e-6)
         lloc /= np.linalg.norm(lloc, axis=1, keepdims=True)
         a2 = lobe.a2[t]
-        alpha = np.sqrt(a2)
+        alpha = lobe.alpha[t]
         vloc, lh = _sample_reflections(lloc, alpha, rng.random(len(t)), rng.random(len(t)))
-        wgt = _fresnel(lh, lobe.eta[t]) * (1.0 + _smith_lambda(lloc[:, 2], a2)) / (
+        g2g1 = (1.0 + _smith_lambda(lloc[:, 2], a2)) / (
             1.0 + _smith_lambda(lloc[:, 2], a2) + _smith_lambda(np.clip(vloc[:, 2], 1e-6, 1), a2))
-        wgt = np.where(ok & (vloc[:, 2] > 0), wgt, 0.0) * lobe.w[t]
+        g2g1 = np.where(ok & (vloc[:, 2] > 0), g2g1, 0.0)
+        # (m,3): the layer's F G2 / G1 w; a metal's G2 / G1 x its color
+        wgt = (_fresnel(lh, lobe.eta[t]) * g2g1 * lobe.w[t])[:, None] + lobe.metal[t] * g2g1[:, None]
         d = np.einsum("mi,mij->mj", vloc, F)
         org = pts + scene.ray_epsilon(pts, n, t)[:, None] * n
-        keep = np.flatnonzero(wgt > 0)
+        keep = np.flatnonzero(wgt.max(axis=1) > 0)
         if not len(keep):
             continue
         prim = caster.intersect_prims(org[keep].astype(np.float32), d[keep].astype(np.float32))
         hit = prim >= 0
         # Power: E A w / rays x F G2 / G1 per ray (its mean over the rays: E A w x albedo).
-        power = (E[lit][owner[keep]] * (scene.area[t[keep]] / rays * wgt[keep])[:, None])[hit]
+        power = (E[lit][owner[keep]] * wgt[keep] * (scene.area[t[keep]] / rays)[:, None])[hit]
         pr = prim[hit].astype(np.int64)
         facing = np.einsum("ij,ij->i", d[keep][hit], caster.prim_normal[pr])
         row = pr.copy()                                 # Embree's numbering: the front rows

@@ -161,19 +161,23 @@ def factors(values):
     return transport, dielectric * keep, dielectric * t_gloss * c_keep + c_gloss
 
 
-#: The sources of a layer's lobe (core.gloss), three terms of one color channel each:
-#: its weight w, w x roughness and w x F0 (mixed shaders mix them; the export divides).
-LOBE = ("lobe_w", "lobe_wr", "lobe_wf")
+#: The sources of a layer's lobe (core.gloss), terms of one color channel each: the
+#: dielectric layer's weight w, (w + m) x roughness, w x F0 and the metal's weight m
+#: (mixed shaders mix them; the export divides).  The metal's color is m x base.
+LOBE = ("lobe_w", "lobe_wr", "lobe_wf", "lobe_m")
 
 
 def lobe(values):
-    """(w, roughness, F0) of the dielectric specular layer (floats): w what metallic,
-    transmission and a coat leave of it (core.gloss)."""
+    """(w, roughness, F0, m) of the specular lobes (floats): w the dielectric layer's
+    weight, m the metal's (what metallic, transmission and a coat leave of them;
+    core.gloss)."""
     metallic, transmission, roughness, ior, level, coat, coat_rough, coat_ior = values
-    dielectric = (1.0 - min(max(metallic, 0.0), 1.0)) * (1.0 - min(max(transmission, 0.0), 1.0))
+    metallic = min(max(metallic, 0.0), 1.0)
+    transmission = min(max(transmission, 0.0), 1.0)
     coat = min(max(coat, 0.0), 1.0)
     c_keep = 1.0 - coat * (1.0 - transport_layer(coat_rough, f0(coat_ior))[0]) if coat > 0 else 1.0
-    return dielectric * c_keep, min(max(float(roughness), 0.0), 1.0), f0(ior, level)
+    return ((1.0 - metallic) * (1.0 - transmission) * c_keep, min(max(float(roughness), 0.0), 1.0),
+            f0(ior, level), metallic * (1.0 - transmission) * c_keep)
 
 
 def factor_array(which, values, memo=None):
@@ -187,11 +191,15 @@ def factor_array(which, values, memo=None):
     coat = np.clip(coat, 0.0, 1.0)
     if which in LOBE:
         ck = transport_layer_array(coat_rough, f0_array(coat_ior, 0.5))[0] if np.any(coat > 0) else 0.0
-        w = dielectric * (1.0 - coat * (1.0 - ck))
+        c_keep = 1.0 - coat * (1.0 - ck)
+        w = dielectric * c_keep
+        m = metallic * (1.0 - transmission) * c_keep
         if which == "lobe_w":
             return w
         if which == "lobe_wr":
-            return w * np.clip(roughness, 0.0, 1.0)
+            return (w + m) * np.clip(roughness, 0.0, 1.0)
+        if which == "lobe_m":
+            return m
         return w * f0_array(ior, level)
     if which in ("transport", "gloss"):
         memo = {} if memo is None else memo

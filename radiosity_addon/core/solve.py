@@ -848,8 +848,10 @@ class _ShootingPatches:
         reflected = compact.rho * self.E_lights
         self.suns = suns
         if self.E_suns:
-            g = (self.lobe.g * self.lobe.on)[compact.index][:, None]
-            reflected = np.maximum(reflected - g * np.sum(self.E_suns, axis=0), 0.0)
+            on = self.lobe.on[compact.index][:, None]
+            for sun, e in zip(suns, self.E_suns):
+                reflected = reflected - on * self.lobe.shot_share(compact.index, -sun.direction) * e
+            reflected = np.maximum(reflected, 0.0)
         self.area, self.rho, self.E, self.reflected = compact.area, compact.rho, compact.E, reflected
         self.row = self.tri = compact.index
         if nb:
