@@ -102,3 +102,18 @@ def test_hit_lobe_takes_the_diffuse_share_of_the_sun_off_the_table_and_reads_the
     mirror = np.array([[-l[0], -l[1], l[2]]])
     E = [np.full((1, 3), 2.0)]
     assert hl.at(t0, mirror, n, E)[0, 0] > 20 * hl.at(t0, l[None], n, E)[0, 0]
+
+
+def test_cycles_filter_glossy_widens_every_lobe_after_a_diffuse_bounce():
+    """Cycles raises a microfacet alpha after a bounce of pdf p to 0.5 sqrt(1 - p / blur)
+    (Render > Light Paths > Filter Glossy, 1.0 by default): its bake sees a mirror floor's
+    sunlit reflection reach the wall beside it (0.19 in Cycles, 0 with it off)."""
+    from radiosity_addon.core.gloss import blur_alpha
+
+    assert blur_alpha(0.0) == 0.0
+    assert 0.43 < blur_alpha(1.0) < 0.45 and blur_alpha(10.0) > blur_alpha(1.0)
+    sc, _ = _floor_in_a_box(rough=0.1)
+    assert np.allclose(Lobe.of(sc).alpha[0], 0.01)                 # no blur: the material's
+    sc.glossy_blur = 1.0
+    lobe = Lobe.of(sc)
+    assert np.isclose(lobe.alpha[0], blur_alpha(1.0)) and np.isclose(lobe.alpha_true[0], 0.01)

@@ -500,8 +500,8 @@ def test_a_sunlit_glossy_floor_sends_its_gloss_up_not_onto_the_wall_beside_it(bp
     (straight up, into the open sky), not evenly: the wall standing on it sees little of
     it.  Passed on as diffuse light, the floor's gloss (a fifth of what a base-0.15 floor
     passes on) lit the wall 15 % too bright (error 15.7 %; roughness 0.3 on base 0.35:
-    9 %, roughness 0.65: 6 %).  Now the suns' gloss goes along the GGX lobe (core.gloss):
-    0.97 of Cycles, error 3.9 %."""
+    9 %, roughness 0.65: 6 %).  Now the suns' gloss goes along the GGX lobe (core.gloss),
+    widened as Cycles' Filter Glossy widens it: 1.001 of Cycles, error 3.6 %."""
     bpy = bpy_clean
     wall = wall_on_a_sunlit_glossy_floor(bpy)
     r1, r2 = cycles_pair(bpy, [wall], 256, **LIGHT_PASS)
@@ -586,22 +586,23 @@ def test_a_straight_alpha_image_reads_black_where_it_is_clear_as_in_cycles(bpy_c
 
 
 def test_a_sunlit_metal_floor_sends_its_reflection_along_the_lobe(bpy_clean):
-    """A metal floor (Principled, Metallic 1, base 0.6, roughness 0.7) under a sun
+    """A metal floor (Principled, Metallic 1, base 0.6, roughness 0.4) under a sun
     straight overhead, a white wall standing on it: a metal's whole reflection is gloss,
-    and it was passed on as diffuse light: the wall 1.37x Cycles (roughness 0.4: 1.60x;
+    and it was passed on as diffuse light: the wall 1.60x Cycles (roughness 0.7: 1.37x;
     0.5 with the sun 60 deg up: 2.82x).  Now the suns' light on a metal goes along its
-    GGX lobe, what the lobe's single scattering loses spread as its further bounces
-    (Kulla-Conty): 1.05.  (Smoother metals come out dark now -- roughness 0.4: 0.66 --
-    since the wall's own light, which a near-mirror floor sends back to it, is still
-    spread like the rest of the light between surfaces.)"""
+    GGX lobe as Cycles' paths see it after a diffuse bounce (its Filter Glossy widens
+    every lobe to alpha 0.44: core.gloss.blur_alpha), what the single scattering loses
+    spread as its further bounces (Kulla-Conty): 1.04 (0.7: 1.04, 60 deg: 1.08, a mirror
+    of base 0.8: 1.07)."""
     bpy = bpy_clean
-    wall = wall_on_a_sunlit_glossy_floor(bpy, base=0.6, roughness=0.7)
+    wall = wall_on_a_sunlit_glossy_floor(bpy, base=0.6, roughness=0.4)
     bpy.data.materials["F"].node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
     r1, r2 = cycles_pair(bpy, [wall], 256, **LIGHT_PASS)
     x, _ = addon(bpy, [wall], content="LIGHT")
     ratio = x.mean() / (0.5 * (r1 + r2)).mean()
-    print(f"\n[metal floor] wall {corrected_error(x, r1, r2):.4f}, add-on/Cycles {ratio:.4f}")
-    assert abs(ratio - 1) < 0.12, ratio
+    err = corrected_error(x, r1, r2)
+    print(f"\n[metal floor] wall {err:.4f}, add-on/Cycles {ratio:.4f}")
+    assert abs(ratio - 1) < 0.1 and err < 0.1, (ratio, err)
 
 
 # ---------------------------------------------------------------- texture detail up close

@@ -796,8 +796,9 @@ class _Exporter:
                 textured.append((sel, evaluate(
                     shown, 3 * len(sel), self.sampler.bind(md, sel, corners=True)).reshape(-1, 3, 3)))
             le[sel] = evaluate(info.emission, len(sel), sample)
-            if info.lobe:
-                # (w, (w + m) x roughness, w x F0) and m -> (w, roughness, F0)
+            if info.lobe or info.metal:
+                # (w, (w + m) x roughness, w x F0) and m -> (w, roughness, F0).  (A smooth
+                # metal's first list is all zeros, pruned away.)
                 lb = evaluate(info.lobe, len(sel), sample)
                 w = lb[:, 0]
                 m = evaluate(info.lobe2, len(sel), sample)[:, 0] if info.lobe2 else 0.0
@@ -970,6 +971,9 @@ class _Exporter:
                            display_reflectance=_display_reflectance(p["rhod"]), alpha=alpha,
                            corner_normal=np.concatenate(p["cn"]), lobe=np.concatenate(p["lobe"]), metal=np.concatenate(p["metal"]))
         scene.reflectance_grid = self._reflectance_grid(scene)
+        # Cycles' Filter Glossy, which its bake's paths see every gloss through (core.gloss).
+        cyc = getattr(scene_bl, "cycles", None) if scene_bl is not None else None
+        scene.glossy_blur = float(getattr(cyc, "blur_glossy", 1.0)) if cyc is not None else 1.0
         if self.alpha_refl:
             scene.reflectance = self._cutout_means(scene, hit_alpha.lookup)
         scene.corner_weight = _loop_corner_weights(np.concatenate(p["tri_obj"]),

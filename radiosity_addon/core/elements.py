@@ -165,6 +165,7 @@ def _element_scene(scene, V, el_tris, parent, el_bary):
     # the smooth surface are the parents' (reconstruct._cycles_corners, _lift).
     el.parent_scene, el.parent, el.parent_bary = scene, parent, el_bary
     el.grid_mean = grid_mean
+    el.glossy_blur = getattr(scene, "glossy_blur", 0.0)
     return el
 
 

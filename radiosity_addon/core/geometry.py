@@ -161,6 +161,9 @@ class PatchScene:
         #: optional core.textures.ReflectanceGrid: the textures' detail inside their faces
         #: (set by the Blender export), read where a gather ray lands beside its point.
         self.reflectance_grid = None
+        #: Cycles' Filter Glossy (Render > Light Paths) the gloss is seen through after a
+        #: diffuse bounce (core.gloss.blur_alpha); 0: none (set by the Blender export)
+        self.glossy_blur = 0.0
         #: optional (T,3): a Principled BSDF's dielectric layer per triangle -- weight,
         #: roughness, F0 (core.gloss: where the suns' gloss goes); None: none anywhere
         #: ``metal`` (T,3): a metal's color (its share of the reflectance), None: none

@@ -21,6 +21,13 @@ gave (core.principled.KEEP) within 0.001 over roughness 0.3-0.9.  The gather's h
 read it toward the ray's origin (:class:`HitLobe`), and the solve shoots the suns'
 gloss along the lobe (:func:`shoot`) instead of spreading it: what leaves into the sky
 is gone, what meets a wall lights it.  Lamps and the sky keep the diffuse share.
+
+A metal's whole share of the reflectance (m x base) is gloss: the suns' light on it goes
+along the same lobe (Fresnel taken as 1: the base color is the metal's F0), and what its
+single scattering loses comes back spread, as its further bounces (Kulla-Conty).  A wall
+on a sunlit metal floor was 1.37-2.8x Cycles, is 0.6-1.05x (smooth metals come out dark:
+the wall's own light, which a near-mirror floor sends back, is spread as all light
+between surfaces is).
 """
 from __future__ import annotations
 
@@ -28,12 +35,31 @@ import numpy as np
 
 from . import principled as _principled
 
-__all__ = ["Lobe", "HitLobe", "ggx", "shoot", "suns_of", "SHOOT_RAYS"]
+__all__ = ["Lobe", "HitLobe", "ggx", "shoot", "suns_of", "blur_alpha", "SHOOT_RAYS"]
 
 #: Rays per sunlit glossy patch of the solve's one specular shot.
 SHOOT_RAYS = 16
 #: Smallest alpha (= roughness^2) taken: a mirror's lobe stays a (narrow) lobe.
 _MIN_ALPHA = 2e-3
+
+
+#: The mean pdf of a cosine-weighted bounce, E[cos] / pi: what Cycles' Filter Glossy
+#: weighs after the diffuse bounce off the baked point (:func:`blur_alpha`).
+_BOUNCE_PDF = 2.0 / (3.0 * np.pi)
+
+
+def blur_alpha(blur_glossy):
+    """The least alpha a glossy lobe has in Cycles once a path has left a diffuse surface,
+    with the scene's Filter Glossy ``blur_glossy`` (Render > Light Paths; 1.0 by default,
+    0 off): Cycles raises every microfacet alpha after a bounce of pdf p to
+    0.5 sqrt(1 - p / blur_glossy) (``shader_bsdf_blur``), 0.44 after a cosine bounce at the
+    default.  Its Diffuse bake sees every floor's gloss so: a mirror floor under an
+    overhead sun lit the wall beside it 0.19 in Cycles, 0 with Filter Glossy off (and 0 in
+    the add-on before this)."""
+    b = float(blur_glossy or 0.0)
+    if b <= 0:
+        return 0.0
+    return 0.5 * float(np.sqrt(max(0.0, 1.0 - _BOUNCE_PDF / b)))
 
 
 def suns_of(sources):
@@ -128,16 +154,19 @@ def _half_cosines(l, v, n):
 
 
 class Lobe:
-    """Per triangle of a scene: the dielectric layer's weight ``w``, ``a2`` = alpha^2,
-    ``eta``, and ``g`` its share of the transport reflectance (w x GLOSS).  From
-    ``scene.lobe`` ((T,3): weight, roughness, F0; None: no Principled layer)."""
+    """Per triangle of a scene: the dielectric layer's weight ``w``, ``alpha``, ``a2`` =
+    alpha^2, ``eta``, ``g`` its share of the transport reflectance (w x GLOSS), and the
+    metal's color ``metal`` (its share).  From ``scene.lobe`` ((T,3): weight, roughness,
+    F0; None: no Principled layer) and ``scene.metal`` ((T,3) or None)."""
 
     def __init__(self, scene):
         lobe = np.asarray(scene.lobe, np.float64)
         self.w = np.clip(lobe[:, 0], 0.0, 1.0)
         rough = np.clip(lobe[:, 1], 0.0, 1.0)
         f0 = np.clip(lobe[:, 2], 0.0, 1.0)
-        self.alpha = np.maximum(rough * rough, np.sqrt(_MIN_ALPHA))
+        #: the material's alpha, and the one Cycles' paths see it with (Filter Glossy)
+        self.alpha_true = np.maximum(rough * rough, _MIN_ALPHA)
+        self.alpha = np.maximum(self.alpha_true, blur_alpha(getattr(scene, "glossy_blur", 0.0)))
         self.a2 = self.alpha ** 2
         self.eta = _eta(f0)
         # (at most the transport reflectance's least channel: what it takes off stays >= 0)
@@ -151,10 +180,11 @@ class Lobe:
         # What a metal's lobe loses to the visible normals' masking comes back from its
         # microfacets' further bounces (Cycles' multiscatter GGX), spread like light from
         # a rough surface (Kulla-Conty): its color F_avg^2 E / (1 - F_avg (1 - E)), E the
-        # mean albedo, F_avg taken as the metal's color.
+        # mean albedo, F_avg taken as the metal's color -- at the material's own alpha
+        # (Cycles sets that energy before Filter Glossy widens the lobe).
         self.metal_ms = None
         if self.metal.any():
-            E = _albedo_mean(self.alpha)[:, None]
+            E = _albedo_mean(self.alpha_true)[:, None]
             self.e_mean = E[:, 0]
             self.metal_ms = self.metal ** 2 * E / np.maximum(1.0 - self.metal * (1.0 - E), 1e-6)
         #: (T,3) what the lobes take off the diffuse share: the layer's gloss and the metal
@@ -180,7 +210,7 @@ class Lobe:
         mt = self.metal[tris]
         hot = np.flatnonzero(mt.max(axis=1) > 0)
         if len(hot):
-            al, th = self.alpha[tris][hot], tris[hot]
+            al, th = self.alpha_true[tris][hot], tris[hot]
             spread = ((1.0 - _albedo_one(np.clip(cl[hot], 0.0, 1.0), al))
                       * (1.0 - _albedo_one(np.clip(cv[hot], 0.0, 1.0), al))
                       / (np.pi * np.maximum(1.0 - self.e_mean[th], 1e-3)))
@@ -190,14 +220,14 @@ class Lobe:
 
     def shot_share(self, tris, l):
         """(m,3) the share of the reflectance that one shot along the lobes takes off the
-        light from ``l``: the layer's gloss and the metal's single scattering (its further
-        bounces stay spread, as the solve spreads light)."""
+        light from ``l``: the layer's gloss and the metal's, but for the metal's further
+        bounces, which stay spread (as the solve spreads light)."""
         out = np.repeat(self.g[tris][:, None], 3, axis=1)
         hot = np.flatnonzero(self.metal[tris].max(axis=1) > 0)
         if len(hot):
             th = tris[hot]
             cl = np.clip(self.scene_normal[th] @ np.asarray(l, np.float64), 0.0, 1.0)
-            out[hot] += self.metal[th] * _albedo_one(cl, self.alpha[th])[:, None]
+            out[hot] += self.metal[th] - self.metal_ms[th] * (1.0 - _albedo_one(cl, self.alpha_true[th]))[:, None]
         return out
 
 
