@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import formfactors, gloss as _gloss, seeds
-from . import seeds as _seeds
+from . import seeds as _seeds         # (for _patch_direct, whose argument ``seeds`` hides the module)
 from .formfactors import METHODS as FF_METHODS, SceneTooLarge, Shooter, form_factor_matrix
 from .direct import direct_irradiance, light_sources, patch_points, points_per_patch
 from .lights import EmitterLight
