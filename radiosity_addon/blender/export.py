@@ -820,7 +820,7 @@ class _Exporter:
     def _cutout_means(self, scene, alpha_at, k=6):
         """(T,3) ``scene.reflectance`` with the textured cut-outs' faces reflecting the mean
         over the part of them that is there: texels and alpha read at k x k points spread
-        over each (as AlphaCutout.coverage), weighted by the alpha.  The clear texels'
+        over each (grid_points, as AlphaCutout.coverage), weighted by the alpha.  The clear texels'
         colors are never seen (a foliage texture's background is often white or black;
         two of Sponza's three cut-out textures are 1.5-2.3x as bright in a channel there):
         a wall beside a sunlit leaf quad whose clear texels are white baked 3.7x Cycles."""
@@ -828,20 +828,15 @@ class _Exporter:
         for t, expr in self.alpha_refl:
             hits.add(t, expr)
         tris = np.concatenate([t for t, _ in self.alpha_refl])
-        i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
-        up, down = (i + j) < k, (i + j) < k - 1
-        u = np.r_[(i[up] + 1 / 3), (i[down] + 2 / 3)] / k
-        v = np.r_[(j[up] + 1 / 3), (j[down] + 2 / 3)] / k
-        m = len(u)
+        P = _textures.grid_points(k)
+        u, v, m = P[:, 1], P[:, 2], len(P)
         rho = scene.reflectance.copy()               # (a new array: none shares it)
         for a in range(0, len(tris), 1024):          # (36k points a call: ~90 MB at most)
             t = tris[a:a + 1024]
             tt, uu, vv = np.repeat(t, m), np.tile(u, len(t)), np.tile(v, len(t))
             al = np.clip(np.nan_to_num(alpha_at(tt, uu, vv)), 0.0, 1.0).reshape(len(t), m)
             c = np.nan_to_num(hits.lookup(tt, uu, vv)).reshape(len(t), m, 3)
-            sw = al.sum(axis=1)
-            ok = sw > 1e-6
-            rho[t[ok]] = np.clip(np.einsum("tp,tpc->tc", al[ok], c[ok]) / sw[ok, None], 0.0, 1.0)
+            rho[t] = np.clip(_textures.alpha_weighted_mean(al, c, rho[t]), 0.0, 1.0)
         return rho
 
     def _reflectance_grid(self, scene):
@@ -895,11 +890,10 @@ class _Exporter:
             mean = g.mean(axis=1, keepdims=True)
             if info.alpha is not None:
                 # Cut-outs: the mean over the cells weighted by the part of each that is
-                # there (the clear texels' colors are never seen: _opaque_mean).
+                # there (the cells' ratios to it; the face's mean: _cutout_means).
                 al = np.clip(np.nan_to_num(evaluate_scalar(info.alpha, K * len(part), sample, sample.alpha)),
-                             0.0, 1.0).reshape(len(part), K, 1)
-                sw = al.sum(axis=1, keepdims=True)
-                mean = np.where(sw > 1e-6, (al * g).sum(axis=1, keepdims=True) / np.maximum(sw, 1e-12), mean)
+                             0.0, 1.0).reshape(len(part), K)
+                mean = _textures.alpha_weighted_mean(al, g, mean[:, 0])[:, None]
             r = np.where(mean > 1e-6, g / np.maximum(mean, 1e-6), 1.0)
             r[~ok] = 1.0
             out[a:a + 32768] = r

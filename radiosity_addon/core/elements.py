@@ -178,7 +178,7 @@ def _element_reflectance(scene, parent, el_bary):
     grid = getattr(scene, "reflectance_grid", None)
     if grid is None or el_bary is None:
         return rho, None
-    from .textures import grid_points, texture_detail
+    from .textures import alpha_weighted_mean, grid_points, texture_detail
 
     exact = grid.lookup is not None
     # With the texels (the grid's lookup): the mean of 16 points spread over each element;
@@ -198,9 +198,7 @@ def _element_reflectance(scene, parent, el_bary):
             # A cut-out's element: the mean over the part of it that is there (the clear
             # texels read black, as Cycles reads them; the element's alpha counts apart).
             al = np.where(cut.tested[pt], np.clip(cut.lookup(pt, pb[:, 1], pb[:, 2]), 0.0, 1.0), 1.0)
-            al = al.reshape(len(ee), len(P), 1)
-            sw = al.sum(axis=1)
-            mean[ee] = np.where(sw > 1e-6, (al * r).sum(axis=1) / np.maximum(sw, 1e-12), r.mean(axis=1))
+            mean[ee] = alpha_weighted_mean(al.reshape(len(ee), len(P)), r, r.mean(axis=1))
         else:
             mean[ee] = r.mean(axis=1)
     return np.clip(rho * mean, 0.0, 1.0), mean

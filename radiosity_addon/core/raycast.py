@@ -40,12 +40,10 @@ class AlphaCutout:
             cov = np.ones(len(self.tested))
             tris = np.flatnonzero(self.tested)
             if len(tris):
-                i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
-                up = (i + j) < k
-                down = (i + j) < k - 1
-                u = np.r_[(i[up] + 1 / 3), (i[down] + 2 / 3)] / k
-                v = np.r_[(j[up] + 1 / 3), (j[down] + 2 / 3)] / k
-                m = len(u)
+                from .textures import grid_points
+
+                P = grid_points(k)                   # the k*k sub-triangles' centroids
+                u, v, m = P[:, 1], P[:, 2], len(P)
                 for a in range(0, len(tris), 4096):
                     t = tris[a:a + 4096]
                     al = self.lookup(np.repeat(t, m), np.tile(u, len(t)), np.tile(v, len(t)))

@@ -8,7 +8,7 @@ import numpy as np
 
 from .color import srgb_to_linear
 
-__all__ = ["ReflectanceGrid", "box_mean", "grid_cell_corners", "grid_points", "summed_area", "reflectance_at", "sample_image", "texel_index", "texture_detail"]
+__all__ = ["ReflectanceGrid", "alpha_weighted_mean", "box_mean", "grid_cell_corners", "grid_points", "summed_area", "reflectance_at", "sample_image", "texel_index", "texture_detail"]
 
 
 def texel_index(i, n, extension):
@@ -67,6 +67,15 @@ def grid_points(k: int) -> np.ndarray:
     """(k*k, 3) barycentric weights of the centroids of the k*k sub-triangles a triangle
     splits into (each edge cut in k), in the order :func:`grid_cell` numbers them."""
     return grid_cell_corners(k).mean(axis=1)
+
+
+def alpha_weighted_mean(alpha, values, fallback):
+    """(n, C) the mean of ``values`` (n, m, C) over their m points weighted by ``alpha``
+    (n, m): the mean over the part of a cut-out that is there (its clear texels' colors
+    are never seen); ``fallback`` (n, C) where nothing of it is there."""
+    sw = alpha.sum(axis=1)
+    out = np.einsum("nm,nmc->nc", alpha, values) / np.maximum(sw, 1e-12)[:, None]
+    return np.where((sw > 1e-6)[:, None], out, fallback)
 
 
 def grid_cell_corners(k: int) -> np.ndarray:
