@@ -49,9 +49,15 @@ def test_bright_panel_lights_a_coarse_floor_per_vertex(bpy_clean, quads):
     r2 = cycles_bake(bpy, [floor], samples=2048, seed=2)["Floor"]
     from radiosity_addon.blender.pipeline import BakeSettings, bake
 
-    st = BakeSettings.from_scene(sc, domain="POINT", show_in_viewport=False)
-    bake(sc, settings=st)
-    X = color_array(floor.data, st.attribute_name)[:, :3].astype(np.float64)
+    # Three seeds' mean: nearly all of the per-vertex error is the vertex under the panel
+    # (32x the others'), whose own spread from seed to seed is 2-3 % (12 seeds); one seed
+    # passed or failed the 10 % below by the luck of its sample pattern.
+    X = 0
+    for seed in range(3):
+        st = BakeSettings.from_scene(sc, domain="POINT", show_in_viewport=False)
+        st.seed = seed
+        bake(sc, settings=st)
+        X = X + color_array(floor.data, st.attribute_name)[:, :3].astype(np.float64) / 3
     R = 0.5 * (r1 + r2)
     err = float(np.sqrt(max(np.mean((X - r1) * (X - r2)), 0.0)) / R.mean())
     ratio = float(X.mean() / R.mean())

@@ -288,8 +288,16 @@ def test_cosine_rays_resolve_the_corners_of_a_glowing_box():
 
 
 def test_corner_work_is_split_for_every_core():
-    from radiosity_addon.core.direct import _chunks
-    assert len(_chunks(1000, 64, 2)) >= 4                  # small: 4 per thread
+    """Small batches are split for every core, in chunks big enough that their fixed cost
+    (about a millisecond each) does not dominate: chunks of 64 points took a third of the
+    16-quad Cornell box's bake."""
+    from radiosity_addon.core.direct import _chunks, _MIN_CHUNK_RAYS, _MIN_CHUNKS
+    small = _chunks(1000, 64, 2)
+    assert len(small) >= 2                                 # both cores of 2
+    assert min(b - a for a, b in small) * 64 >= _MIN_CHUNK_RAYS
+    assert len(_chunks(8 * _MIN_CHUNK_RAYS // 64, 64, 8)) == 8      # 8 cores
+    assert len(_chunks(10 ** 5, 64, 2)) >= _MIN_CHUNKS      # up to 4 chunks a thread of 8
+    assert len(_chunks(10, 64, 2)) == 1
     ch = _chunks(10 ** 6, 64, 2)
     assert max(b - a for a, b in ch) * 64 <= 1 << 17        # large: bounded chunks
     assert ch[0][0] == 0 and ch[-1][1] == 10 ** 6

@@ -656,3 +656,36 @@ def test_the_gather_s_rays_that_leave_the_scene_sample_the_sky_too(monkeypatch):
     # (measured 0.72 %, the references' own gather noise included; noise 0.98 %).
     err = np.sqrt(np.mean((np.mean(V, axis=0) - ref) ** 2)) / ref.mean()
     assert err < noise, (err, noise)
+
+
+def test_bright_faces_that_carry_little_of_the_light_are_shot_with_fewer_rays():
+    """The shot's share of the gather's rays follows the bright faces' share of the light
+    that lands (up to bright.SHOT_FULL_SHARE): a bright panel over a dark floor carries
+    nearly all of it and takes SHOT_SHARE of the gather's rays; the same panel over a floor
+    whose own light is twenty times the panel's takes far fewer (the Cornell box's
+    ceiling over its light, 5 % of the light: 4.4x fewer rays, 0.02 % of its error, a
+    fifth of its bake's time).  Before, both took the same."""
+    from radiosity_addon.core import bright
+
+    floor = scenes.grid([-4, -4, 0], [8, 0, 0], [0, 8, 0], 8, 8)
+    panel = scenes.grid([-0.2, -0.2, 1.0], [0, 0.4, 0], [0.4, 0, 0], 1, 1)       # facing down
+    v, t, part = scenes.merge([floor, panel])
+    T = len(t)
+    sc = PatchScene(v, t, np.full((T, 3), 0.5), np.zeros((T, 3)))
+    tris = np.flatnonzero(part == 0)
+    sp = ShadingPoints(sc, tris)
+    gather = np.full(len(sp), 20000.0)
+    shot = {}
+    for floor_light in (0.1, 5.0):
+        refl = np.full((T, 3, 3), floor_light)
+        refl[part == 1] = 100.0
+        with RayCaster(sc) as caster:
+            bf = bright.BrightFaces(sc, caster, sp, tris, refl, None, gather, seed=0)
+            assert set(part[caster.prim_to_tri[bf.entries]]) == {1}
+        shot[floor_light] = (int(bf.n.sum()), getattr(bf, "light_share", None))
+    (n_dark, b_dark), (n_lit, b_lit) = shot[0.1], shot[5.0]
+    full = bright.SHOT_SHARE * gather.sum()
+    assert abs(n_dark / full - 1) < 0.05, shot                # (under SHOT_RAYS here)
+    assert n_lit < 0.5 * n_dark, shot
+    assert n_lit >= 0.9 * bright.SHOT_MIN_RAYS, shot         # the floor for what lands
+    assert b_dark > 0.6 and b_lit < 0.06, shot

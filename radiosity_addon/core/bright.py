@@ -51,8 +51,17 @@ BRIGHT_FACTOR = 16.0
 #: sum p^2 f / n, for the rays.  Cutting the total to SHOT_RAYS sum(p sqrt f) / sum(p)
 #: as well made Sponza's gather take more weight from the shot's MIS pair, and its
 #: fireflies with it: 8.95 % per vertex against 8.71 %.)
+#: The SHOT_SHARE part is in proportion to the bright faces' share b of the light that
+#: lands (their landing power over the reflected power of every face side), up to
+#: SHOT_FULL_SHARE: where they carry little of the light, the gather alone reads them
+#: well, and their shot is time spent on nothing.  The Cornell box's only bright faces
+#: are the ceiling over its light (b = 0.04-0.06): shooting 4.4x fewer rays changed its
+#: error by 0.02 % and took a fifth off its bake (16 quads: 1.22 -> 0.96 s); the
+#: interior's lamp shade (b = 0.12) and the lamp-shade room of
+#: tests/test_core_shade.py (b = 0.60) keep their rays.
 SHOT_RAYS = 1 << 20
 SHOT_SHARE, SHOT_MIN_RAYS = 0.5, 1 << 18
+SHOT_FULL_SHARE = 0.25
 _PILOT_RAYS = 1 << 15
 _MIN_RAYS = 16
 #: Light samples for the direct light at the shot rays' origins, in all (an origin is
@@ -126,6 +135,7 @@ class BrightFaces:
         self._detail = None               # (the texel detail at the landed rays' origins)
         self.k = np.zeros(len(sp))
         self.entries = np.zeros(0, np.int64)
+        self.light_share = 0.0             # the bright faces' share of the landing light
         if ref <= 0 or not np.isfinite(ref) or len(sp) == 0:
             return
         hot = lum > BRIGHT_FACTOR * ref
@@ -140,7 +150,11 @@ class BrightFaces:
         f = self._landing_share(e, power, seed + seeds.SHADE_BRIGHT_PILOT - seeds.SHADE_BRIGHT)
         ps = power * np.sqrt(f)
         reach = float((power * f).sum() / power.sum())        # the shot power that lands
-        total = min(SHOT_RAYS, max(SHOT_MIN_RAYS * reach, SHOT_SHARE * float(np.sum(gather_rays))))
+        # The bright faces' share of the light: their landing power over all sides' power.
+        share = float((power * f).sum() / max(float(np.sum(lum * area)), 1e-300))
+        self.light_share = share
+        total = min(SHOT_RAYS, max(SHOT_MIN_RAYS * reach, SHOT_SHARE * float(np.sum(gather_rays))
+                                   * min(1.0, share / SHOT_FULL_SHARE)))
         n = np.maximum(np.ceil(total * ps / ps.sum()), _MIN_RAYS).astype(np.int64)
         self.entries, self.n = e, n
         self.rows[1 + e] = n / area[e]

@@ -18,17 +18,23 @@ __all__ = ["light_sources", "coarse_cause", "direct_irradiance", "patch_points",
 _RAYS_PER_CHUNK = 1 << 17
 _LUMINANCE = tuple(LUMINANCE.tolist())     # Python floats: float32 stays float32
 
-#: Small batches are still cut into this many chunks (of 64 points or more), so that a
-#: small scene keeps up to 8 cores busy (4 chunks a thread).
+#: Small batches are still cut into this many chunks (of _MIN_CHUNK_RAYS rays or more),
+#: so that a small scene keeps up to 8 cores busy (4 chunks a thread).  A chunk's fixed
+#: cost (its NumPy calls, its Embree call, a thread hand-off) is about a millisecond: in
+#: chunks of 64 points (4k gather rays) the 16-quad Cornell box's bake spent a third of
+#: its time on it (1.0 s; in chunks of 16k rays or more, 0.7 s).
 _MIN_CHUNKS = 32
+_MIN_CHUNK_RAYS = 1 << 14
 
 
 def _chunks(M, samples, threads=None):
     """Point ranges of about equal size: at most _RAYS_PER_CHUNK rays each, and at least
-    _MIN_CHUNKS (of 64 points or more).  They depend on ``M`` and ``samples`` only, never
-    on the thread count (``threads`` is ignored): each chunk draws its own random starts,
-    so the chunks fix the sample set and a seed gives the same colors on any machine."""
-    n = max(-(-M * samples // _RAYS_PER_CHUNK), min(_MIN_CHUNKS, -(-M // 64)), 1)
+    _MIN_CHUNKS (of _MIN_CHUNK_RAYS rays or more).  They depend on ``M`` and ``samples``
+    only, never on the thread count (``threads`` is ignored): each chunk draws its own
+    random starts, so the chunks fix the sample set and a seed gives the same colors on
+    any machine."""
+    rays = M * max(int(samples), 1)
+    n = max(-(-rays // _RAYS_PER_CHUNK), min(_MIN_CHUNKS, rays // _MIN_CHUNK_RAYS), 1)
     bounds = np.linspace(0, M, n + 1).astype(np.int64)
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
