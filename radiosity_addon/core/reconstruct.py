@@ -11,7 +11,7 @@ import copy
 import numpy as np
 
 from . import gloss as _gloss, seeds
-from .bins import bincount_rows
+from .bins import bincount_rows, unique_rows
 from .bright import BrightFaces
 from .color import luminance
 from .lights import SkyLight
@@ -388,7 +388,7 @@ class ShadingPoints:
         in a grid over the unit sphere (an eighth of the smoothing angle)."""
         vid = scene.triangles[tris].ravel()
         used, vinv = np.unique(vid, return_inverse=True)
-        _, pos_id = np.unique(scene.vertices[used], axis=0, return_inverse=True)
+        _, pos_id = unique_rows(scene.vertices[used], return_inverse=True)
         pos_id = pos_id.ravel()[vinv.ravel()].astype(np.int64)
         half = np.radians(max(float(angle_deg), 1e-3)) / 16.0
         q = min(1e4, 1.0 / (2.0 * np.sin(half)))
@@ -410,7 +410,7 @@ class ShadingPoints:
         code = np.rint(fn[lean] * q).astype(np.int64) + int(np.ceil(q)) + 1
         span = 2 * int(np.ceil(q)) + 3
         plane = (code[:, 0] * span + code[:, 1]) * span + code[:, 2]
-        _, kk = np.unique(np.column_stack([key[lean], plane]), axis=0, return_inverse=True)
+        _, kk = unique_rows(np.column_stack([key[lean], plane]), return_inverse=True)
         key = key.copy()
         key[lean] = key.max() + 1 + kk.ravel()
         return key
@@ -587,7 +587,7 @@ class ShadingPoints:
         e = np.concatenate([c3[:, [0, 1]], c3[:, [1, 2]], c3[:, [2, 0]]])
         e = e[e[:, 0] != e[:, 1]]
         e.sort(axis=1)
-        self.edges = np.unique(e, axis=0) if len(e) else np.zeros((0, 2), np.int64)
+        self.edges = unique_rows(e) if len(e) else np.zeros((0, 2), np.int64)
         self.corner = corner
         self.count = np.bincount(corner, minlength=P)     # corners per point
         first = np.zeros(P, np.int64)
@@ -2151,8 +2151,7 @@ def _press_contact_corners(scene, tri_ok, rho_d, L):
     if not contact.any():
         return
     q = np.round(np.repeat(scene.normal, 3, axis=0) * 1e3).astype(np.int64)
-    groups = np.unique(np.column_stack([scene.triangles.ravel(), q]), axis=0,
-                       return_inverse=True)[1].ravel()
+    groups = unique_rows(np.column_stack([scene.triangles.ravel(), q]), return_inverse=True)[1]
     c = contact.ravel()
     whole = np.bincount(groups, weights=c) == np.bincount(groups)
     contact = (c & whole[groups]).reshape(T, 3)
