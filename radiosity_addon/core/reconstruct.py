@@ -1292,6 +1292,12 @@ def indirect_cap(scene, E_dir_max):
 
 #: Light samples per source at each face's centre (:meth:`_Shade.face_centres`).
 _CENTRE_SAMPLES = 16
+#: The back sides' corners (what a gather hit on a back reads, never baked) take this
+#: share of the direct-light samples, at least _BACK_MIN_SAMPLES: each hit reads a blend
+#: of three corners and each point averages many hits, as it does the solve's patch
+#: values.  With all of them they were the 1M-triangle atrium's third-costliest step
+#: (182M rays, 24 s: three corners of each of its 600k backs, unmerged).
+_BACK_SAMPLE_SHARE, _BACK_MIN_SAMPLES = 0.25, 8
 #: Points whose direct light is over this many times the mean of all points' take a new
 #: estimate with _BRIGHT_EXTRA times the samples (:meth:`_Shade._brightest_again`).
 _BRIGHT_POINT, _BRIGHT_EXTRA, _BRIGHT_SHARE = 16.0, 4, 0.01
@@ -1849,9 +1855,9 @@ class _Shade:
         sol = self.sol
         if not (self.passes and sol.backs is not None):
             return None, None, None
-        self.meter.step("back sides' light",
-                        3 * len(sol.backs) * self.samples * max(len(self.lights.sources), 1))
-        return _back_corner_radiance(self.scene, sol, self.caster, self.samples, self.seed,
+        n = max(int(round(_BACK_SAMPLE_SHARE * self.samples)), min(_BACK_MIN_SAMPLES, self.samples), 1)
+        self.meter.step("back sides' light", 3 * len(sol.backs) * n * max(len(self.lights.sources), 1))
+        return _back_corner_radiance(self.scene, sol, self.caster, n, self.seed,
                                      self.angle_deg, self.meter, self.ind_cap)
 
     def hit_light_faces(self, field_dir, valid):
