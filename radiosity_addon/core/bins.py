@@ -18,10 +18,11 @@ def bincount_rows(index, values, n):
 
 def unique_rows(a, return_inverse=False):
     """``np.unique(a, axis=0)`` for an (n, k) array (the same rows, in the same
-    lexicographic order, and the same inverse), by one ``np.lexsort`` over its columns:
-    NumPy's axis path sorts the rows as structured records, about ten times slower on
-    the millions of corners and edges of a big scene (2.9 s of a 1M-triangle bake's
-    shading points)."""
+    lexicographic order, and the same inverse): integer rows whose ranges fit by one
+    int64 key per row, other rows by one ``np.lexsort`` over their columns.  NumPy's
+    axis path sorts the rows as structured records, 4-5x slower on the millions of edges
+    of a big scene (3M edges: 3.7 -> 0.76 s; the 1M-triangle atrium's shading points
+    14.8 -> 9.6 s)."""
     a = np.asarray(a)
     if a.ndim != 2:
         raise ValueError("unique_rows: a must be 2-D")
